@@ -1,0 +1,1 @@
+//! retrofit-align (to be written).

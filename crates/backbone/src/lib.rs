@@ -1,0 +1,1 @@
+//! retrofit-backbone (to be written).

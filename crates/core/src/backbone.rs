@@ -1,0 +1,70 @@
+//! The Backbone trait: a low-resolution geometric predictor (plane sweep, VGGT-style ONNX, …).
+
+use crate::{Camera, Map2, Rigid3};
+
+/// One view given to a backbone: its image at backbone resolution and, where known, its
+/// calibration at that resolution.
+#[derive(Debug, Clone)]
+pub struct BackboneInput {
+    /// Index of the view in the scene (the order the views are given).
+    pub index: usize,
+    pub name: String,
+    /// Linear RGB in [0, 1], row-major, at backbone resolution.
+    pub rgb: Map2<[f32; 3]>,
+    /// The calibrated camera at backbone resolution, if known.
+    pub camera: Option<Camera>,
+    /// The calibrated pose, if known.
+    pub cam_from_world: Option<Rigid3>,
+    /// Depth range `(near, far)` in metres along the optical axis, if known (from the sparse
+    /// points or the user's `--depth-range`).
+    pub depth_range: Option<(f64, f64)>,
+    /// Indices (into the `views` slice) of the source views to match against, best first.
+    pub source_views: Vec<usize>,
+}
+
+/// Where a view's uncertainty map came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum UncertaintySource {
+    /// Normalised softmax entropy of logits over C channels (the paper's H(p)).
+    LogitEntropy { channels: usize },
+    /// Derived from a confidence output because the model exposes no logits.
+    Confidence,
+}
+
+/// A backbone's prediction for one view, at backbone resolution.
+#[derive(Debug, Clone)]
+pub struct BackboneView {
+    pub index: usize,
+    /// Depth along the optical axis (in the backbone's frame units); NaN where invalid.
+    pub depth: Map2<f32>,
+    /// Point map in the backbone's world frame; NaN where invalid.
+    pub points: Map2<[f32; 3]>,
+    /// Confidence, larger is more confident.
+    pub confidence: Map2<f32>,
+    /// Normalised uncertainty in [0, 1] (entropy H(p) / log C).
+    pub entropy: Map2<f32>,
+    pub uncertainty_source: UncertaintySource,
+    /// The camera at backbone resolution that `depth` is measured with.
+    pub camera: Camera,
+    /// The pose in the backbone's world frame (the calibrated one, or the predicted one).
+    pub cam_from_world: Rigid3,
+    /// Extra per-pixel channels a refiner or selector may use (name, map).
+    pub extras: Vec<(String, Map2<f32>)>,
+}
+
+/// A low-resolution geometric predictor. Implementations must be deterministic.
+pub trait Backbone {
+    /// The error type of this backbone.
+    type Error: std::error::Error + Send + Sync + 'static;
+
+    /// A short name for logs and reports.
+    fn name(&self) -> &str;
+
+    /// Predict every view. `views` are in scene order; the output has one entry per view in the
+    /// same order.
+    fn predict(&mut self, views: &[BackboneInput]) -> Result<Vec<BackboneView>, Self::Error>;
+
+    /// Whether the predicted geometry is metric in the calibrated world frame (true for a
+    /// calibrated plane sweep). If false, the pipeline aligns it with Sim(3).
+    fn is_metric(&self) -> bool;
+}

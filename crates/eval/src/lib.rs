@@ -1,0 +1,1 @@
+//! retrofit-eval (to be written).

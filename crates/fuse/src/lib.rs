@@ -1,0 +1,1 @@
+//! retrofit-fuse (to be written).

@@ -1,0 +1,1 @@
+//! retrofit-io (to be written).

@@ -1,0 +1,1 @@
+//! retrofit-onnx (to be written).

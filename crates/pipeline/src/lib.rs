@@ -1,0 +1,1 @@
+//! retrofit-pipeline (to be written).

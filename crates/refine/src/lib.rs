@@ -1,0 +1,1 @@
+//! retrofit-refine (to be written).

@@ -1,0 +1,1 @@
+//! retrofit-select (to be written).

@@ -1,0 +1,1 @@
+//! retrofit-stereo (to be written).

@@ -1,0 +1,1 @@
+//! retrofit-synth (to be written).

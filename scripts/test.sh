@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# The one test command: sets up everything a fresh machine needs, then runs every test.
+#
+#   bash scripts/test.sh            # venv + ONNX Runtime wheel + cargo test --workspace
+#   bash scripts/test.sh -- <args>  # extra arguments go to `cargo test`
+#
+# ONNX Runtime is not a Rust dependency: it comes from the PyPI wheel onnxruntime==1.31.1,
+# installed into a repo-local virtual environment (.venv/), and is loaded at run time by the
+# retrofit-onnx crate (ort's load-dynamic feature). The ONNX tests fail, not skip, without it.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+ORT_VERSION=1.31.1
+PYTHON=${PYTHON:-python3}
+
+if [ ! -x .venv/bin/python ]; then
+  echo "==> creating .venv"
+  "$PYTHON" -m venv .venv
+fi
+if ! .venv/bin/python -c "import onnxruntime, sys; sys.exit(onnxruntime.__version__ != '$ORT_VERSION')" 2>/dev/null; then
+  echo "==> installing onnxruntime==$ORT_VERSION into .venv"
+  .venv/bin/python -m pip install --quiet --disable-pip-version-check "onnxruntime==$ORT_VERSION" numpy
+fi
+lib=$(ls .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so."$ORT_VERSION" 2>/dev/null | head -n 1)
+if [ -z "$lib" ]; then
+  echo "error: libonnxruntime.so.$ORT_VERSION not found in .venv after installing onnxruntime==$ORT_VERSION" >&2
+  exit 1
+fi
+export ORT_DYLIB_PATH="$PWD/$lib"
+echo "==> ONNX Runtime: $ORT_DYLIB_PATH"
+
+if [ ! -d ../shared ]; then
+  echo "warning: ../shared (reference data) is missing next to the repository: tests that need it will fail" >&2
+fi
+
+args=()
+if [ "${1:-}" = "--" ]; then shift; args=("$@"); fi
+echo "==> cargo test --workspace"
+cargo test --workspace --locked "${args[@]}"

@@ -1,0 +1,283 @@
+//! Plane-sweep homographies for fronto-parallel planes of the reference camera, and bilinear
+//! warping.
+//!
+//! For the plane `z = d` in the reference camera, a reference pixel `x = (u, v, 1)` (continuous
+//! COLMAP coordinates, pixel centres at +0.5) maps to the source pixel
+//! `x_src ∝ K_s (R + t e₃ᵀ / d) K_r⁻¹ x = A x + b / d`, with `A = K_s R K_r⁻¹`, `b = K_s t` and
+//! `(R, t) = src_from_ref`. Because the continuous coordinates already carry the 0.5 pixel
+//! centre, no half-pixel shift appears anywhere except when turning a continuous source
+//! coordinate into array indices for sampling (`index = coordinate − 0.5`).
+
+use retrofit_core::nalgebra::{Matrix3, Vector3};
+use retrofit_core::{Camera, Map2, Rigid3};
+
+/// The homography that maps reference continuous pixel coordinates (homogeneous) to source
+/// continuous pixel coordinates for the fronto-parallel plane at depth `depth` (along the
+/// reference optical axis). `src_from_ref` maps reference-camera to source-camera coordinates
+/// (`src_cam_from_world * ref_cam_from_world⁻¹`).
+pub fn plane_sweep_homography(
+    ref_cam: &Camera,
+    src_cam: &Camera,
+    src_from_ref: &Rigid3,
+    depth: f64,
+) -> Matrix3<f64> {
+    let r = src_from_ref.rotation_matrix();
+    let t = src_from_ref.translation;
+    let k_r_inv = ref_cam
+        .k()
+        .try_inverse()
+        .unwrap_or_else(Matrix3::identity);
+    let n_over_d = Vector3::new(0.0, 0.0, 1.0 / depth);
+    src_cam.k() * (r + t * n_over_d.transpose()) * k_r_inv
+}
+
+/// The fronto-parallel plane-sweep warp from one reference camera into one source camera, in
+/// the form `x_src ∝ A x + ρ b` with `ρ = 1 / depth` (inverse depth), precomputed in `f32` for
+/// row loops. `homography(d)` equals [`plane_sweep_homography`] at `d`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrontoParallelWarp {
+    /// `A = K_s R K_r⁻¹`, row-major.
+    pub a: [[f64; 3]; 3],
+    /// `b = K_s t`.
+    pub b: [f64; 3],
+    /// Source image size (for validity).
+    pub src_width: u32,
+    pub src_height: u32,
+}
+
+impl FrontoParallelWarp {
+    /// From the two calibrated cameras and their `cam_from_world` poses.
+    pub fn new(
+        ref_cam: &Camera,
+        ref_cam_from_world: &Rigid3,
+        src_cam: &Camera,
+        src_cam_from_world: &Rigid3,
+    ) -> Self {
+        let src_from_ref = src_cam_from_world.compose(&ref_cam_from_world.inverse());
+        Self::from_relative(ref_cam, src_cam, &src_from_ref)
+    }
+
+    /// From `src_from_ref`.
+    pub fn from_relative(ref_cam: &Camera, src_cam: &Camera, src_from_ref: &Rigid3) -> Self {
+        let k_r_inv = ref_cam.k().try_inverse().unwrap_or_else(Matrix3::identity);
+        let a = src_cam.k() * src_from_ref.rotation_matrix() * k_r_inv;
+        let b = src_cam.k() * src_from_ref.translation;
+        Self {
+            a: [
+                [a[(0, 0)], a[(0, 1)], a[(0, 2)]],
+                [a[(1, 0)], a[(1, 1)], a[(1, 2)]],
+                [a[(2, 0)], a[(2, 1)], a[(2, 2)]],
+            ],
+            b: [b[0], b[1], b[2]],
+            src_width: src_cam.width,
+            src_height: src_cam.height,
+        }
+    }
+
+    /// The full homography at depth `depth`.
+    pub fn homography(&self, depth: f64) -> Matrix3<f64> {
+        let rho = 1.0 / depth;
+        let a = &self.a;
+        let b = &self.b;
+        Matrix3::new(
+            a[0][0], a[0][1], a[0][2] + rho * b[0],
+            a[1][0], a[1][1], a[1][2] + rho * b[1],
+            a[2][0], a[2][1], a[2][2] + rho * b[2],
+        )
+    }
+
+    /// Maps the reference continuous coordinate `(x, y)` at inverse depth `rho` to source
+    /// continuous coordinates; `None` if the point lies behind the source camera.
+    #[inline]
+    pub fn map(&self, x: f64, y: f64, rho: f64) -> Option<(f64, f64)> {
+        let a = &self.a;
+        let h2 = a[2][0] * x + a[2][1] * y + a[2][2] + rho * self.b[2];
+        if h2 <= 1e-12 {
+            return None;
+        }
+        let h0 = a[0][0] * x + a[0][1] * y + a[0][2] + rho * self.b[0];
+        let h1 = a[1][0] * x + a[1][1] * y + a[1][2] + rho * self.b[1];
+        Some((h0 / h2, h1 / h2))
+    }
+
+    /// Warps the block of reference pixels with columns `c0 .. c0 + width` and rows
+    /// `r0 .. r0 + height` (pixel indices; they may lie outside the reference image) at inverse
+    /// depth `rho`: writes the bilinearly sampled source intensity into `values` and 1.0 / 0.0
+    /// into `valid` (0 where the point is behind the source or outside its image; the value is
+    /// then 0). Both slices are `height` rows of `width`, row-major with row stride `stride`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn warp_block(
+        &self,
+        src: &Map2<f32>,
+        rho: f64,
+        c0: isize,
+        r0: isize,
+        width: usize,
+        height: usize,
+        stride: usize,
+        values: &mut [f32],
+        valid: &mut [f32],
+    ) {
+        let a = &self.a;
+        let sw = src.width();
+        let sh = src.height();
+        let (wf, hf) = (sw as f32, sh as f32);
+        let data = src.as_slice();
+        // per-column increments in f32 (continuous x = c + 0.5)
+        let (s0, s1, s2) = (a[0][0] as f32, a[1][0] as f32, a[2][0] as f32);
+        for i in 0..height {
+            let y = (r0 + i as isize) as f64 + 0.5;
+            let x0 = c0 as f64 + 0.5;
+            let base0 = (a[0][0] * x0 + a[0][1] * y + a[0][2] + rho * self.b[0]) as f32;
+            let base1 = (a[1][0] * x0 + a[1][1] * y + a[1][2] + rho * self.b[1]) as f32;
+            let base2 = (a[2][0] * x0 + a[2][1] * y + a[2][2] + rho * self.b[2]) as f32;
+            let vrow = &mut values[i * stride..i * stride + width];
+            let mrow = &mut valid[i * stride..i * stride + width];
+            for (j, (v, m)) in vrow.iter_mut().zip(mrow.iter_mut()).enumerate() {
+                let jf = j as f32;
+                let h2 = base2 + jf * s2;
+                let inv = 1.0 / h2;
+                let u = (base0 + jf * s0) * inv;
+                let w = (base1 + jf * s1) * inv;
+                if h2 > 0.0 && u >= 0.0 && w >= 0.0 && u <= wf && w <= hf {
+                    *v = bilinear_clamped(data, sw, sh, u - 0.5, w - 0.5);
+                    *m = 1.0;
+                } else {
+                    *v = 0.0;
+                    *m = 0.0;
+                }
+            }
+        }
+    }
+}
+
+/// Bilinear interpolation at array coordinates `(sx, sy)` (pixel index space, i.e. continuous
+/// coordinate − 0.5), clamping the taps to the image.
+#[inline]
+fn bilinear_clamped(data: &[f32], w: usize, h: usize, sx: f32, sy: f32) -> f32 {
+    let sx = sx.clamp(0.0, (w - 1) as f32);
+    let sy = sy.clamp(0.0, (h - 1) as f32);
+    let x0 = (sx as usize).min(w.saturating_sub(2));
+    let y0 = (sy as usize).min(h.saturating_sub(2));
+    let fx = sx - x0 as f32;
+    let fy = sy - y0 as f32;
+    let x1 = (x0 + 1).min(w - 1);
+    let y1 = (y0 + 1).min(h - 1);
+    let r0 = y0 * w;
+    let r1 = y1 * w;
+    let top = data[r0 + x0] + fx * (data[r0 + x1] - data[r0 + x0]);
+    let bot = data[r1 + x0] + fx * (data[r1 + x1] - data[r1 + x0]);
+    top + fy * (bot - top)
+}
+
+/// Bilinear sample of `img` at continuous coordinates `(x, y)` (pixel centres at +0.5).
+/// `None` outside the image (`x ∉ [0, width]` or `y ∉ [0, height]`); within half a pixel of the
+/// border the edge pixels are replicated.
+pub fn sample_bilinear(img: &Map2<f32>, x: f64, y: f64) -> Option<f32> {
+    let (w, h) = (img.width(), img.height());
+    if w == 0 || h == 0 || !(x >= 0.0 && y >= 0.0 && x <= w as f64 && y <= h as f64) {
+        return None;
+    }
+    Some(bilinear_clamped(img.as_slice(), w, h, (x - 0.5) as f32, (y - 0.5) as f32))
+}
+
+/// Warps `src` into a `width × height` reference grid with `homography` (reference continuous
+/// coordinates → source continuous coordinates, e.g. from [`plane_sweep_homography`]). Pixels
+/// that map outside the source image, or behind it, are NaN.
+pub fn warp_bilinear(src: &Map2<f32>, homography: &Matrix3<f64>, width: usize, height: usize) -> Map2<f32> {
+    Map2::from_fn(width, height, |c, r| {
+        let p = homography * Vector3::new(c as f64 + 0.5, r as f64 + 0.5, 1.0);
+        if p.z <= 1e-12 {
+            return f32::NAN;
+        }
+        sample_bilinear(src, p.x / p.z, p.y / p.z).unwrap_or(f32::NAN)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use retrofit_core::Vec3;
+    use retrofit_core::nalgebra::UnitQuaternion;
+
+    fn setup() -> (Camera, Camera, Rigid3, Rigid3) {
+        let rc = Camera::pinhole(1, 320, 240, 300.0, 310.0, 161.0, 119.0);
+        let sc = Camera::pinhole(2, 300, 200, 280.0, 280.0, 150.0, 100.0);
+        let ref_pose = Rigid3::new(
+            UnitQuaternion::from_scaled_axis(Vec3::new(0.02, -0.05, 0.01)),
+            Vec3::new(0.1, 0.0, 0.2),
+        );
+        let src_pose = Rigid3::new(
+            UnitQuaternion::from_scaled_axis(Vec3::new(-0.03, 0.08, 0.0)),
+            Vec3::new(-0.4, 0.05, 0.1),
+        );
+        (rc, sc, ref_pose, src_pose)
+    }
+
+    #[test]
+    fn homography_agrees_with_point_projection() {
+        let (rc, sc, rp, sp) = setup();
+        let src_from_ref = sp.compose(&rp.inverse());
+        let warp = FrontoParallelWarp::new(&rc, &rp, &sc, &sp);
+        for &d in &[1.5, 3.0, 7.0] {
+            let h = plane_sweep_homography(&rc, &sc, &src_from_ref, d);
+            let h2 = warp.homography(d);
+            assert!((h - h2).abs().max() < 1e-9);
+            for &(c, r) in &[(0usize, 0usize), (100, 50), (319, 239), (200, 10)] {
+                let xy = Camera::pixel_center(c, r);
+                let p_ref = rc.unproject(&xy, d);
+                let p_world = rp.inverse().transform_point(&p_ref);
+                let uv = sc.project(&sp.transform_point(&p_world)).expect("in front");
+                let q = h * Vector3::new(xy.x, xy.y, 1.0);
+                assert!((q.x / q.z - uv.x).abs() < 1e-9 && (q.y / q.z - uv.y).abs() < 1e-9);
+                let (mx, my) = warp.map(xy.x, xy.y, 1.0 / d).expect("in front");
+                assert!((mx - uv.x).abs() < 1e-9 && (my - uv.y).abs() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn bilinear_reproduces_linear_functions_and_pixel_centres() {
+        let img = Map2::from_fn(10, 8, |c, r| 2.0 * c as f32 + 3.0 * r as f32);
+        // centre of pixel (4, 5) is (4.5, 5.5)
+        assert_eq!(sample_bilinear(&img, 4.5, 5.5), Some(8.0 + 15.0));
+        let v = sample_bilinear(&img, 4.75, 5.5).expect("inside");
+        assert!((v - 23.5).abs() < 1e-5);
+        assert_eq!(sample_bilinear(&img, -0.1, 3.0), None);
+        assert_eq!(sample_bilinear(&img, 3.0, 8.1), None);
+        // edge replication within half a pixel
+        assert_eq!(sample_bilinear(&img, 0.1, 0.5), Some(0.0));
+    }
+
+    #[test]
+    fn warp_block_matches_warp_bilinear() {
+        let (rc, sc, rp, sp) = setup();
+        let src = Map2::from_fn(300, 200, |c, r| ((c as f32 * 0.13).sin() + (r as f32 * 0.07).cos()) * 0.5);
+        let warp = FrontoParallelWarp::new(&rc, &rp, &sc, &sp);
+        let d = 4.0;
+        let full = warp_bilinear(&src, &warp.homography(d), 320, 240);
+        let (c0, r0, w, h) = (-3isize, 100isize, 330usize, 20usize);
+        let mut vals = vec![0.0f32; w * h];
+        let mut valid = vec![0.0f32; w * h];
+        warp.warp_block(&src, 1.0 / d, c0, r0, w, h, w, &mut vals, &mut valid);
+        let mut n_valid = 0;
+        for i in 0..h {
+            for j in 0..w {
+                let c = c0 + j as isize;
+                let r = r0 + i as isize;
+                let (v, m) = (vals[i * w + j], valid[i * w + j]);
+                if c >= 0 && (c as usize) < 320 && r >= 0 {
+                    let want = *full.get(c as usize, r as usize);
+                    if want.is_nan() {
+                        // right at the border f32 vs f64 may disagree; otherwise invalid
+                        assert!(m == 0.0 || v.abs() < 2.0);
+                    } else if m == 1.0 {
+                        n_valid += 1;
+                        assert!((v - want).abs() < 2e-3, "({c},{r}) {v} vs {want}");
+                    }
+                }
+            }
+        }
+        assert!(n_valid > 3000, "{n_valid}");
+    }
+}

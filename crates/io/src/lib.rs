@@ -1,1 +1,19 @@
-//! retrofit-io (to be written).
+//! File formats for retrofit: COLMAP sparse models, ETH3D scenes and images, PLY point clouds,
+//! MeshLab projects (`.mlp`, the ETH3D ground truth), depth maps (ETH3D raw, PFM, colour-mapped
+//! PNG). Only this crate and the CLI touch the filesystem.
+//!
+//! Every error is an [`IoError`] whose message names the file, and the 1-based line for text
+//! formats. Every writer is atomic ([`atomic::write_atomic`]).
+
+pub mod atomic;
+pub mod colmap;
+pub mod depth;
+pub mod error;
+pub mod eth3d;
+pub mod mlp;
+pub mod ply;
+
+pub use error::{IoError, IoErrorKind, Result};
+pub use eth3d::Eth3dScene;
+pub use mlp::ScanRef;
+pub use ply::PointCloud;

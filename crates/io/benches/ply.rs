@@ -1,0 +1,2 @@
+//! PLY read/write throughput (filled in below).
+fn main() {}

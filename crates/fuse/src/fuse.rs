@@ -40,26 +40,49 @@ struct Intr {
     cy: f64,
 }
 
+impl Intr {
+    fn matrix(&self) -> Matrix3<f64> {
+        Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
+    }
+    fn inverse_matrix(&self) -> Matrix3<f64> {
+        Matrix3::new(
+            1.0 / self.fx,
+            0.0,
+            -self.cx / self.fx,
+            0.0,
+            1.0 / self.fy,
+            -self.cy / self.fy,
+            0.0,
+            0.0,
+            1.0,
+        )
+    }
+}
+
 /// A view prepared for fusion.
-struct Prepared<'v, 'a> {
-    view: &'v FuseView<'a>,
+struct Prepared<'a> {
     k: Intr,
+    depth: &'a [f32],
+    confidence: Option<&'a [f32]>,
+    colors: Option<&'a [[u8; 3]]>,
     world_from_cam: Affine,
-    min_conf: Option<f32>,
+    /// `Some` only when the view has a confidence map and a threshold is set.
+    min_conf: Option<(f32, &'a [f32])>,
     /// One bit per pixel: used by an earlier view's point.
     used: Vec<AtomicU64>,
 }
 
-impl Prepared<'_, '_> {
+impl Prepared<'_> {
     /// Whether pixel `idx` has a valid depth (finite, > 0) and enough confidence.
     #[inline(always)]
     fn depth_at(&self, idx: usize) -> Option<f64> {
-        let d = self.view.depth.as_slice()[idx];
-        if !(d.is_finite() && d > 0.0) {
+        let d = self.depth[idx];
+        // false for NaN too
+        if !(d > 0.0 && d < f32::INFINITY) {
             return None;
         }
-        if let (Some(min), Some(conf)) = (self.min_conf, self.view.confidence)
-            && !(conf.as_slice()[idx] >= min)
+        if let Some((min, conf)) = self.min_conf
+            && !(conf[idx] >= min)
         {
             return None;
         }
@@ -67,11 +90,11 @@ impl Prepared<'_, '_> {
     }
     #[inline(always)]
     fn conf_at(&self, idx: usize) -> f32 {
-        self.view.confidence.map_or(1.0, |c| c.as_slice()[idx])
+        self.confidence.map_or(1.0, |c| c[idx])
     }
     #[inline(always)]
     fn color_at(&self, idx: usize) -> Option<[u8; 3]> {
-        self.view.colors.map(|c| c.as_slice()[idx])
+        self.colors.map(|c| c[idx])
     }
     #[inline(always)]
     fn is_used(&self, idx: usize) -> bool {
@@ -83,11 +106,31 @@ impl Prepared<'_, '_> {
     }
 }
 
-/// Seed view `i` against neighbour `j`.
+/// Seed view `i` against neighbour `j`, as homographies on homogeneous pixel coordinates:
+/// a seed `(u, v)` at depth `d` lands at `d · H·(u, v, 1) + e` in `j` (the third coordinate is
+/// its depth in `j`), and `j`'s pixel `(x, y)` at depth `z` lands at `z · G·(x, y, 1) + f` in
+/// `i`.
 struct Pair {
     j: usize,
-    j_from_i: Affine,
-    i_from_j: Affine,
+    h: Matrix3<f64>,
+    e: Vec3,
+    g: Matrix3<f64>,
+    f: Vec3,
+}
+
+impl Pair {
+    fn new(j: usize, ki: &Intr, kj: &Intr, j_from_i: &Rigid3) -> Self {
+        let i_from_j = j_from_i.inverse();
+        let (ki_m, ki_inv) = (ki.matrix(), ki.inverse_matrix());
+        let (kj_m, kj_inv) = (kj.matrix(), kj.inverse_matrix());
+        Self {
+            j,
+            h: kj_m * j_from_i.rotation_matrix() * ki_inv,
+            e: kj_m * j_from_i.translation,
+            g: ki_m * i_from_j.rotation_matrix() * kj_inv,
+            f: ki_m * i_from_j.translation,
+        }
+    }
 }
 
 /// Output of one row of seeds.
@@ -156,7 +199,7 @@ pub fn fuse(views: &[FuseView<'_>], opts: &FuseOptions) -> Result<FusedCloud, Fu
     for (i, v) in views.iter().enumerate() {
         check_view(i, v, n)?;
     }
-    let prepared: Vec<Prepared<'_, '_>> = views
+    let prepared: Vec<Prepared<'_>> = views
         .iter()
         .map(|v| {
             let c = v.camera;
@@ -169,10 +212,12 @@ pub fn fuse(views: &[FuseView<'_>], opts: &FuseOptions) -> Result<FusedCloud, Fu
                 cy: c.cy,
             };
             Prepared {
-                view: v,
                 k,
+                depth: v.depth.as_slice(),
+                confidence: v.confidence.map(|c| c.as_slice()),
+                colors: v.colors.map(|c| c.as_slice()),
                 world_from_cam: Affine::from_rigid(&v.cam_from_world.inverse()),
-                min_conf: opts.min_confidence,
+                min_conf: opts.min_confidence.zip(v.confidence.map(|c| c.as_slice())),
                 used: (0..(k.w * k.h).div_ceil(64))
                     .map(|_| AtomicU64::new(0))
                     .collect(),
@@ -203,11 +248,7 @@ pub fn fuse(views: &[FuseView<'_>], opts: &FuseOptions) -> Result<FusedCloud, Fu
                 let j_from_i = views[j]
                     .cam_from_world
                     .compose(&view.cam_from_world.inverse());
-                Pair {
-                    j,
-                    j_from_i: Affine::from_rigid(&j_from_i),
-                    i_from_j: Affine::from_rigid(&j_from_i.inverse()),
-                }
+                Pair::new(j, &seed.k, &prepared[j].k, &j_from_i)
             })
             .collect();
 
@@ -295,9 +336,11 @@ impl Acc {
 
 /// A neighbour's measurement at a projected location.
 struct Sample {
-    /// The neighbour's 3D point in its own camera frame.
-    p: Vec3,
-    /// The neighbour's depth at the location.
+    /// Where the measurement is: the projected location itself (bilinear) or the centre of the
+    /// nearest pixel.
+    x: f64,
+    y: f64,
+    /// The neighbour's depth there.
     depth: f64,
     /// The nearest pixel (for colour, confidence and marking).
     nearest: usize,
@@ -308,7 +351,7 @@ struct Sample {
 /// relative tolerance `smooth` (so no interpolation across depth discontinuities), else the
 /// nearest pixel's own measurement.
 #[inline(always)]
-fn sample(v: &Prepared<'_, '_>, qx: f64, qy: f64, smooth: f64) -> Option<Sample> {
+fn sample(v: &Prepared<'_>, qx: f64, qy: f64, smooth: f64) -> Option<Sample> {
     let k = &v.k;
     let nc = (qx as usize).min(k.w - 1);
     let nr = (qy as usize).min(k.h - 1);
@@ -330,25 +373,26 @@ fn sample(v: &Prepared<'_, '_>, qx: f64, qy: f64, smooth: f64) -> Option<Sample>
             {
                 let ax = u - c0 as f64;
                 let ay = w - r0 as f64;
-                let inv =
-                    (1.0 - ay) * ((1.0 - ax) / d00 + ax / d01) + ay * ((1.0 - ax) / d10 + ax / d11);
-                let depth = 1.0 / inv;
-                let p = Vec3::new(
-                    (qx - k.cx) / k.fx * depth,
-                    (qy - k.cy) / k.fy * depth,
-                    depth,
-                );
-                return Some(Sample { p, depth, nearest });
+                // 1 / Σ w_k / d_k with a single division: Π d / Σ w_k Π_{l≠k} d_l
+                let (p0, p1) = (d00 * d01, d10 * d11);
+                let den = (1.0 - ay) * ((1.0 - ax) * d01 + ax * d00) * p1
+                    + ay * ((1.0 - ax) * d11 + ax * d10) * p0;
+                return Some(Sample {
+                    x: qx,
+                    y: qy,
+                    depth: p0 * p1 / den,
+                    nearest,
+                });
             }
         }
     }
     let depth = v.depth_at(nearest)?;
-    let p = Vec3::new(
-        (nc as f64 + 0.5 - k.cx) / k.fx * depth,
-        (nr as f64 + 0.5 - k.cy) / k.fy * depth,
+    Some(Sample {
+        x: nc as f64 + 0.5,
+        y: nr as f64 + 0.5,
         depth,
-    );
-    Some(Sample { p, depth, nearest })
+        nearest,
+    })
 }
 
 /// Index of the stride-grid pixel nearest to `(qx, qy)` in a `w × h` image.
@@ -356,7 +400,8 @@ fn sample(v: &Prepared<'_, '_>, qx: f64, qy: f64, smooth: f64) -> Option<Sample>
 fn grid_index(qx: f64, qy: f64, w: usize, h: usize, stride: usize) -> usize {
     let snap = |q: f64, size: usize| {
         let s = stride as f64;
-        let mut g = ((q - 0.5) / s).round().max(0.0) as usize * stride;
+        // round((q − 0.5) / s) without libm: truncation of a non-negative value is floor
+        let mut g = (((q - 0.5) / s + 0.5).max(0.0) as usize) * stride;
         while g >= size && g >= stride {
             g -= stride;
         }
@@ -366,7 +411,7 @@ fn grid_index(qx: f64, qy: f64, w: usize, h: usize, stride: usize) -> usize {
 }
 
 fn fuse_row(
-    prepared: &[Prepared<'_, '_>],
+    prepared: &[Prepared<'_>],
     i: usize,
     pairs: &[Pair],
     r: usize,
@@ -394,6 +439,7 @@ fn fuse_row(
         out.tested += 1;
         let u = c as f64 + 0.5;
         let x_i = Vec3::new((u - k.cx) / k.fx * d, (v - k.cy) / k.fy * d, d);
+        let p_i = Vec3::new(u, v, 1.0);
         let seed_conf = seed.conf_at(idx);
         let seed_rgb = seed.color_at(idx);
         let mut acc = Acc {
@@ -411,30 +457,36 @@ fn fuse_row(
             }
             let nb = &prepared[pair.j];
             let kj = &nb.k;
-            let x_j = pair.j_from_i.apply(&x_i);
-            if !(x_j.z > 0.0) {
+            // the seed in j: homogeneous pixel, third coordinate = depth in j
+            let qh = (pair.h * p_i) * d + pair.e;
+            if !(qh.z > 0.0) {
                 continue;
             }
-            let qx = kj.fx * x_j.x / x_j.z + kj.cx;
-            let qy = kj.fy * x_j.y / x_j.z + kj.cy;
+            let iz = 1.0 / qh.z;
+            let qx = qh.x * iz;
+            let qy = qh.y * iz;
             if !(qx >= 0.0 && qy >= 0.0 && qx < kj.w as f64 && qy < kj.h as f64) {
                 continue;
             }
             let Some(s) = sample(nb, qx, qy, max_rel) else {
                 continue;
             };
-            if !((x_j.z - s.depth).abs() <= max_rel * s.depth) {
+            if !((qh.z - s.depth).abs() <= max_rel * s.depth) {
                 continue;
             }
-            let y = pair.i_from_j.apply(&s.p);
-            if !(y.z > 0.0) {
+            // j's point back in i
+            let yh = (pair.g * Vec3::new(s.x, s.y, 1.0)) * s.depth + pair.f;
+            if !(yh.z > 0.0) {
                 continue;
             }
-            let du = k.fx * y.x / y.z + k.cx - u;
-            let dv = k.fy * y.y / y.z + k.cy - v;
+            let iy = 1.0 / yh.z;
+            let (px, py) = (yh.x * iy, yh.y * iy);
+            let du = px - u;
+            let dv = py - v;
             if !(du * du + dv * dv <= max_err2) {
                 continue;
             }
+            let y = Vec3::new((px - k.cx) / k.fx * yh.z, (py - k.cy) / k.fy * yh.z, yh.z);
             count += 1;
             acc.add(&y, nb.conf_at(s.nearest), nb.color_at(s.nearest));
             marks.push((pair.j, grid_index(qx, qy, kj.w, kj.h, stride)));

@@ -21,6 +21,7 @@ mod render;
 mod scan;
 mod scene;
 mod texture;
+mod write;
 
 pub use error::SynthError;
 pub use mesh::{ObjectKind, RayHit, SceneMesh, SceneObject};
@@ -28,6 +29,7 @@ pub use options::{ImageFormat, Preset, SynthOptions};
 pub use render::NO_OBJECT;
 pub use scan::SynthScan;
 pub use texture::{Material, Pattern};
+pub use write::{CALIBRATION_DIR, GT_DEPTH_DIR, SCAN_EVAL_DIR, write_eth3d};
 
 use retrofit_core::{Image, Map2, Rigid3, SparseModel};
 use std::collections::BTreeMap;

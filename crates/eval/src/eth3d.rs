@@ -1,0 +1,877 @@
+//! The ETH3D multi-view evaluation, re-implemented to give the official binary's numbers.
+//!
+//! Semantics and arithmetic follow `ETH3D/multi-view-evaluation` (2021-10, `src/main.cc`,
+//! `src/completeness.cc`, `src/accuracy.cc`), described in `shared/docs/eth3d-evaluation.md`:
+//!
+//! - **Arithmetic:** float32 everywhere the official tool uses `float`: tolerances, squared
+//!   tolerances, `1/voxel_size`, the scan transforms, the scan-frame point coordinates, beam
+//!   radii, ray distances, NN squared distances and the `floor(p/voxel + shift)` cell indices.
+//!   Transcendental functions (`atan2`, `acos`, `asin`, `tan`) are evaluated in double and
+//!   rounded to float, as the C++ calls resolve to the `double` C functions. 3-vector dot
+//!   products and squared norms use Eigen's summation order `a0 + (a1 + a2)`; NN squared
+//!   distances use nanoflann's `(d0² + d1²) + d2²`. Cell ratios of completeness are double,
+//!   those of accuracy float, both summed in double; F1 is computed in float.
+//! - **Completeness:** every GT point (scans moved to the global frame) is complete for `t`
+//!   iff its nearest reconstruction point has `d² <= t²`; averaged per occupied cell of two
+//!   voxel grids (shift 0 and ½), every cell weighted equally, cells of both grids pooled.
+//! - **Accuracy:** the beam / free-space model per scan on a 2048 × 1024 azimuth-inclination
+//!   grid; accurate in any scan → accurate, else inaccurate in any → inaccurate, else
+//!   unobserved; per-cell `accurate / (accurate + inaccurate)` over cells with a classified
+//!   point, a separate valid-cell set per tolerance.
+//!
+//! Differences from the binary: non-finite points are skipped and counted (the binary would
+//! propagate NaNs), scan points exactly at the scanner origin are ignored for accuracy (the
+//! binary's cell index is undefined behaviour there), and an empty GT is an error.
+
+use crate::EvalError;
+use crate::format::cpp_cout_f32;
+use crate::kdtree::{KdTree, morton_order};
+use rayon::prelude::*;
+use retrofit_core::Rigid3;
+
+const CELLS_INCLINATION: i32 = 1024;
+const CELLS_AZIMUTH: i32 = 2 * CELLS_INCLINATION;
+const GRID_SHIFTS: [f32; 2] = [0.0, 0.5];
+const CHUNK: usize = 4096;
+
+/// One ground-truth laser scan: points in the scanner's local frame (scanner at the origin) and
+/// the scan's pose `global_from_scan` (the `.mlp` matrix).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GtScan {
+    pub global_from_scan: Rigid3,
+    pub points_in_scan: Vec<[f32; 3]>,
+}
+
+/// Options of [`evaluate_eth3d`]; the defaults are the official binary's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Eth3dOptions {
+    /// Evaluation tolerances in metres, strictly increasing. Default `0.01,0.02,0.05,0.1,0.2,0.5`.
+    pub tolerances: Vec<f64>,
+    /// Voxel size of the two weighting grids, metres. Default 0.01.
+    pub voxel_size: f64,
+    /// Laser beam radius at the scanner, metres. Default 0.001125.
+    pub beam_start_radius_meters: f64,
+    /// Laser beam divergence half-angle, degrees. Default 0.011.
+    pub beam_divergence_halfangle_deg: f64,
+}
+
+impl Default for Eth3dOptions {
+    fn default() -> Self {
+        Self {
+            tolerances: vec![0.01, 0.02, 0.05, 0.1, 0.2, 0.5],
+            voxel_size: 0.01,
+            beam_start_radius_meters: 0.5 * 0.00225,
+            beam_divergence_halfangle_deg: 0.011,
+        }
+    }
+}
+
+impl Eth3dOptions {
+    pub fn validate(&self) -> Result<(), EvalError> {
+        let t = &self.tolerances;
+        if t.is_empty() {
+            return Err(EvalError::InvalidOptions(
+                "the tolerance list is empty".into(),
+            ));
+        }
+        if t.len() > 120 {
+            return Err(EvalError::InvalidOptions(format!(
+                "at most 120 tolerances, got {}",
+                t.len()
+            )));
+        }
+        if let Some(v) = t.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+            return Err(EvalError::InvalidOptions(format!(
+                "tolerances must be finite and non-negative, got {v}"
+            )));
+        }
+        if let Some(w) = t.windows(2).find(|w| (w[1] as f32) <= (w[0] as f32)) {
+            return Err(EvalError::InvalidOptions(format!(
+                "tolerances must be strictly increasing (as float32), got {} then {}",
+                w[0], w[1]
+            )));
+        }
+        if !(self.voxel_size.is_finite() && self.voxel_size > 0.0 && (self.voxel_size as f32) > 0.0)
+        {
+            return Err(EvalError::InvalidOptions(format!(
+                "voxel_size must be positive, got {}",
+                self.voxel_size
+            )));
+        }
+        if !(self.beam_start_radius_meters.is_finite() && self.beam_start_radius_meters >= 0.0) {
+            return Err(EvalError::InvalidOptions(format!(
+                "beam_start_radius_meters must be finite and >= 0, got {}",
+                self.beam_start_radius_meters
+            )));
+        }
+        if !(self.beam_divergence_halfangle_deg.is_finite()
+            && (0.0..90.0).contains(&self.beam_divergence_halfangle_deg))
+        {
+            return Err(EvalError::InvalidOptions(format!(
+                "beam_divergence_halfangle_deg must be in [0, 90), got {}",
+                self.beam_divergence_halfangle_deg
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Per-point accuracy class (same numbering as the official `AccuracyResult`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum AccuracyClass {
+    Unobserved = 0,
+    Accurate = 1,
+    Inaccurate = 2,
+}
+
+/// Scores of [`evaluate_eth3d`]. Scores are the official float32 values, widened to f64.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Eth3dResult {
+    pub tolerances: Vec<f64>,
+    /// Completeness (recall) per tolerance.
+    pub completeness: Vec<f64>,
+    /// Accuracy (precision) per tolerance.
+    pub accuracy: Vec<f64>,
+    /// F1 per tolerance (float arithmetic, 0 when both are 0).
+    pub f1: Vec<f64>,
+    /// Finite reconstruction points evaluated.
+    pub num_recon_points: usize,
+    /// Finite GT points (all scans).
+    pub num_gt_points: usize,
+    /// Non-finite reconstruction points skipped.
+    pub num_skipped_nonfinite: usize,
+    /// Non-finite GT scan points skipped.
+    pub num_skipped_nonfinite_gt: usize,
+    /// Reconstruction points classified (accurate or inaccurate) for at least one tolerance.
+    pub num_observed_recon_points: usize,
+    /// With `keep_per_point`: `[tolerance][recon point]` classes, in input order (skipped
+    /// non-finite points are `Unobserved`).
+    pub recon_classes: Option<Vec<Vec<AccuracyClass>>>,
+    /// With `keep_per_point`: `[tolerance][GT point]` completeness, GT points in scan order
+    /// then point order (the order of [`eth3d_gt_points_global`]; skipped points are `false`).
+    pub gt_complete: Option<Vec<Vec<bool>>>,
+}
+
+/// The float32 parameters, computed as the official binary computes them.
+struct Params {
+    tol_sq: Vec<f32>,
+    voxel_inv: f32,
+    beam_start: f32,
+    tan_div: f32,
+}
+
+impl Params {
+    fn new(o: &Eth3dOptions) -> Self {
+        let tol: Vec<f32> = o.tolerances.iter().map(|&t| t as f32).collect();
+        let voxel = o.voxel_size as f32;
+        let deg_to_rad = (std::f64::consts::PI / 180.0) as f32;
+        Self {
+            tol_sq: tol.iter().map(|t| t * t).collect(),
+            voxel_inv: (1.0 / voxel as f64) as f32,
+            beam_start: o.beam_start_radius_meters as f32,
+            tan_div: ((deg_to_rad * o.beam_divergence_halfangle_deg as f32) as f64).tan() as f32,
+        }
+    }
+}
+
+/// Eigen's order for a 3-term dot product / squared norm.
+#[inline(always)]
+fn dot3(a: &[f32; 3], b: &[f32; 3]) -> f32 {
+    a[0] * b[0] + (a[1] * b[1] + a[2] * b[2])
+}
+
+/// A rigid transform in float32 rows: `y_i = dot3(r[i], x) + t[i]`.
+#[derive(Clone, Copy)]
+struct Affine32 {
+    r: [[f32; 3]; 3],
+    t: [f32; 3],
+}
+
+impl Affine32 {
+    fn global_from_scan(g: &Rigid3) -> Self {
+        let m = g.to_matrix4();
+        let mut r = [[0.0f32; 3]; 3];
+        let mut t = [0.0f32; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                r[i][j] = m[(i, j)] as f32;
+            }
+            t[i] = m[(i, 3)] as f32;
+        }
+        Self { r, t }
+    }
+
+    /// `scan_from_global` as the official code forms it: `Rᵀ`, `Rᵀ·(−t)` in float.
+    fn inverse(&self) -> Self {
+        let mut r = [[0.0f32; 3]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                r[i][j] = self.r[j][i];
+            }
+        }
+        let nt = [-self.t[0], -self.t[1], -self.t[2]];
+        let t = [dot3(&r[0], &nt), dot3(&r[1], &nt), dot3(&r[2], &nt)];
+        Self { r, t }
+    }
+
+    #[inline(always)]
+    fn apply(&self, p: &[f32; 3]) -> [f32; 3] {
+        [
+            dot3(&self.r[0], p) + self.t[0],
+            dot3(&self.r[1], p) + self.t[1],
+            dot3(&self.r[2], p) + self.t[2],
+        ]
+    }
+}
+
+#[inline(always)]
+fn finite3(p: &[f32; 3]) -> bool {
+    p[0].is_finite() && p[1].is_finite() && p[2].is_finite()
+}
+
+/// All GT points in the global frame, in scan order, computed in float32 exactly as the
+/// official evaluator does (non-finite input points are kept as they come out). This is the
+/// point set of the completeness visualisation clouds.
+pub fn eth3d_gt_points_global(scans: &[GtScan]) -> Vec<[f32; 3]> {
+    let mut out = Vec::with_capacity(scans.iter().map(|s| s.points_in_scan.len()).sum());
+    for s in scans {
+        let a = Affine32::global_from_scan(&s.global_from_scan);
+        out.extend(s.points_in_scan.iter().map(|p| a.apply(p)));
+    }
+    out
+}
+
+// ---------------------------------------------------------------------------------------------
+// Voxel aggregation.
+
+#[inline(always)]
+fn cell_coord(v: f32, inv: f32, shift: f32) -> i64 {
+    (v * inv + shift).floor() as i64
+}
+
+/// Calls `visit(values_of_one_cell)` for every occupied cell of grid `shift`, over the points
+/// `pts` with per-point values `vals`.
+fn for_each_cell(
+    pts: &[[f32; 3]],
+    vals: &[u8],
+    inv: f32,
+    shift: f32,
+    mut visit: impl FnMut(&[u8]),
+) {
+    let cells: Vec<[i64; 3]> = pts
+        .par_iter()
+        .map(|p| {
+            [
+                cell_coord(p[0], inv, shift),
+                cell_coord(p[1], inv, shift),
+                cell_coord(p[2], inv, shift),
+            ]
+        })
+        .collect();
+    let mut lo = [i64::MAX; 3];
+    let mut hi = [i64::MIN; 3];
+    for c in &cells {
+        for k in 0..3 {
+            lo[k] = lo[k].min(c[k]);
+            hi[k] = hi[k].max(c[k]);
+        }
+    }
+    const BITS: u32 = 18;
+    let fits = (0..3).all(|k| hi[k] - lo[k] < (1i64 << BITS));
+    let mut buf: Vec<u8> = Vec::new();
+    if fits {
+        // key = cell (3 × 18 bits) << 8 | value
+        let mut keys: Vec<u64> = cells
+            .par_iter()
+            .zip(vals.par_iter())
+            .map(|(c, &v)| {
+                let x = (c[0] - lo[0]) as u64;
+                let y = (c[1] - lo[1]) as u64;
+                let z = (c[2] - lo[2]) as u64;
+                (((x << (2 * BITS)) | (y << BITS) | z) << 8) | v as u64
+            })
+            .collect();
+        drop(cells);
+        keys.par_sort_unstable();
+        let mut i = 0;
+        while i < keys.len() {
+            let cell = keys[i] >> 8;
+            buf.clear();
+            while i < keys.len() && keys[i] >> 8 == cell {
+                buf.push((keys[i] & 0xff) as u8);
+                i += 1;
+            }
+            visit(&buf);
+        }
+    } else {
+        let mut keyed: Vec<([i64; 3], u8)> = cells.into_iter().zip(vals.iter().copied()).collect();
+        keyed.par_sort_unstable();
+        let mut i = 0;
+        while i < keyed.len() {
+            let cell = keyed[i].0;
+            buf.clear();
+            while i < keyed.len() && keyed[i].0 == cell {
+                buf.push(keyed[i].1);
+                i += 1;
+            }
+            visit(&buf);
+        }
+    }
+}
+
+/// `first[i]` = index of the smallest tolerance for which GT point `i` is complete (`nt` if
+/// none). Returns the official completeness per tolerance.
+fn completeness_from_first(pts: &[[f32; 3]], first: &[u8], nt: usize, inv: f32) -> Vec<f32> {
+    let mut sum = vec![0.0f64; nt];
+    let mut cells = 0usize;
+    let mut counts = vec![0usize; nt];
+    for shift in GRID_SHIFTS {
+        for_each_cell(pts, first, inv, shift, |vals| {
+            cells += 1;
+            counts.iter_mut().for_each(|c| *c = 0);
+            for &k in vals {
+                for c in counts.iter_mut().skip(k as usize) {
+                    *c += 1;
+                }
+            }
+            let n = vals.len() as f64;
+            for t in 0..nt {
+                sum[t] += counts[t] as f64 / (1.0 * n);
+            }
+        });
+    }
+    sum.iter()
+        .map(|s| {
+            if cells == 0 {
+                0.0
+            } else {
+                (s / cells as f64) as f32
+            }
+        })
+        .collect()
+}
+
+const FLAG_INACCURATE: u8 = 0x80;
+
+/// `packed[i]` = first accurate tolerance index (`nt` if none) | `FLAG_INACCURATE` if
+/// inaccurate classifications exist. Returns the official accuracy per tolerance.
+fn accuracy_from_packed(pts: &[[f32; 3]], packed: &[u8], nt: usize, inv: f32) -> Vec<f32> {
+    let mut sum = vec![0.0f64; nt];
+    let mut valid = vec![0usize; nt];
+    let mut acc = vec![0usize; nt];
+    let mut inacc = vec![0usize; nt];
+    for shift in GRID_SHIFTS {
+        for_each_cell(pts, packed, inv, shift, |vals| {
+            acc.iter_mut().for_each(|c| *c = 0);
+            inacc.iter_mut().for_each(|c| *c = 0);
+            for &v in vals {
+                let k = (v & !FLAG_INACCURATE) as usize;
+                for c in acc.iter_mut().skip(k) {
+                    *c += 1;
+                }
+                if v & FLAG_INACCURATE != 0 {
+                    for c in inacc.iter_mut().take(k) {
+                        *c += 1;
+                    }
+                }
+            }
+            for t in 0..nt {
+                let n = acc[t] + inacc[t];
+                if n > 0 {
+                    sum[t] += (acc[t] as f32 / (1.0f32 * n as f32)) as f64;
+                    valid[t] += 1;
+                }
+            }
+        });
+    }
+    (0..nt)
+        .map(|t| {
+            if valid[t] == 0 {
+                0.0
+            } else {
+                (sum[t] / valid[t] as f64) as f32
+            }
+        })
+        .collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Completeness: NN classification.
+
+/// For every query (in `order`), the smallest tolerance index with `d² <= t²` (float32 d² as
+/// nanoflann computes it), or `nt`. Results are in query order.
+fn nn_first_tolerance(tree: &KdTree, queries: &[[f32; 3]], tol_sq: &[f32]) -> Vec<u8> {
+    let nt = tol_sq.len();
+    let tmax_sq = tol_sq[nt - 1];
+    // f64 search bound with a margin; the final decision is made on the float32 distance.
+    let bound = tmax_sq as f64 * (1.0 + 1e-5) + 1e-30;
+    let order = morton_order(queries);
+    let mut sorted_first = vec![nt as u8; queries.len()];
+    sorted_first
+        .par_chunks_mut(CHUNK)
+        .zip(order.par_chunks(CHUNK))
+        .for_each(|(out, idx)| {
+            let mut prev: Option<([f32; 3], f64)> = None;
+            for (o, &i) in out.iter_mut().zip(idx) {
+                let q = &queries[i as usize];
+                let mut b = bound;
+                if let Some((pq, pd)) = prev {
+                    let dq = dist(&pq, q);
+                    let ub = (dq + pd) * (1.0 + 1e-9) + 1e-12;
+                    b = b.min(ub * ub);
+                }
+                match tree.nearest(q, b) {
+                    Some(hit) => {
+                        let p = hit.point;
+                        let (d0, d1, d2) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
+                        let d2f = (d0 * d0 + d1 * d1) + d2 * d2;
+                        *o = tol_sq.iter().position(|&t| d2f <= t).unwrap_or(nt) as u8;
+                        prev = Some((*q, hit.d2.sqrt()));
+                    }
+                    None => {
+                        *o = nt as u8;
+                        prev = None;
+                    }
+                }
+            }
+        });
+    let mut first = vec![nt as u8; queries.len()];
+    for (j, &i) in order.iter().enumerate() {
+        first[i as usize] = sorted_first[j];
+    }
+    first
+}
+
+#[inline(always)]
+fn dist(a: &[f32; 3], b: &[f32; 3]) -> f64 {
+    let dx = a[0] as f64 - b[0] as f64;
+    let dy = a[1] as f64 - b[1] as f64;
+    let dz = a[2] as f64 - b[2] as f64;
+    (dx * dx + dy * dy + dz * dz).sqrt()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Accuracy: the beam model on a spherical grid.
+
+/// A scan point with its ray direction and range (float32, as the official code).
+#[derive(Clone, Copy)]
+struct ScanPoint {
+    p: [f32; 3],
+    dir: [f32; 3],
+    radius: f32,
+}
+
+struct SphericalGrid {
+    ext_az: f32,
+    ext_inc: f32,
+    /// `cell_start[c]..cell_start[c+1]` indexes `points`.
+    cell_start: Vec<u32>,
+    points: Vec<ScanPoint>,
+}
+
+#[inline(always)]
+fn imod(k: i32, n: i32) -> i32 {
+    let r = k % n;
+    if r < 0 { r + n } else { r }
+}
+
+impl SphericalGrid {
+    fn new(scan: &[[f32; 3]]) -> Self {
+        let ext_az = (2.0 * std::f64::consts::PI / CELLS_AZIMUTH as f64) as f32;
+        let ext_inc = (std::f64::consts::PI / CELLS_INCLINATION as f64) as f32;
+        let mut g = Self {
+            ext_az,
+            ext_inc,
+            cell_start: Vec::new(),
+            points: Vec::new(),
+        };
+        let num_cells = (CELLS_AZIMUTH * CELLS_INCLINATION) as usize;
+        let with_cell: Vec<(u32, ScanPoint)> = scan
+            .par_iter()
+            .filter(|p| finite3(p))
+            .filter_map(|p| {
+                let r = dot3(p, p).sqrt();
+                if r <= 0.0 {
+                    return None;
+                }
+                let (az, inc) = angles(p, r);
+                let dir = [p[0] / r, p[1] / r, p[2] / r];
+                let (ca, ci) = g.coords_without_wrap(az, inc);
+                let cell = imod(ca, CELLS_AZIMUTH) + CELLS_AZIMUTH * ci;
+                Some((
+                    cell as u32,
+                    ScanPoint {
+                        p: *p,
+                        dir,
+                        radius: r,
+                    },
+                ))
+            })
+            .collect();
+        let mut start = vec![0u32; num_cells + 1];
+        for (c, _) in &with_cell {
+            start[*c as usize + 1] += 1;
+        }
+        for c in 0..num_cells {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut pts = vec![
+            ScanPoint {
+                p: [0.0; 3],
+                dir: [0.0; 3],
+                radius: 0.0
+            };
+            with_cell.len()
+        ];
+        for (c, sp) in with_cell {
+            let slot = &mut fill[c as usize];
+            pts[*slot as usize] = sp;
+            *slot += 1;
+        }
+        g.cell_start = start;
+        g.points = pts;
+        g
+    }
+
+    /// The official `CellCoordinatesWithoutWrap`: azimuth floor-like (truncation, −1 for
+    /// negative values), inclination truncated and clamped.
+    #[inline(always)]
+    fn coords_without_wrap(&self, az: f32, inc: f32) -> (i32, i32) {
+        let fa = az / self.ext_az;
+        let ca = fa as i32 + if fa < 0.0 { -1 } else { 0 };
+        let mut ci = (inc / self.ext_inc) as i32;
+        if ci < 0 {
+            ci -= 1;
+        }
+        (ca, ci.clamp(0, CELLS_INCLINATION - 1))
+    }
+
+    #[inline(always)]
+    fn cell(&self, c: usize) -> &[ScanPoint] {
+        &self.points[self.cell_start[c] as usize..self.cell_start[c + 1] as usize]
+    }
+}
+
+/// `(azimuth, inclination)` in float32 from double `atan2` / `acos`.
+#[inline(always)]
+fn angles(p: &[f32; 3], r: f32) -> (f32, f32) {
+    let az = (p[1] as f64).atan2(p[0] as f64) as f32;
+    let inc = ((p[2] / r) as f64).acos() as f32;
+    (az, inc)
+}
+
+/// The official `ClassifyPoint` for one scan: (first accurate tolerance index or `nt`,
+/// inaccurate classifications exist).
+fn classify(p: &[f32; 3], grid: &SphericalGrid, par: &Params) -> (usize, bool) {
+    let nt = par.tol_sq.len();
+    let mut first = nt;
+    let mut inaccurate = false;
+    let radius = dot3(p, p).sqrt();
+    let rh = (p[0] * p[0] + p[1] * p[1]).sqrt();
+    let beam = par.beam_start + radius * par.tan_div;
+    let beam_sq = beam * beam;
+    let pi = std::f32::consts::PI;
+    let (ca0, ca1, ci0, ci1);
+    if radius > 0.0 {
+        let (az, inc) = angles(p, radius);
+        let (v, h) = if beam >= radius {
+            (pi, pi)
+        } else {
+            let v = ((beam / radius) as f64).asin() as f32;
+            let h = if beam >= rh {
+                pi
+            } else {
+                ((beam / rh) as f64).asin() as f32
+            };
+            (v, h)
+        };
+        let (a0, i0) = grid.coords_without_wrap(az - h, inc - v);
+        let (a1, i1) = grid.coords_without_wrap(az + h, inc + v);
+        ca0 = a0;
+        ca1 = a1.min(a0 + CELLS_AZIMUTH - 1);
+        ci0 = i0;
+        ci1 = i1;
+    } else {
+        ca0 = 0;
+        ca1 = CELLS_AZIMUTH - 1;
+        ci0 = 0;
+        ci1 = CELLS_INCLINATION - 1;
+    }
+    for ci in ci0..=ci1 {
+        for ca in ca0..=ca1 {
+            let c = (imod(ca, CELLS_AZIMUTH) + CELLS_AZIMUTH * ci) as usize;
+            for s in grid.cell(c) {
+                let along = dot3(&s.dir, p);
+                if along < 0.0 {
+                    continue;
+                }
+                let e = [
+                    p[0] - along * s.dir[0],
+                    p[1] - along * s.dir[1],
+                    p[2] - along * s.dir[2],
+                ];
+                if dot3(&e, &e) <= beam_sq {
+                    let f = [s.p[0] - p[0], s.p[1] - p[1], s.p[2] - p[2]];
+                    let d2 = dot3(&f, &f);
+                    if let Some(t) = par.tol_sq[..first].iter().position(|&t| d2 <= t) {
+                        first = t;
+                        if t == 0 {
+                            return (0, inaccurate);
+                        }
+                    }
+                    if along < s.radius {
+                        inaccurate = true;
+                    }
+                }
+            }
+        }
+    }
+    (first, inaccurate)
+}
+
+/// Packed accuracy classification of every point (see `accuracy_from_packed`).
+fn classify_all(pts: &[[f32; 3]], scans: &[(Affine32, SphericalGrid)], par: &Params) -> Vec<u8> {
+    let nt = par.tol_sq.len();
+    let order = morton_order(pts);
+    let mut sorted = vec![0u8; pts.len()];
+    sorted
+        .par_chunks_mut(CHUNK)
+        .zip(order.par_chunks(CHUNK))
+        .for_each(|(out, idx)| {
+            for (o, &i) in out.iter_mut().zip(idx) {
+                let p = &pts[i as usize];
+                let mut first = nt;
+                let mut inacc = false;
+                for (scan_from_global, grid) in scans {
+                    let q = scan_from_global.apply(p);
+                    let (f, fl) = classify(&q, grid, par);
+                    inacc |= fl;
+                    if f < first {
+                        first = f;
+                        if first == 0 {
+                            break;
+                        }
+                    }
+                }
+                *o = first as u8 | if inacc { FLAG_INACCURATE } else { 0 };
+            }
+        });
+    let mut packed = vec![0u8; pts.len()];
+    for (j, &i) in order.iter().enumerate() {
+        packed[i as usize] = sorted[j];
+    }
+    packed
+}
+
+// ---------------------------------------------------------------------------------------------
+
+/// Score `recon` (global frame) against the laser `scans` exactly as the official ETH3D
+/// evaluator does (see the module docs). `keep_per_point` also returns the per-point classes
+/// of the official coloured clouds.
+///
+/// An empty reconstruction scores 0 everywhere (with a warning); non-finite points are
+/// skipped, counted and warned about; an empty ground truth is an error.
+pub fn evaluate_eth3d(
+    recon: &[[f32; 3]],
+    scans: &[GtScan],
+    opts: &Eth3dOptions,
+    keep_per_point: bool,
+) -> Result<Eth3dResult, EvalError> {
+    opts.validate()?;
+    let par = Params::new(opts);
+    let nt = par.tol_sq.len();
+    if recon.len() > u32::MAX as usize {
+        return Err(EvalError::TooManyPoints(recon.len()));
+    }
+
+    // GT in the global frame, finite points only.
+    let gt_all = eth3d_gt_points_global(scans);
+    let gt_finite_mask: Vec<bool> = scans
+        .iter()
+        .flat_map(|s| s.points_in_scan.iter().map(finite3))
+        .collect();
+    let gt: Vec<[f32; 3]> = gt_all
+        .iter()
+        .zip(&gt_finite_mask)
+        .filter(|(_, ok)| **ok)
+        .map(|(p, _)| *p)
+        .collect();
+    let num_skipped_gt = gt_all.len() - gt.len();
+    if num_skipped_gt > 0 {
+        tracing::warn!("ETH3D evaluation: skipped {num_skipped_gt} non-finite ground-truth points");
+    }
+    if gt.is_empty() {
+        return Err(EvalError::EmptyInput(
+            "the ground truth has no (finite) points".into(),
+        ));
+    }
+    if gt.len() > u32::MAX as usize {
+        return Err(EvalError::TooManyPoints(gt.len()));
+    }
+
+    // Reconstruction, finite points only.
+    let any_bad = recon.par_iter().any(|p| !finite3(p));
+    let (rec, rec_index): (std::borrow::Cow<[[f32; 3]]>, Option<Vec<u32>>) = if any_bad {
+        let idx: Vec<u32> = (0..recon.len() as u32)
+            .filter(|&i| finite3(&recon[i as usize]))
+            .collect();
+        let pts = idx.iter().map(|&i| recon[i as usize]).collect();
+        (std::borrow::Cow::Owned(pts), Some(idx))
+    } else {
+        (std::borrow::Cow::Borrowed(recon), None)
+    };
+    let num_skipped = recon.len() - rec.len();
+    if num_skipped > 0 {
+        tracing::warn!("ETH3D evaluation: skipped {num_skipped} non-finite reconstruction points");
+    }
+
+    if rec.is_empty() {
+        tracing::warn!("ETH3D evaluation: the reconstruction is empty; all scores are 0");
+        return Ok(Eth3dResult {
+            tolerances: opts.tolerances.clone(),
+            completeness: vec![0.0; nt],
+            accuracy: vec![0.0; nt],
+            f1: vec![0.0; nt],
+            num_recon_points: 0,
+            num_gt_points: gt.len(),
+            num_skipped_nonfinite: num_skipped,
+            num_skipped_nonfinite_gt: num_skipped_gt,
+            num_observed_recon_points: 0,
+            recon_classes: keep_per_point
+                .then(|| vec![vec![AccuracyClass::Unobserved; recon.len()]; nt]),
+            gt_complete: keep_per_point.then(|| vec![vec![false; gt_all.len()]; nt]),
+        });
+    }
+
+    // Completeness.
+    let tree = KdTree::new(&rec)?;
+    let first_complete = nn_first_tolerance(&tree, &gt, &par.tol_sq);
+    drop(tree);
+    let completeness = completeness_from_first(&gt, &first_complete, nt, par.voxel_inv);
+
+    // Accuracy.
+    let grids: Vec<(Affine32, SphericalGrid)> = scans
+        .iter()
+        .map(|s| {
+            let g = Affine32::global_from_scan(&s.global_from_scan);
+            (g.inverse(), SphericalGrid::new(&s.points_in_scan))
+        })
+        .collect();
+    let packed = classify_all(&rec, &grids, &par);
+    drop(grids);
+    let accuracy = accuracy_from_packed(&rec, &packed, nt, par.voxel_inv);
+    let num_observed = packed
+        .iter()
+        .filter(|&&v| ((v & !FLAG_INACCURATE) as usize) < nt || v & FLAG_INACCURATE != 0)
+        .count();
+
+    let f1 = completeness
+        .iter()
+        .zip(&accuracy)
+        .map(|(&r, &p)| {
+            let f: f32 = if p <= 0.0 && r <= 0.0 {
+                0.0
+            } else {
+                2.0 * (p * r) / (p + r)
+            };
+            f as f64
+        })
+        .collect();
+
+    let recon_classes = keep_per_point.then(|| {
+        (0..nt)
+            .map(|t| {
+                let mut v = vec![AccuracyClass::Unobserved; recon.len()];
+                for (j, &pk) in packed.iter().enumerate() {
+                    let i = rec_index.as_ref().map_or(j, |ix| ix[j] as usize);
+                    let k = (pk & !FLAG_INACCURATE) as usize;
+                    v[i] = if t >= k {
+                        AccuracyClass::Accurate
+                    } else if pk & FLAG_INACCURATE != 0 {
+                        AccuracyClass::Inaccurate
+                    } else {
+                        AccuracyClass::Unobserved
+                    };
+                }
+                v
+            })
+            .collect()
+    });
+    let gt_complete = keep_per_point.then(|| {
+        (0..nt)
+            .map(|t| {
+                let mut v = vec![false; gt_all.len()];
+                let mut j = 0;
+                for (i, ok) in gt_finite_mask.iter().enumerate() {
+                    if *ok {
+                        v[i] = (first_complete[j] as usize) <= t;
+                        j += 1;
+                    }
+                }
+                v
+            })
+            .collect()
+    });
+
+    Ok(Eth3dResult {
+        tolerances: opts.tolerances.clone(),
+        completeness: completeness.iter().map(|&v| v as f64).collect(),
+        accuracy: accuracy.iter().map(|&v| v as f64).collect(),
+        f1,
+        num_recon_points: rec.len(),
+        num_gt_points: gt.len(),
+        num_skipped_nonfinite: num_skipped,
+        num_skipped_nonfinite_gt: num_skipped_gt,
+        num_observed_recon_points: num_observed,
+        recon_classes,
+        gt_complete,
+    })
+}
+
+/// The last four lines of the official binary's stdout, formatted like C++ `std::cout`
+/// (tolerances and scores are floats there): `Tolerances: …`, `Completenesses: …`,
+/// `Accuracies: …`, `F1-scores: …`, each ending in a newline.
+pub fn eth3d_official_stdout_tail(r: &Eth3dResult) -> String {
+    let line = |name: &str, v: &[f64]| {
+        let vals: Vec<String> = v.iter().map(|&x| cpp_cout_f32(x as f32)).collect();
+        format!("{name}: {}\n", vals.join(" "))
+    };
+    let mut s = line("Tolerances", &r.tolerances);
+    s += &line("Completenesses", &r.completeness);
+    s += &line("Accuracies", &r.accuracy);
+    s += &line("F1-scores", &r.f1);
+    s
+}
+
+/// Vertex colours of the official accuracy cloud (`--accuracy_cloud_output_path`) for one
+/// tolerance: green (0,255,0) accurate, red (255,0,0) inaccurate, blue (0,0,255) unobserved.
+/// The official file holds the reconstruction points (float x,y,z) plus uchar
+/// `diffuse_red`, `diffuse_green`, `diffuse_blue`, one file per tolerance named
+/// `<base>` + [`eth3d_cloud_file_suffix`].
+pub fn eth3d_accuracy_colors(classes: &[AccuracyClass]) -> Vec<[u8; 3]> {
+    classes
+        .iter()
+        .map(|c| match c {
+            AccuracyClass::Accurate => [0, 255, 0],
+            AccuracyClass::Inaccurate => [255, 0, 0],
+            AccuracyClass::Unobserved => [0, 0, 255],
+        })
+        .collect()
+}
+
+/// Vertex colours of the official completeness cloud (`--completeness_cloud_output_path`) for
+/// one tolerance: green complete, red incomplete. Its points are
+/// [`eth3d_gt_points_global`]; same properties and naming as the accuracy cloud.
+pub fn eth3d_completeness_colors(complete: &[bool]) -> Vec<[u8; 3]> {
+    complete
+        .iter()
+        .map(|&c| if c { [0, 255, 0] } else { [255, 0, 0] })
+        .collect()
+}
+
+/// The official per-tolerance file suffix: `.tolerance_<t as std::cout prints the float>.ply`.
+pub fn eth3d_cloud_file_suffix(tolerance: f64) -> String {
+    format!(".tolerance_{}.ply", cpp_cout_f32(tolerance as f32))
+}

@@ -1,0 +1,233 @@
+//! Nearest-neighbour scoring: precision / recall / F1 at tolerances (strict `<`), plus the
+//! mean and median NN distances both ways (DTU-style "accuracy", "completeness", "overall").
+//!
+//! Distances are exact (f64 from the f32 coordinates). Queries run in Morton order, each one
+//! starting from the upper bound `|q − q_prev| + d_prev` given by the previous query's
+//! neighbour, on the tight-box tree of [`crate::kdtree`].
+
+use crate::EvalError;
+use crate::kdtree::{KdTree, morton_order};
+use rayon::prelude::*;
+
+const CHUNK: usize = 4096;
+
+/// Options of [`evaluate_nn`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct NnOptions {
+    /// Distance tolerances in metres, strictly increasing. A point counts for tolerance `t`
+    /// iff its NN distance is `< t`. Default `0.01,0.02,0.05,0.1,0.2,0.5`.
+    pub tolerances: Vec<f64>,
+}
+
+impl Default for NnOptions {
+    fn default() -> Self {
+        Self {
+            tolerances: vec![0.01, 0.02, 0.05, 0.1, 0.2, 0.5],
+        }
+    }
+}
+
+impl NnOptions {
+    pub fn validate(&self) -> Result<(), EvalError> {
+        let t = &self.tolerances;
+        if t.is_empty() {
+            return Err(EvalError::InvalidOptions(
+                "the tolerance list is empty".into(),
+            ));
+        }
+        if let Some(v) = t.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+            return Err(EvalError::InvalidOptions(format!(
+                "tolerances must be finite and > 0, got {v}"
+            )));
+        }
+        if let Some(w) = t.windows(2).find(|w| w[1] <= w[0]) {
+            return Err(EvalError::InvalidOptions(format!(
+                "tolerances must be strictly increasing, got {} then {}",
+                w[0], w[1]
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Result of [`evaluate_nn`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct NnResult {
+    pub tolerances: Vec<f64>,
+    /// Fraction of reconstruction points with NN distance to the GT `< t`.
+    pub precision: Vec<f64>,
+    /// Fraction of GT points with NN distance to the reconstruction `< t`.
+    pub recall: Vec<f64>,
+    /// `2PR/(P+R)`, 0 when both are 0.
+    pub f1: Vec<f64>,
+    /// Mean / median reconstruction → GT distance (+inf if the reconstruction is empty).
+    pub accuracy_mean: f64,
+    pub accuracy_median: f64,
+    /// Mean / median GT → reconstruction distance (+inf if the reconstruction is empty).
+    pub completeness_mean: f64,
+    pub completeness_median: f64,
+    /// `(accuracy_mean + completeness_mean) / 2`.
+    pub overall: f64,
+    pub num_recon_points: usize,
+    pub num_gt_points: usize,
+    /// Non-finite reconstruction points skipped.
+    pub num_skipped_nonfinite: usize,
+    /// Non-finite GT points skipped.
+    pub num_skipped_nonfinite_gt: usize,
+}
+
+fn finite(points: &[[f32; 3]]) -> std::borrow::Cow<'_, [[f32; 3]]> {
+    let ok = |p: &[f32; 3]| p.iter().all(|v| v.is_finite());
+    if points.par_iter().all(ok) {
+        std::borrow::Cow::Borrowed(points)
+    } else {
+        std::borrow::Cow::Owned(points.par_iter().copied().filter(ok).collect())
+    }
+}
+
+/// Exact NN distance of every query to the tree, in Morton order of the queries (the order
+/// does not matter to the statistics).
+pub(crate) fn nn_distances(tree: &KdTree, queries: &[[f32; 3]]) -> Vec<f64> {
+    let order = morton_order(queries);
+    let mut out = vec![0.0f64; queries.len()];
+    out.par_chunks_mut(CHUNK)
+        .zip(order.par_chunks(CHUNK))
+        .for_each(|(out, idx)| {
+            let mut prev: Option<([f32; 3], f64)> = None;
+            for (o, &i) in out.iter_mut().zip(idx) {
+                let q = &queries[i as usize];
+                let mut bound = f64::INFINITY;
+                if let Some((pq, pd)) = prev {
+                    let dx = q[0] as f64 - pq[0] as f64;
+                    let dy = q[1] as f64 - pq[1] as f64;
+                    let dz = q[2] as f64 - pq[2] as f64;
+                    let ub = ((dx * dx + dy * dy + dz * dz).sqrt() + pd) * (1.0 + 1e-9) + 1e-12;
+                    bound = ub * ub;
+                }
+                let hit = tree
+                    .nearest(q, bound)
+                    .or_else(|| tree.nearest(q, f64::INFINITY));
+                let d = hit.map_or(f64::INFINITY, |h| h.d2.sqrt());
+                *o = d;
+                prev = Some((*q, d));
+            }
+        });
+    out
+}
+
+struct Stats {
+    frac_below: Vec<f64>,
+    mean: f64,
+    median: f64,
+}
+
+fn stats(mut d: Vec<f64>, tol: &[f64]) -> Stats {
+    let n = d.len();
+    if n == 0 {
+        return Stats {
+            frac_below: vec![0.0; tol.len()],
+            mean: f64::INFINITY,
+            median: f64::INFINITY,
+        };
+    }
+    let counts: Vec<usize> = d
+        .par_chunks(65_536)
+        .map(|c| {
+            let mut k = vec![0usize; tol.len()];
+            for &v in c {
+                for (kt, &t) in k.iter_mut().zip(tol) {
+                    if v < t {
+                        *kt += 1;
+                    }
+                }
+            }
+            k
+        })
+        .reduce(
+            || vec![0usize; tol.len()],
+            |a, b| a.iter().zip(&b).map(|(x, y)| x + y).collect(),
+        );
+    let sum: f64 = d.par_iter().sum();
+    let mid = n / 2;
+    let (_, &mut hi, _) = d.select_nth_unstable_by(mid, f64::total_cmp);
+    let median = if n % 2 == 1 {
+        hi
+    } else {
+        let lo = d[..mid].iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        0.5 * (lo + hi)
+    };
+    Stats {
+        frac_below: counts.iter().map(|&c| c as f64 / n as f64).collect(),
+        mean: sum / n as f64,
+        median,
+    }
+}
+
+/// Plain nearest-neighbour evaluation of `recon` against `gt` (same frame). Non-finite points
+/// are skipped and counted. An empty reconstruction scores 0 (means/medians +inf) with a
+/// warning; an empty GT is an error.
+pub fn evaluate_nn(
+    recon: &[[f32; 3]],
+    gt: &[[f32; 3]],
+    opts: &NnOptions,
+) -> Result<NnResult, EvalError> {
+    opts.validate()?;
+    let rec = finite(recon);
+    let g = finite(gt);
+    let skipped = recon.len() - rec.len();
+    let skipped_gt = gt.len() - g.len();
+    if skipped + skipped_gt > 0 {
+        tracing::warn!(
+            "NN evaluation: skipped {skipped} non-finite reconstruction and {skipped_gt} GT points"
+        );
+    }
+    if g.is_empty() {
+        return Err(EvalError::EmptyInput(
+            "the ground truth has no (finite) points".into(),
+        ));
+    }
+    let tol = &opts.tolerances;
+    let (acc, comp) = if rec.is_empty() {
+        tracing::warn!("NN evaluation: the reconstruction is empty; all scores are 0");
+        (stats(Vec::new(), tol), stats(Vec::new(), tol))
+    } else {
+        // One tree at a time keeps the peak memory low.
+        let acc_d = {
+            let t = KdTree::new(&g)?;
+            nn_distances(&t, &rec)
+        };
+        let acc = stats(acc_d, tol);
+        let comp_d = {
+            let t = KdTree::new(&rec)?;
+            nn_distances(&t, &g)
+        };
+        (acc, stats(comp_d, tol))
+    };
+    let f1 = acc
+        .frac_below
+        .iter()
+        .zip(&comp.frac_below)
+        .map(|(&p, &r)| {
+            if p + r > 0.0 {
+                2.0 * p * r / (p + r)
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    Ok(NnResult {
+        tolerances: tol.clone(),
+        precision: acc.frac_below,
+        recall: comp.frac_below,
+        f1,
+        accuracy_mean: acc.mean,
+        accuracy_median: acc.median,
+        completeness_mean: comp.mean,
+        completeness_median: comp.median,
+        overall: 0.5 * (acc.mean + comp.mean),
+        num_recon_points: rec.len(),
+        num_gt_points: g.len(),
+        num_skipped_nonfinite: skipped,
+        num_skipped_nonfinite_gt: skipped_gt,
+    })
+}

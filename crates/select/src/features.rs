@@ -129,15 +129,15 @@ impl PixelFeatures {
 
     /// Replace (or add) one feature map; it must be `width × height`.
     pub fn set(&mut self, f: Feature, map: Option<Map2<f32>>) -> Result<(), SelectError> {
-        if let Some(m) = &map {
-            if m.width() != self.width || m.height() != self.height {
-                return Err(SelectError::SizeMismatch {
-                    got_w: m.width(),
-                    got_h: m.height(),
-                    want_w: self.width,
-                    want_h: self.height,
-                });
-            }
+        if let Some(m) = &map
+            && (m.width() != self.width || m.height() != self.height)
+        {
+            return Err(SelectError::SizeMismatch {
+                got_w: m.width(),
+                got_h: m.height(),
+                want_w: self.width,
+                want_h: self.height,
+            });
         }
         self.maps[f.index()] = map;
         Ok(())

@@ -97,19 +97,19 @@ impl Default for SelectOptions {
 impl SelectOptions {
     /// `fraction` in [0, 1], `alpha` in [0, 1], and at least one of them set.
     pub fn validate(&self) -> Result<(), SelectError> {
-        if let Some(f) = self.fraction {
-            if !(f.is_finite() && (0.0..=1.0).contains(&f)) {
-                return Err(SelectError::InvalidOptions(format!(
-                    "selection fraction {f} must lie in [0, 1]"
-                )));
-            }
+        if let Some(f) = self.fraction
+            && !(f.is_finite() && (0.0..=1.0).contains(&f))
+        {
+            return Err(SelectError::InvalidOptions(format!(
+                "selection fraction {f} must lie in [0, 1]"
+            )));
         }
-        if let Some(a) = self.alpha {
-            if !(a.is_finite() && (0.0..=1.0).contains(&a)) {
-                return Err(SelectError::InvalidOptions(format!(
-                    "threshold alpha {a} must lie in [0, 1]"
-                )));
-            }
+        if let Some(a) = self.alpha
+            && !(a.is_finite() && (0.0..=1.0).contains(&a))
+        {
+            return Err(SelectError::InvalidOptions(format!(
+                "threshold alpha {a} must lie in [0, 1]"
+            )));
         }
         if self.fraction.is_none() && self.alpha.is_none() {
             return Err(SelectError::InvalidOptions(

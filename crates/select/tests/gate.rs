@@ -110,6 +110,9 @@ fn fit_gate_picks_the_right_source_and_beats_direct_and_a_constant_weight() {
         .expect("grid");
     let constant = mean_rel_error(&test, |s| best_c * s.coarse + (1.0 - best_c) * s.refined);
     let coarse = mean_rel_error(&test, |s| s.coarse);
+    eprintln!(
+        "gate: w_good {w_good:.3}, w_noise {w_noise:.3}; mean rel error gated {gated:.5}, direct {direct:.5}, constant({best_c}) {constant:.5}, coarse {coarse:.5}"
+    );
     assert!(
         gated < 0.5 * direct && gated < 0.5 * constant && gated < 0.5 * coarse,
         "gated {gated}, direct {direct}, constant({best_c}) {constant}, coarse {coarse}"

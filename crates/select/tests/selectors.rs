@@ -275,6 +275,7 @@ fn logistic_fit_recovers_a_known_weight_vector() {
     )
     .expect("fit");
     let got = raw_coeffs(&m);
+    eprintln!("logistic: recovered {got:?}");
     for ((f, want), g) in truth.iter().zip(&got) {
         assert!((g - want).abs() < 0.3, "{f:?}: {g} vs {want}");
     }
@@ -368,6 +369,7 @@ fn learned_selector_combines_features_that_each_catch_half_the_errors() {
         rec(SelectorKind::Edge),
         rec(SelectorKind::Entropy),
     );
+    eprintln!("recall at 15 %: learned {learned:.3}, edge {edge:.3}, entropy {entropy:.3}");
     assert!(
         learned > 0.9 && learned > edge + 0.2,
         "learned {learned}, edge {edge}"

@@ -514,9 +514,9 @@ fn check_body_size(path: &Path, header: &Header, body_len: u64) -> Result<()> {
         }
         need += bytes;
     }
-    // ascii: the last value needs no separator
-    let slack = u128::from(header.format == PlyFormat::Ascii);
-    if need > u128::from(body_len) + slack {
+    // An ascii body is checked line by line, with line numbers; its reader bounds allocations
+    // by the file size.
+    if header.format != PlyFormat::Ascii && need > u128::from(body_len) {
         let counts: Vec<String> = header
             .elements
             .iter()

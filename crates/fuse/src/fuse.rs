@@ -544,3 +544,83 @@ pub fn unproject_view(view: &FuseView<'_>) -> Vec<([f32; 3], (u32, u32))> {
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn prepared(w: usize, h: usize, depth: &[f32]) -> Prepared<'_> {
+        Prepared {
+            k: Intr {
+                w,
+                h,
+                fx: 100.0,
+                fy: 110.0,
+                cx: w as f64 / 2.0,
+                cy: h as f64 / 2.0,
+            },
+            depth,
+            confidence: None,
+            colors: None,
+            world_from_cam: Affine::from_rigid(&Rigid3::identity()),
+            min_conf: None,
+            used: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn bilinear_inverse_depth_is_exact_on_a_plane() {
+        // plane n·X = 1 with n = (0.1, -0.05, 0.4): depth at pixel (x, y) is 1 / (n·K⁻¹(x, y, 1))
+        let (w, h) = (40, 30);
+        let n = Vec3::new(0.1, -0.05, 0.4);
+        let inv_depth =
+            |x: f64, y: f64| n.dot(&Vec3::new((x - 20.0) / 100.0, (y - 15.0) / 110.0, 1.0));
+        let depth: Vec<f64> = (0..w * h)
+            .map(|i| 1.0 / inv_depth((i % w) as f64 + 0.5, (i / w) as f64 + 0.5))
+            .collect();
+        let d32: Vec<f32> = depth.iter().map(|&d| d as f32).collect();
+        let v = prepared(w, h, &d32);
+        for (qx, qy) in [(3.3, 4.9), (10.5, 10.5), (20.01, 7.77), (38.9, 28.6)] {
+            let s = sample(&v, qx, qy, 0.05).expect("valid");
+            assert_eq!((s.x, s.y), (qx, qy), "interpolated at the point itself");
+            let want = 1.0 / inv_depth(qx, qy);
+            assert!(
+                (s.depth - want).abs() < 1e-6 * want,
+                "{} vs {want}",
+                s.depth
+            );
+            assert_eq!(s.nearest, (qy as usize) * w + qx as usize);
+        }
+        // at the border (no four neighbours) and next to an invalid pixel: the nearest pixel
+        let s = sample(&v, 0.2, 0.3, 0.05).expect("valid");
+        assert_eq!((s.x, s.y, s.depth), (0.5, 0.5, f64::from(d32[0])));
+        let mut holes = d32.clone();
+        holes[5 * w + 6] = f32::NAN;
+        let v = prepared(w, h, &holes);
+        let s = sample(&v, 7.2, 5.2, 0.05).expect("valid");
+        assert_eq!((s.x, s.y, s.depth), (7.5, 5.5, f64::from(holes[5 * w + 7])));
+        assert!(
+            sample(&v, 6.4, 5.8, 0.05).is_none(),
+            "the nearest pixel is invalid"
+        );
+        // across a depth discontinuity: no interpolation
+        let mut step = d32.clone();
+        step[5 * w + 7] *= 1.5;
+        let v = prepared(w, h, &step);
+        let s = sample(&v, 6.9, 5.2, 0.05).expect("valid");
+        assert_eq!((s.x, s.y, s.depth), (6.5, 5.5, f64::from(step[5 * w + 6])));
+    }
+
+    #[test]
+    fn grid_index_snaps_to_the_nearest_seed() {
+        assert_eq!(grid_index(0.0, 0.0, 10, 8, 1), 0);
+        assert_eq!(grid_index(9.99, 7.99, 10, 8, 1), 7 * 10 + 9);
+        assert_eq!(grid_index(3.2, 2.7, 10, 8, 1), 2 * 10 + 3);
+        // stride 3: seeds at columns 0, 3, 6, 9 (centres 0.5, 3.5, 6.5, 9.5)
+        assert_eq!(grid_index(1.9, 0.5, 10, 8, 3), 0);
+        assert_eq!(grid_index(2.1, 0.5, 10, 8, 3), 3);
+        assert_eq!(grid_index(9.9, 7.9, 10, 8, 3), 6 * 10 + 9);
+        // stride 4 in a 10-wide image: seeds 0, 4, 8; 9.9 is nearest to 8 (12 is outside)
+        assert_eq!(grid_index(9.9, 0.0, 10, 8, 4), 8);
+    }
+}

@@ -42,11 +42,13 @@ fn oracle(c: &FusedCloud, voxel: f64) -> BTreeMap<[i64; 3], Vec<usize>> {
 
 #[test]
 fn one_point_per_voxel_with_exact_means() {
+    // the last case spans more than 2^21 cells on x: the unpacked sort path
     for (seed, voxel, colors) in [
         (1u64, 0.1, true),
         (2, 0.037, true),
         (3, 0.5, false),
         (4, 0.01, true),
+        (5, 5e-7, true),
     ] {
         let cloud = random_cloud(20_000, seed, colors);
         let down = voxel_downsample(&cloud, voxel);

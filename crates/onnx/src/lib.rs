@@ -1,1 +1,35 @@
-//! retrofit-onnx (to be written).
+//! retrofit-onnx: a VGGT-style ONNX backbone run through ONNX Runtime (`ort`, `load-dynamic`),
+//! with chunked Sim(3) alignment of overlapping windows and the Sim(3) alignment of a
+//! non-metric prediction to a calibrated frame.
+//!
+//! - [`runtime`]: finding and loading `libonnxruntime.so.1.31.x` ([`find_onnxruntime`],
+//!   [`init_runtime`]);
+//! - [`contract`]: the model's input/output contract, checked at load;
+//! - [`preprocess`]: VGGT's crop-mode resize and the exact input ↔ model pixel mapping;
+//! - [`decode`]: pose encoding, normalised softmax entropy of head features, and the
+//!   confidence-derived uncertainty fallback;
+//! - [`chunk`]: window planning, window alignment and [`align_to_calibration`] (pure, no ONNX
+//!   Runtime needed);
+//! - [`backbone`]: [`OnnxBackbone`], the [`retrofit_core::Backbone`] implementation.
+//!
+//! This crate reads only the model file and locates the runtime library; it does no other I/O.
+
+pub mod backbone;
+pub mod chunk;
+pub mod contract;
+pub mod decode;
+pub mod error;
+pub mod preprocess;
+pub mod runtime;
+
+pub use backbone::{
+    OnnxBackbone, OnnxOptions, OutputResolution, PointSource, Timings, estimate_attention_bytes,
+};
+pub use chunk::{
+    CalibAlignOptions, ChunkAlignOptions, WindowAlignment, WindowGeometry, align_to_calibration,
+    align_windows, plan_windows,
+};
+pub use contract::ModelContract;
+pub use error::OnnxError;
+pub use preprocess::ResizePlan;
+pub use runtime::{RuntimeInfo, find_onnxruntime, init_runtime, init_runtime_from};

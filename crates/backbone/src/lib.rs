@@ -25,7 +25,9 @@
 
 use rayon::prelude::*;
 use retrofit_core::prob::{normalized_entropy, softmax_in_place};
-use retrofit_core::{Backbone, BackboneInput, BackboneView, Camera, Map2, Rigid3, UncertaintySource};
+use retrofit_core::{
+    Backbone, BackboneInput, BackboneView, Camera, Map2, Rigid3, UncertaintySource,
+};
 use retrofit_stereo::{FrontoParallelWarp, rgb_f32_to_gray, window_sums, zncc_from_sums};
 use thiserror::Error;
 
@@ -93,22 +95,31 @@ impl PlaneSweepOptions {
     pub fn validate(&self) -> Result<(), BackboneError> {
         let bad = |m: String| Err(BackboneError::InvalidOptions(m));
         if !(16..=16384).contains(&self.longer_side) {
-            return bad(format!("longer_side = {} not in 16..=16384", self.longer_side));
+            return bad(format!(
+                "longer_side = {} not in 16..=16384",
+                self.longer_side
+            ));
         }
         if !(2..=1024).contains(&self.num_depths) {
             return bad(format!("num_depths = {} not in 2..=1024", self.num_depths));
         }
-        if self.window % 2 == 0 || !(3..=31).contains(&self.window) {
+        if self.window.is_multiple_of(2) || !(3..=31).contains(&self.window) {
             return bad(format!("window = {} must be odd in 3..=31", self.window));
         }
         if self.num_sources == 0 {
             return bad("num_sources must be at least 1".into());
         }
         if self.best_k == 0 || self.best_k > self.num_sources {
-            return bad(format!("best_k = {} not in 1..=num_sources ({})", self.best_k, self.num_sources));
+            return bad(format!(
+                "best_k = {} not in 1..=num_sources ({})",
+                self.best_k, self.num_sources
+            ));
         }
         if !(self.temperature.is_finite() && self.temperature > 0.0) {
-            return bad(format!("temperature = {} must be finite and > 0", self.temperature));
+            return bad(format!(
+                "temperature = {} must be finite and > 0",
+                self.temperature
+            ));
         }
         Ok(())
     }
@@ -215,7 +226,12 @@ fn parabola_offset(cm: f32, c0: f32, cp: f32) -> f32 {
 /// parabola assumes neighbouring indices are neighbouring planes, so give them monotone and
 /// uniform in inverse depth, e.g. from [`depth_hypotheses`]). `opts.num_sources` and
 /// `opts.longer_side` are not used here (all given sources are used).
-pub fn sweep_gray(reference: &GrayView, sources: &[GrayView], hypotheses: &[f64], opts: &PlaneSweepOptions) -> SweepMaps {
+pub fn sweep_gray(
+    reference: &GrayView,
+    sources: &[GrayView],
+    hypotheses: &[f64],
+    opts: &PlaneSweepOptions,
+) -> SweepMaps {
     let (w, h) = (reference.gray.width(), reference.gray.height());
     let d = hypotheses.len();
     let half = opts.window / 2;
@@ -223,7 +239,14 @@ pub fn sweep_gray(reference: &GrayView, sources: &[GrayView], hypotheses: &[f64]
     let stats = window_sums(reference.gray, win);
     let warps: Vec<FrontoParallelWarp> = sources
         .iter()
-        .map(|s| FrontoParallelWarp::new(reference.camera, reference.cam_from_world, s.camera, s.cam_from_world))
+        .map(|s| {
+            FrontoParallelWarp::new(
+                reference.camera,
+                reference.cam_from_world,
+                s.camera,
+                s.cam_from_world,
+            )
+        })
         .collect();
     let rhos: Vec<f64> = hypotheses.iter().map(|z| 1.0 / z).collect();
     let halo = usize::from(opts.mixture_entropy);
@@ -231,7 +254,9 @@ pub fn sweep_gray(reference: &GrayView, sources: &[GrayView], hypotheses: &[f64]
     let rows = (BAND_BYTES / (w.max(1) * d.max(1) * 4))
         .clamp(4, 32)
         .min(h.div_ceil(2 * threads).max(4));
-    let bands: Vec<(usize, usize)> = (0..h.div_ceil(rows)).map(|b| (b * rows, ((b + 1) * rows).min(h))).collect();
+    let bands: Vec<(usize, usize)> = (0..h.div_ceil(rows))
+        .map(|b| (b * rows, ((b + 1) * rows).min(h)))
+        .collect();
     let ctx = Ctx {
         a: reference.gray,
         stats_n: stats.n.as_slice(),
@@ -305,14 +330,34 @@ impl Ctx<'_> {
         }
         let mut val = vec![0.0f32; nw * wp];
         let mut valid = vec![0.0f32; nw * wp];
-        let mut hsum = [vec![0.0f32; nw * w], vec![0.0f32; nw * w], vec![0.0f32; nw * w], vec![0.0f32; nw * w]];
-        let mut vsum = [vec![0.0f32; w], vec![0.0f32; w], vec![0.0f32; w], vec![0.0f32; w]];
+        let mut hsum = [
+            vec![0.0f32; nw * w],
+            vec![0.0f32; nw * w],
+            vec![0.0f32; nw * w],
+            vec![0.0f32; nw * w],
+        ];
+        let mut vsum = [
+            vec![0.0f32; w],
+            vec![0.0f32; w],
+            vec![0.0f32; w],
+            vec![0.0f32; w],
+        ];
         let mut src_cost = vec![f32::NAN; ns * nv * w];
         let mut vol = vec![f32::NAN; d * nv * w];
         let mut tmp = vec![0.0f32; ns.max(1)];
         for (di, &rho) in self.rhos.iter().enumerate() {
             for (si, (src, warp)) in self.sources.iter().zip(self.warps).enumerate() {
-                warp.warp_block(src.gray, rho, -(half as isize), wr0, wp, nw, wp, &mut val, &mut valid);
+                warp.warp_block(
+                    src.gray,
+                    rho,
+                    -(half as isize),
+                    wr0,
+                    wp,
+                    nw,
+                    wp,
+                    &mut val,
+                    &mut valid,
+                );
                 // pixels outside the reference image take no part in any window
                 for i in 0..nw {
                     let r = wr0 + i as isize;
@@ -331,7 +376,12 @@ impl Ctx<'_> {
                 let [hb, hbb, hab, hv] = &mut hsum;
                 for i in 0..nw {
                     let o = i * w;
-                    let (hb, hbb, hab, hv) = (&mut hb[o..o + w], &mut hbb[o..o + w], &mut hab[o..o + w], &mut hv[o..o + w]);
+                    let (hb, hbb, hab, hv) = (
+                        &mut hb[o..o + w],
+                        &mut hbb[o..o + w],
+                        &mut hab[o..o + w],
+                        &mut hv[o..o + w],
+                    );
                     hb.fill(0.0);
                     hbb.fill(0.0);
                     hab.fill(0.0);
@@ -369,7 +419,14 @@ impl Ctx<'_> {
                     for c in 0..w {
                         let n = self.stats_n[gi + c];
                         out[c] = if sv[c] + 0.5 >= n {
-                            1.0 - zncc_from_sums(n, self.stats_sum[gi + c], self.stats_sq[gi + c], sb[c], sbb[c], sab[c])
+                            1.0 - zncc_from_sums(
+                                n,
+                                self.stats_sum[gi + c],
+                                self.stats_sq[gi + c],
+                                sb[c],
+                                sbb[c],
+                                sab[c],
+                            )
                         } else {
                             f32::NAN
                         };
@@ -407,7 +464,11 @@ impl Ctx<'_> {
         let t = self.opts.temperature;
         let mut q = vec![0.0f32; d];
         let (rho0, rho_last) = (self.rhos[0], self.rhos[d - 1]);
-        let step = if d > 1 { (rho_last - rho0) / (d - 1) as f64 } else { 0.0 };
+        let step = if d > 1 {
+            (rho_last - rho0) / (d - 1) as f64
+        } else {
+            0.0
+        };
         for p in 0..stride {
             let row = vr0 + p / w;
             for (k, qk) in q.iter_mut().enumerate() {
@@ -439,7 +500,11 @@ impl Ctx<'_> {
                 let rho = rho0 + step * (best as f64 + f64::from(off));
                 out.depth[o] = (1.0 / rho) as f32;
                 out.best_cost[o] = best_c;
-                out.peak_ratio[o] = if second.is_finite() { second / best_c.max(1e-3) } else { f32::NAN };
+                out.peak_ratio[o] = if second.is_finite() {
+                    second / best_c.max(1e-3)
+                } else {
+                    f32::NAN
+                };
                 out.index[o] = best as f32;
             }
             // probabilities over depth: softmax of −cost / T (invalid planes get 0)
@@ -489,9 +554,16 @@ impl Ctx<'_> {
 /// warning), its `depth_range` and [`depth_hypotheses`]. Images are used at the size they are
 /// given; a camera of another size is rescaled to the image. At full resolution this is the
 /// `dense` baseline.
-pub fn sweep_view(ref_idx: usize, views: &[BackboneInput], opts: &PlaneSweepOptions) -> Result<BackboneView, BackboneError> {
+pub fn sweep_view(
+    ref_idx: usize,
+    views: &[BackboneInput],
+    opts: &PlaneSweepOptions,
+) -> Result<BackboneView, BackboneError> {
     opts.validate()?;
-    let view = views.get(ref_idx).ok_or(BackboneError::BadViewIndex { index: ref_idx, len: views.len() })?;
+    let view = views.get(ref_idx).ok_or(BackboneError::BadViewIndex {
+        index: ref_idx,
+        len: views.len(),
+    })?;
     let name = || view.name.clone();
     let (Some(cam), Some(pose)) = (&view.camera, &view.cam_from_world) else {
         return Err(BackboneError::MissingCalibration { view: name() });
@@ -500,9 +572,15 @@ pub fn sweep_view(ref_idx: usize, views: &[BackboneInput], opts: &PlaneSweepOpti
     if w == 0 || h == 0 {
         return Err(BackboneError::EmptyImage { view: name() });
     }
-    let (near, far) = view.depth_range.ok_or_else(|| BackboneError::NoDepthRange { view: name() })?;
+    let (near, far) = view
+        .depth_range
+        .ok_or_else(|| BackboneError::NoDepthRange { view: name() })?;
     if !(near.is_finite() && far.is_finite() && near > 0.0 && far > near) {
-        return Err(BackboneError::InvalidDepthRange { view: name(), near, far });
+        return Err(BackboneError::InvalidDepthRange {
+            view: name(),
+            near,
+            far,
+        });
     }
     let fit = |c: &Camera, w: usize, h: usize| {
         if c.width as usize == w && c.height as usize == h {
@@ -519,7 +597,10 @@ pub fn sweep_view(ref_idx: usize, views: &[BackboneInput], opts: &PlaneSweepOpti
             break;
         }
         let Some(src) = views.get(si) else {
-            return Err(BackboneError::BadViewIndex { index: si, len: views.len() });
+            return Err(BackboneError::BadViewIndex {
+                index: si,
+                len: views.len(),
+            });
         };
         if si == ref_idx {
             continue;
@@ -531,16 +612,28 @@ pub fn sweep_view(ref_idx: usize, views: &[BackboneInput], opts: &PlaneSweepOpti
         if src.rgb.is_empty() {
             continue;
         }
-        src_data.push((rgb_f32_to_gray(&src.rgb), fit(sc, src.rgb.width(), src.rgb.height()), *sp));
+        src_data.push((
+            rgb_f32_to_gray(&src.rgb),
+            fit(sc, src.rgb.width(), src.rgb.height()),
+            *sp,
+        ));
     }
     if src_data.is_empty() {
         return Err(BackboneError::NoSourceViews { view: name() });
     }
     let hyps = depth_hypotheses((near, far), opts.num_depths);
-    let reference = GrayView { gray: &ref_gray, camera: &ref_cam, cam_from_world: pose };
+    let reference = GrayView {
+        gray: &ref_gray,
+        camera: &ref_cam,
+        cam_from_world: pose,
+    };
     let sources: Vec<GrayView> = src_data
         .iter()
-        .map(|(g, c, p)| GrayView { gray: g, camera: c, cam_from_world: p })
+        .map(|(g, c, p)| GrayView {
+            gray: g,
+            camera: c,
+            cam_from_world: p,
+        })
         .collect();
     let t0 = std::time::Instant::now();
     let maps = sweep_gray(&reference, &sources, &hyps, opts);
@@ -552,7 +645,8 @@ pub fn sweep_view(ref_idx: usize, views: &[BackboneInput], opts: &PlaneSweepOpti
         if !z.is_finite() {
             return [f32::NAN; 3];
         }
-        let p = world_from_cam.transform_point(&ref_cam.unproject(&Camera::pixel_center(c, r), f64::from(z)));
+        let p = world_from_cam
+            .transform_point(&ref_cam.unproject(&Camera::pixel_center(c, r), f64::from(z)));
         [p.x as f32, p.y as f32, p.z as f32]
     });
     Ok(BackboneView {
@@ -561,7 +655,9 @@ pub fn sweep_view(ref_idx: usize, views: &[BackboneInput], opts: &PlaneSweepOpti
         points,
         confidence: maps.confidence,
         entropy: maps.entropy,
-        uncertainty_source: UncertaintySource::LogitEntropy { channels: hyps.len() },
+        uncertainty_source: UncertaintySource::LogitEntropy {
+            channels: hyps.len(),
+        },
         camera: ref_cam,
         cam_from_world: *pose,
         extras: vec![
@@ -601,7 +697,9 @@ impl Backbone for PlaneSweep {
     /// (no source views, no depth range, …) fails the call; to skip bad views instead, call
     /// [`sweep_view`] per view.
     fn predict(&mut self, views: &[BackboneInput]) -> Result<Vec<BackboneView>, BackboneError> {
-        (0..views.len()).map(|i| sweep_view(i, views, &self.opts)).collect()
+        (0..views.len())
+            .map(|i| sweep_view(i, views, &self.opts))
+            .collect()
     }
 
     fn is_metric(&self) -> bool {
@@ -640,12 +738,27 @@ mod tests {
     fn options_validation() {
         assert!(PlaneSweepOptions::default().validate().is_ok());
         for o in [
-            PlaneSweepOptions { window: 6, ..Default::default() },
-            PlaneSweepOptions { best_k: 5, ..Default::default() },
-            PlaneSweepOptions { temperature: 0.0, ..Default::default() },
-            PlaneSweepOptions { num_depths: 1, ..Default::default() },
+            PlaneSweepOptions {
+                window: 6,
+                ..Default::default()
+            },
+            PlaneSweepOptions {
+                best_k: 5,
+                ..Default::default()
+            },
+            PlaneSweepOptions {
+                temperature: 0.0,
+                ..Default::default()
+            },
+            PlaneSweepOptions {
+                num_depths: 1,
+                ..Default::default()
+            },
         ] {
-            assert!(matches!(o.validate(), Err(BackboneError::InvalidOptions(_))));
+            assert!(matches!(
+                o.validate(),
+                Err(BackboneError::InvalidOptions(_))
+            ));
         }
     }
 }

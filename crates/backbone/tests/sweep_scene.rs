@@ -2,7 +2,9 @@
 #[path = "../../stereo/tests/support/scene.rs"]
 mod scene;
 
-use retrofit_backbone::{BackboneError, PlaneSweep, PlaneSweepOptions, depth_hypotheses, sweep_view};
+use retrofit_backbone::{
+    BackboneError, PlaneSweep, PlaneSweepOptions, depth_hypotheses, sweep_view,
+};
 use retrofit_core::{Backbone, BackboneInput, Camera, Map2, Vec3};
 use scene::{Plane, look_at, render, to_rgb};
 
@@ -54,14 +56,21 @@ fn views(planes: &[Plane]) -> (Vec<BackboneInput>, Map2<f32>) {
 }
 
 fn extra<'a>(v: &'a retrofit_core::BackboneView, name: &str) -> &'a Map2<f32> {
-    &v.extras.iter().find(|e| e.0 == name).expect("extra present").1
+    &v.extras
+        .iter()
+        .find(|e| e.0 == name)
+        .expect("extra present")
+        .1
 }
 
 #[test]
 fn recovers_plane_depths_and_entropy_tracks_texture() {
     let planes = scene();
     let (inputs, gt) = views(&planes);
-    let opts = PlaneSweepOptions { num_depths: D, ..Default::default() };
+    let opts = PlaneSweepOptions {
+        num_depths: D,
+        ..Default::default()
+    };
     let out = sweep_view(0, &inputs, &opts).expect("sweep");
     let step = (1.0 / NEAR - 1.0 / FAR) / (D - 1) as f64;
     let cam = &out.camera;
@@ -90,10 +99,16 @@ fn recovers_plane_depths_and_entropy_tracks_texture() {
     }
     errs.sort_by(f64::total_cmp);
     let median = errs[errs.len() / 2];
-    assert!(within_half as f64 > 0.97 * n as f64, "{within_half}/{n} within half a step");
+    assert!(
+        within_half as f64 > 0.97 * n as f64,
+        "{within_half}/{n} within half a step"
+    );
     assert!(median < 0.15, "median error {median} steps");
     let (h_tex, h_flat) = (h_tex / n_tex as f64, h_flat / n_flat as f64);
-    assert!(h_flat > h_tex + 0.3, "entropy textured {h_tex:.3} vs flat {h_flat:.3}");
+    assert!(
+        h_flat > h_tex + 0.3,
+        "entropy textured {h_tex:.3} vs flat {h_flat:.3}"
+    );
     // confidence and mixture entropy follow the same way
     let mix = extra(&out, "mixture_entropy");
     assert!(mix.get(140, 60) > out.entropy.get(30, 60));
@@ -112,16 +127,29 @@ fn recovers_plane_depths_and_entropy_tracks_texture() {
     let q = cam.unproject(&Camera::pixel_center(30, 60), z);
     let q = out.cam_from_world.inverse().transform_point(&q);
     assert!((f64::from(p[0]) - q.x).abs() < 1e-4 && (f64::from(p[2]) - q.z).abs() < 1e-4);
-    assert_eq!(out.uncertainty_source, retrofit_core::UncertaintySource::LogitEntropy { channels: D });
+    assert_eq!(
+        out.uncertainty_source,
+        retrofit_core::UncertaintySource::LogitEntropy { channels: D }
+    );
 }
 
 #[test]
 fn slanted_plane_within_a_step() {
     // plane through (0, 0, 4) tilted 30° about the y axis
     let n = Vec3::new(0.5, 0.0, 0.75f64.sqrt());
-    let plane = Plane { n, offset: n.dot(&Vec3::new(0.0, 0.0, 4.0)), clip: None, flat: None, seed: 9, scale: 0.1 };
+    let plane = Plane {
+        n,
+        offset: n.dot(&Vec3::new(0.0, 0.0, 4.0)),
+        clip: None,
+        flat: None,
+        seed: 9,
+        scale: 0.1,
+    };
     let (inputs, gt) = views(&[plane]);
-    let opts = PlaneSweepOptions { num_depths: D, ..Default::default() };
+    let opts = PlaneSweepOptions {
+        num_depths: D,
+        ..Default::default()
+    };
     let out = sweep_view(0, &inputs, &opts).expect("sweep");
     let step = (1.0 / NEAR - 1.0 / FAR) / (D - 1) as f64;
     let (mut n_px, mut ok) = (0, 0);
@@ -148,25 +176,43 @@ fn view_errors_name_the_view_and_predict_is_metric() {
     inputs[0].source_views = vec![1, 2];
     inputs[1].source_views = vec![];
     inputs[2].depth_range = None;
-    let opts = PlaneSweepOptions { num_depths: 16, num_sources: 2, ..Default::default() };
+    let opts = PlaneSweepOptions {
+        num_depths: 16,
+        num_sources: 2,
+        ..Default::default()
+    };
     assert_eq!(
         sweep_view(1, &inputs, &opts).map(|_| ()),
-        Err(BackboneError::NoSourceViews { view: "view1".into() })
+        Err(BackboneError::NoSourceViews {
+            view: "view1".into()
+        })
     );
     assert_eq!(
         sweep_view(2, &inputs, &opts).map(|_| ()),
-        Err(BackboneError::NoDepthRange { view: "view2".into() })
+        Err(BackboneError::NoDepthRange {
+            view: "view2".into()
+        })
     );
     let mut ps = PlaneSweep::new(opts.clone()).expect("valid");
     assert!(ps.is_metric());
     assert!(ps.predict(&inputs).is_err());
     let v = ps.predict(&inputs[..1]).map(|_| ());
     // view 0 names sources 1 and 2, which are outside a one-view slice
-    assert!(matches!(v, Err(BackboneError::BadViewIndex { index: 1, len: 1 })));
+    assert!(matches!(
+        v,
+        Err(BackboneError::BadViewIndex { index: 1, len: 1 })
+    ));
     inputs[1].source_views = vec![0];
     inputs[2].depth_range = Some((NEAR, FAR));
     let all = ps.predict(&inputs).expect("all views");
     assert_eq!(all.len(), 3);
     assert_eq!(all[2].index, 2);
-    assert!(PlaneSweep::new(PlaneSweepOptions { best_k: 3, num_sources: 2, ..Default::default() }).is_err());
+    assert!(
+        PlaneSweep::new(PlaneSweepOptions {
+            best_k: 3,
+            num_sources: 2,
+            ..Default::default()
+        })
+        .is_err()
+    );
 }

@@ -41,7 +41,12 @@ pub enum RefineError {
     #[error("no source views to refine against")]
     NoSources,
     #[error("selected pixel ({col}, {row}) is outside the {width}x{height} reference image")]
-    PixelOutOfBounds { col: u32, row: u32, width: usize, height: usize },
+    PixelOutOfBounds {
+        col: u32,
+        row: u32,
+        width: usize,
+        height: usize,
+    },
 }
 
 /// Options of the sparse refiner.
@@ -93,17 +98,23 @@ impl RefineOptions {
         if self.neighbourhood > 4 {
             return bad(format!("neighbourhood = {} > 4", self.neighbourhood));
         }
-        if self.window % 2 == 0 || !(3..=31).contains(&self.window) {
+        if self.window.is_multiple_of(2) || !(3..=31).contains(&self.window) {
             return bad(format!("window = {} must be odd in 3..=31", self.window));
         }
         if self.best_k == 0 {
             return bad("best_k must be at least 1".into());
         }
-        if !(self.wide_search_threshold >= 0.0) {
-            return bad(format!("wide_search_threshold = {} must be ≥ 0", self.wide_search_threshold));
+        if self.wide_search_threshold.is_nan() || self.wide_search_threshold < 0.0 {
+            return bad(format!(
+                "wide_search_threshold = {} must be ≥ 0",
+                self.wide_search_threshold
+            ));
         }
         if !(self.temperature.is_finite() && self.temperature > 0.0) {
-            return bad(format!("temperature = {} must be finite and > 0", self.temperature));
+            return bad(format!(
+                "temperature = {} must be finite and > 0",
+                self.temperature
+            ));
         }
         Ok(())
     }
@@ -159,12 +170,17 @@ struct PixelResult {
 }
 
 impl PixelResult {
-    const INVALID: Self =
-        Self { depth: f32::NAN, entropy: 1.0, confidence: 0.0, cost: f32::NAN, at_window_end: false };
+    const INVALID: Self = Self {
+        depth: f32::NAN,
+        entropy: 1.0,
+        confidence: 0.0,
+        cost: f32::NAN,
+        at_window_end: false,
+    };
 
     /// Whether `self` has a lower (valid) cost than `other`.
     fn better_than(&self, other: &Self) -> bool {
-        self.cost.is_finite() && !(other.cost <= self.cost)
+        self.cost.is_finite() && (other.cost.is_nan() || self.cost < other.cost)
     }
 }
 
@@ -206,6 +222,11 @@ impl Lattice {
     }
 }
 
+/// A low-resolution cell `(col, row)`.
+type Cell = (usize, usize);
+/// A selected pixel: its index in `selected` and its full-resolution `(col, row)`.
+type Member = (usize, (usize, usize));
+
 struct Refiner<'a> {
     input: &'a RefineInput<'a>,
     opts: &'a RefineOptions,
@@ -227,8 +248,14 @@ struct RefStats {
 impl Refiner<'_> {
     fn ref_stats(&self, col: usize, row: usize) -> RefStats {
         let g = self.input.reference.gray;
-        let (c0, c1) = (col.saturating_sub(self.half), (col + self.half + 1).min(self.w));
-        let (r0, r1) = (row.saturating_sub(self.half), (row + self.half + 1).min(self.h));
+        let (c0, c1) = (
+            col.saturating_sub(self.half),
+            (col + self.half + 1).min(self.w),
+        );
+        let (r0, r1) = (
+            row.saturating_sub(self.half),
+            (row + self.half + 1).min(self.h),
+        );
         let (mut s, mut ss) = (0.0f32, 0.0f32);
         for r in r0..r1 {
             for &v in &g.row(r)[c0..c1] {
@@ -236,7 +263,11 @@ impl Refiner<'_> {
                 ss += v * v;
             }
         }
-        RefStats { n: ((c1 - c0) * (r1 - r0)) as f32, sum: s, sum_sq: ss }
+        RefStats {
+            n: ((c1 - c0) * (r1 - r0)) as f32,
+            sum: s,
+            sum_sq: ss,
+        }
     }
 
     /// Aggregated costs `[pixel][candidate]` of `pixels` (full-res (col, row)) over the lattice
@@ -283,7 +314,17 @@ impl Refiner<'_> {
             let rho = self.lattice.rho(f64::from(k));
             let mut src_costs = vec![f32::NAN; ns * np];
             for (si, warp) in self.warps.iter().enumerate() {
-                warp.warp_block(self.input.sources[si].gray, rho, c0, r0, pw, ph, pw, &mut val, &mut valid);
+                warp.warp_block(
+                    self.input.sources[si].gray,
+                    rho,
+                    c0,
+                    r0,
+                    pw,
+                    ph,
+                    pw,
+                    &mut val,
+                    &mut valid,
+                );
                 for i in 0..pw * ph {
                     val[i] *= inside[i];
                     valid[i] *= inside[i];
@@ -346,14 +387,19 @@ impl Refiner<'_> {
         }
         let k = cands[best];
         let mut off = 0.0f32;
-        if best > 0 && best + 1 < cands.len() && cands[best - 1] + 1 == k && cands[best + 1] == k + 1 {
+        if best > 0
+            && best + 1 < cands.len()
+            && cands[best - 1] + 1 == k
+            && cands[best + 1] == k + 1
+        {
             off = parabola_offset(costs[best - 1], best_c, costs[best + 1]);
         }
         let mut q: Vec<f32> = costs.iter().map(|c| -c).collect();
         softmax_in_place(&mut q, self.opts.temperature);
         let rho = self.lattice.rho(f64::from(k) + f64::from(off));
         let has = |x: u32| cands.binary_search(&x).is_ok();
-        let at_window_end = (k > 0 && !has(k - 1)) || ((k as usize) + 1 < self.lattice.len && !has(k + 1));
+        let at_window_end =
+            (k > 0 && !has(k - 1)) || ((k as usize) + 1 < self.lattice.len && !has(k + 1));
         PixelResult {
             depth: (1.0 / rho) as f32,
             entropy: normalized_entropy(&q),
@@ -364,7 +410,11 @@ impl Refiner<'_> {
     }
 
     /// Refines the pixels of one low-res cell: `(original index, (col, row))`.
-    fn cell(&self, cell: (usize, usize), members: &[(usize, (usize, usize))]) -> Vec<(usize, PixelResult)> {
+    fn cell(
+        &self,
+        cell: (usize, usize),
+        members: &[(usize, (usize, usize))],
+    ) -> Vec<(usize, PixelResult)> {
         let opts = self.opts;
         let coarse = &self.input.coarse.depth;
         let (lw, lh) = (coarse.width(), coarse.height());
@@ -391,7 +441,11 @@ impl Refiner<'_> {
         // wide search for the pixels that are still poorly matched, or whose best candidate is
         // at the end of its window (the minimum may lie outside)
         let poor: Vec<usize> = (0..pixels.len())
-            .filter(|&i| !(results[i].cost <= opts.wide_search_threshold) || results[i].at_window_end)
+            .filter(|&i| {
+                results[i].cost.is_nan()
+                    || results[i].cost > opts.wide_search_threshold
+                    || results[i].at_window_end
+            })
             .collect();
         if !poor.is_empty() && (opts.wide_search_threshold < 2.0 || centres.is_empty()) {
             let px: Vec<(usize, usize)> = poor.iter().map(|&i| pixels[i]).collect();
@@ -476,7 +530,10 @@ fn check_view(what: &str, v: &RefineView) -> Result<(), RefineError> {
 
 /// Refines the coarse depth at the selected full-resolution pixels (see the crate docs).
 /// Deterministic; parallel over low-resolution cells.
-pub fn refine_sparse(input: &RefineInput, opts: &RefineOptions) -> Result<RefineOutput, RefineError> {
+pub fn refine_sparse(
+    input: &RefineInput,
+    opts: &RefineOptions,
+) -> Result<RefineOutput, RefineError> {
     opts.validate()?;
     if input.sources.is_empty() {
         return Err(RefineError::NoSources);
@@ -487,7 +544,9 @@ pub fn refine_sparse(input: &RefineInput, opts: &RefineOptions) -> Result<Refine
     }
     let (near, far) = input.depth_range;
     if !(near.is_finite() && far.is_finite() && near > 0.0 && far > near) {
-        return Err(RefineError::InvalidInput(format!("depth range ({near}, {far}) is invalid")));
+        return Err(RefineError::InvalidInput(format!(
+            "depth range ({near}, {far}) is invalid"
+        )));
     }
     if input.num_coarse_planes < 2 {
         return Err(RefineError::InvalidInput(format!(
@@ -497,24 +556,51 @@ pub fn refine_sparse(input: &RefineInput, opts: &RefineOptions) -> Result<Refine
     }
     let coarse = &input.coarse.depth;
     if coarse.is_empty() {
-        return Err(RefineError::InvalidInput("the coarse depth map is empty".into()));
+        return Err(RefineError::InvalidInput(
+            "the coarse depth map is empty".into(),
+        ));
     }
     let (w, h) = (input.reference.gray.width(), input.reference.gray.height());
     for &(c, r) in input.selected {
         if c as usize >= w || r as usize >= h {
-            return Err(RefineError::PixelOutOfBounds { col: c, row: r, width: w, height: h });
+            return Err(RefineError::PixelOutOfBounds {
+                col: c,
+                row: r,
+                width: w,
+                height: h,
+            });
         }
     }
     let sub = opts.sub_steps;
     let len = (input.num_coarse_planes - 1) * sub + 1;
     let (rho0, rho1) = (1.0 / near, 1.0 / far);
-    let lattice = Lattice { rho0, step: (rho1 - rho0) / (len - 1) as f64, len, sub };
+    let lattice = Lattice {
+        rho0,
+        step: (rho1 - rho0) / (len - 1) as f64,
+        len,
+        sub,
+    };
     let warps = input
         .sources
         .iter()
-        .map(|s| FrontoParallelWarp::new(input.reference.camera, input.reference.cam_from_world, s.camera, s.cam_from_world))
+        .map(|s| {
+            FrontoParallelWarp::new(
+                input.reference.camera,
+                input.reference.cam_from_world,
+                s.camera,
+                s.cam_from_world,
+            )
+        })
         .collect();
-    let refiner = Refiner { input, opts, warps, lattice, half: opts.window / 2, w, h };
+    let refiner = Refiner {
+        input,
+        opts,
+        warps,
+        lattice,
+        half: opts.window / 2,
+        w,
+        h,
+    };
     // group the selected pixels by low-res cell (same mapping as Map2::resize_nearest)
     let (lw, lh) = (coarse.width(), coarse.height());
     let cell_of = |c: u32, r: u32| {
@@ -532,7 +618,7 @@ pub fn refine_sparse(input: &RefineInput, opts: &RefineOptions) -> Result<Refine
         })
         .collect();
     order.sort_unstable();
-    let mut groups: Vec<((usize, usize), Vec<(usize, (usize, usize))>)> = Vec::new();
+    let mut groups: Vec<(Cell, Vec<Member>)> = Vec::new();
     for &(cell, i, _) in &order {
         let (c, r) = input.selected[i];
         let key = (cell % lw, cell / lw);
@@ -541,7 +627,10 @@ pub fn refine_sparse(input: &RefineInput, opts: &RefineOptions) -> Result<Refine
             _ => groups.push((key, vec![(i, (c as usize, r as usize))])),
         }
     }
-    let results: Vec<Vec<(usize, PixelResult)>> = groups.par_iter().map(|(cell, m)| refiner.cell(*cell, m)).collect();
+    let results: Vec<Vec<(usize, PixelResult)>> = groups
+        .par_iter()
+        .map(|(cell, m)| refiner.cell(*cell, m))
+        .collect();
     let n = input.selected.len();
     let mut out = RefineOutput {
         depth: vec![f32::NAN; n],
@@ -564,7 +653,12 @@ mod tests {
 
     #[test]
     fn lattice_windows_and_indices() {
-        let l = Lattice { rho0: 0.5, step: -0.01, len: 41, sub: 4 };
+        let l = Lattice {
+            rho0: 0.5,
+            step: -0.01,
+            len: 41,
+            sub: 4,
+        };
         assert_eq!(l.index_of_depth(1.0 / 0.4), Some(10));
         assert_eq!(l.index_of_depth(100.0), Some(40));
         assert_eq!(l.index_of_depth(f64::NAN), None);
@@ -577,11 +671,26 @@ mod tests {
     fn options_validation() {
         assert!(RefineOptions::default().validate().is_ok());
         for o in [
-            RefineOptions { window: 4, ..Default::default() },
-            RefineOptions { sub_steps: 0, ..Default::default() },
-            RefineOptions { best_k: 0, ..Default::default() },
-            RefineOptions { temperature: f32::NAN, ..Default::default() },
-            RefineOptions { wide_search_threshold: f32::NAN, ..Default::default() },
+            RefineOptions {
+                window: 4,
+                ..Default::default()
+            },
+            RefineOptions {
+                sub_steps: 0,
+                ..Default::default()
+            },
+            RefineOptions {
+                best_k: 0,
+                ..Default::default()
+            },
+            RefineOptions {
+                temperature: f32::NAN,
+                ..Default::default()
+            },
+            RefineOptions {
+                wide_search_threshold: f32::NAN,
+                ..Default::default()
+            },
         ] {
             assert!(o.validate().is_err(), "{o:?}");
         }

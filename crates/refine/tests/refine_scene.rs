@@ -25,7 +25,12 @@ struct Scene {
 fn build(planes: &[Plane]) -> Scene {
     let cam = Camera::pinhole(1, W as u32, H as u32, 600.0, 600.0, 320.0, 240.0);
     let target = Vec3::new(0.0, 0.0, 4.0);
-    let centers = [Vec3::zeros(), Vec3::new(0.35, 0.0, 0.0), Vec3::new(-0.35, 0.0, 0.0), Vec3::new(0.0, 0.3, 0.0)];
+    let centers = [
+        Vec3::zeros(),
+        Vec3::new(0.35, 0.0, 0.0),
+        Vec3::new(-0.35, 0.0, 0.0),
+        Vec3::new(0.0, 0.3, 0.0),
+    ];
     let poses: Vec<Rigid3> = centers.iter().map(|c| look_at(*c, target)).collect();
     let mut grays = vec![];
     let mut gt = None;
@@ -38,7 +43,13 @@ fn build(planes: &[Plane]) -> Scene {
     }
     let low = cam.rescaled(LW as u32, LH as u32);
     let (_, gt_low) = render(planes, &low, &poses[0], 1);
-    Scene { cam, poses, grays, gt: gt.expect("reference"), gt_low }
+    Scene {
+        cam,
+        poses,
+        grays,
+        gt: gt.expect("reference"),
+        gt_low,
+    }
 }
 
 fn rho_step() -> f64 {
@@ -66,10 +77,23 @@ fn coarse_view(s: &Scene, depth: Map2<f32>) -> BackboneView {
     }
 }
 
-fn run(s: &Scene, coarse: &BackboneView, selected: &[(u32, u32)], opts: &RefineOptions) -> Result<retrofit_refine::RefineOutput, RefineError> {
-    let reference = RefineView { gray: &s.grays[0], camera: &s.cam, cam_from_world: &s.poses[0] };
+fn run(
+    s: &Scene,
+    coarse: &BackboneView,
+    selected: &[(u32, u32)],
+    opts: &RefineOptions,
+) -> Result<retrofit_refine::RefineOutput, RefineError> {
+    let reference = RefineView {
+        gray: &s.grays[0],
+        camera: &s.cam,
+        cam_from_world: &s.poses[0],
+    };
     let sources = (1..s.grays.len())
-        .map(|i| RefineView { gray: &s.grays[i], camera: &s.cam, cam_from_world: &s.poses[i] })
+        .map(|i| RefineView {
+            gray: &s.grays[i],
+            camera: &s.cam,
+            cam_from_world: &s.poses[i],
+        })
         .collect();
     let input = RefineInput {
         reference,
@@ -97,11 +121,15 @@ fn fixes_a_coarse_map_fattened_across_a_depth_edge() {
     // coarse: GT snapped to the coarse planes, with the foreground fattened by 2 cells
     let q = s.gt_low.map(|&z| quantize(z));
     let fat = Map2::from_fn(LW, LH, |c, r| {
-        (c.saturating_sub(2)..(c + 3).min(LW)).map(|x| *q.get(x, r)).fold(f32::INFINITY, f32::min)
+        (c.saturating_sub(2)..(c + 3).min(LW))
+            .map(|x| *q.get(x, r))
+            .fold(f32::INFINITY, f32::min)
     });
     let coarse = coarse_view(&s, fat);
     let up = coarse.depth.resize_nearest(W, H);
-    let selected: Vec<(u32, u32)> = (100..380u32).flat_map(|r| (236..284u32).map(move |c| (c, r))).collect();
+    let selected: Vec<(u32, u32)> = (100..380u32)
+        .flat_map(|r| (236..284u32).map(move |c| (c, r)))
+        .collect();
     let out = run(&s, &coarse, &selected, &RefineOptions::default()).expect("refine");
     assert_eq!(out.depth.len(), selected.len());
     let rel = |a: f32, b: f32| (f64::from(a) / f64::from(b) - 1.0).abs();
@@ -114,7 +142,7 @@ fn fixes_a_coarse_map_fattened_across_a_depth_edge() {
         err_c += ec;
         err_r += if er.is_finite() { er } else { 1.0 };
         bad_coarse += usize::from(ec > 0.01);
-        bad_refined += usize::from(!(er <= 0.01));
+        bad_refined += usize::from(er.is_nan() || er > 0.01);
         if (c as i64 - 260).abs() >= 4 {
             far_from_edge += 1;
             far_ok += usize::from(er <= 0.01);
@@ -122,27 +150,48 @@ fn fixes_a_coarse_map_fattened_across_a_depth_edge() {
         assert!((0.0..=1.0).contains(&out.entropy[i]) && (0.0..=1.0).contains(&out.confidence[i]));
     }
     let n = selected.len() as f64;
-    assert!(bad_coarse as f64 > 0.15 * n, "the fattened coarse map should be bad: {bad_coarse}");
+    assert!(
+        bad_coarse as f64 > 0.15 * n,
+        "the fattened coarse map should be bad: {bad_coarse}"
+    );
     assert!(
         (bad_refined as f64) < 0.4 * bad_coarse as f64,
         "refined {bad_refined} vs coarse {bad_coarse} pixels off by > 1 %"
     );
-    assert!(err_r < 0.3 * err_c, "mean rel. error {} vs {}", err_r / n, err_c / n);
+    assert!(
+        err_r < 0.3 * err_c,
+        "mean rel. error {} vs {}",
+        err_r / n,
+        err_c / n
+    );
     // what is left is the window-sized fattening of ZNCC itself, within half a window of the edge
-    assert!(far_ok as f64 > 0.98 * far_from_edge as f64, "{far_ok}/{far_from_edge}");
+    assert!(
+        far_ok as f64 > 0.98 * far_from_edge as f64,
+        "{far_ok}/{far_from_edge}"
+    );
 }
 
 #[test]
 fn refined_depths_on_a_slanted_plane_are_within_a_fine_step() {
     let n = Vec3::new(0.5, 0.0, 0.75f64.sqrt());
-    let plane = Plane { n, offset: n.dot(&Vec3::new(0.0, 0.0, 4.0)), clip: None, flat: None, seed: 5, scale: 0.04 };
+    let plane = Plane {
+        n,
+        offset: n.dot(&Vec3::new(0.0, 0.0, 4.0)),
+        clip: None,
+        flat: None,
+        seed: 5,
+        scale: 0.04,
+    };
     let s = build(&[plane]);
     let coarse = coarse_view(&s, s.gt_low.map(|&z| quantize(z)));
     let up = coarse.depth.resize_nearest(W, H);
     let selected: Vec<(u32, u32)> = (20..460u32)
         .step_by(7)
         .flat_map(|r| (20..620u32).step_by(5).map(move |c| (c, r)))
-        .filter(|&(c, r)| (f64::from(*s.gt.get(c as usize, r as usize))).clamp(NEAR, FAR) == f64::from(*s.gt.get(c as usize, r as usize)))
+        .filter(|&(c, r)| {
+            (f64::from(*s.gt.get(c as usize, r as usize))).clamp(NEAR, FAR)
+                == f64::from(*s.gt.get(c as usize, r as usize))
+        })
         .collect();
     assert!(selected.len() > 4000);
     let out = run(&s, &coarse, &selected, &RefineOptions::default()).expect("refine");
@@ -155,11 +204,18 @@ fn refined_depths_on_a_slanted_plane_are_within_a_fine_step() {
         errs_c.push((1.0 / f64::from(*up.get(c as usize, r as usize)) - gt).abs() / step);
     }
     let within = errs_r.iter().filter(|e| **e < 0.25).count();
-    assert!(within as f64 > 0.95 * errs_r.len() as f64, "{within}/{}", errs_r.len());
+    assert!(
+        within as f64 > 0.95 * errs_r.len() as f64,
+        "{within}/{}",
+        errs_r.len()
+    );
     errs_r.sort_by(f64::total_cmp);
     errs_c.sort_by(f64::total_cmp);
     let (mr, mc) = (errs_r[errs_r.len() / 2], errs_c[errs_c.len() / 2]);
-    assert!(mr < 0.1 && mr < 0.5 * mc, "median error {mr} vs coarse {mc} (coarse steps)");
+    assert!(
+        mr < 0.1 && mr < 0.5 * mc,
+        "median error {mr} vs coarse {mc} (coarse steps)"
+    );
 }
 
 #[test]
@@ -170,13 +226,29 @@ fn wide_search_fixes_gross_mismatches_and_tiles_match_single_pixels() {
     // a coarse map 12 coarse steps off everywhere
     let wrong = (1.0 / (1.0 / 4.0 - 12.0 * rho_step())) as f32;
     let coarse = coarse_view(&s, Map2::filled(LW, LH, wrong));
-    let selected: Vec<(u32, u32)> = (200..216u32).flat_map(|r| (300..316u32).map(move |c| (c, r))).collect();
+    let selected: Vec<(u32, u32)> = (200..216u32)
+        .flat_map(|r| (300..316u32).map(move |c| (c, r)))
+        .collect();
     let off = |o: &retrofit_refine::RefineOutput| {
-        o.depth.iter().map(|&d| (1.0 / f64::from(d) - 0.25).abs() / rho_step()).fold(0.0f64, f64::max)
+        o.depth
+            .iter()
+            .map(|&d| (1.0 / f64::from(d) - 0.25).abs() / rho_step())
+            .fold(0.0f64, f64::max)
     };
-    let narrow = run(&s, &coarse, &selected, &RefineOptions { wide_search_threshold: 2.0, ..Default::default() })
-        .expect("refine");
-    assert!(off(&narrow) > 5.0, "without the wide search the pixel stays wrong");
+    let narrow = run(
+        &s,
+        &coarse,
+        &selected,
+        &RefineOptions {
+            wide_search_threshold: 2.0,
+            ..Default::default()
+        },
+    )
+    .expect("refine");
+    assert!(
+        off(&narrow) > 5.0,
+        "without the wide search the pixel stays wrong"
+    );
     let wide = run(&s, &coarse, &selected, &RefineOptions::default()).expect("refine");
     assert!(off(&wide) < 0.25, "wide search error {} steps", off(&wide));
     assert!(wide.best_cost.iter().all(|&c| c < 0.1));
@@ -187,11 +259,21 @@ fn wide_search_fixes_gross_mismatches_and_tiles_match_single_pixels() {
     assert!(off(&tiled) < 0.25);
     for &i in &[0usize, 17, 100, 255] {
         let one = run(&s, &good, &selected[i..=i], &RefineOptions::default()).expect("refine");
-        assert!((one.depth[0] - tiled.depth[i]).abs() < 1e-4 * tiled.depth[i], "{i}");
+        assert!(
+            (one.depth[0] - tiled.depth[i]).abs() < 1e-4 * tiled.depth[i],
+            "{i}"
+        );
         assert!((one.entropy[0] - tiled.entropy[i]).abs() < 1e-3, "{i}");
-        assert!((one.confidence[0] - tiled.confidence[i]).abs() < 1e-3, "{i}");
-        let one_wide = run(&s, &coarse, &selected[i..=i], &RefineOptions::default()).expect("refine");
-        assert!((one_wide.depth[0] - wide.depth[i]).abs() < 1e-4 * wide.depth[i], "{i}");
+        assert!(
+            (one.confidence[0] - tiled.confidence[i]).abs() < 1e-3,
+            "{i}"
+        );
+        let one_wide =
+            run(&s, &coarse, &selected[i..=i], &RefineOptions::default()).expect("refine");
+        assert!(
+            (one_wide.depth[0] - wide.depth[i]).abs() < 1e-4 * wide.depth[i],
+            "{i}"
+        );
     }
 }
 
@@ -205,7 +287,11 @@ fn input_errors() {
         run(&s, &coarse, &[(640, 0)], &RefineOptions::default()),
         Err(RefineError::PixelOutOfBounds { col: 640, .. })
     ));
-    let reference = RefineView { gray: &s.grays[0], camera: &s.cam, cam_from_world: &s.poses[0] };
+    let reference = RefineView {
+        gray: &s.grays[0],
+        camera: &s.cam,
+        cam_from_world: &s.poses[0],
+    };
     let input = RefineInput {
         reference,
         sources: vec![],
@@ -214,7 +300,10 @@ fn input_errors() {
         num_coarse_planes: DC,
         selected: &[(1, 1)],
     };
-    assert_eq!(refine_sparse(&input, &RefineOptions::default()), Err(RefineError::NoSources));
+    assert_eq!(
+        refine_sparse(&input, &RefineOptions::default()),
+        Err(RefineError::NoSources)
+    );
     let empty = run(&s, &coarse, &[], &RefineOptions::default()).expect("empty selection");
     assert!(empty.depth.is_empty());
 }

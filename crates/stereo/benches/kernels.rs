@@ -12,7 +12,10 @@ fn bench(c: &mut Criterion) {
     });
     let cam = Camera::pinhole(1, 3072, 2048, 2700.0, 2700.0, 1536.0, 1024.0);
     let rp = Rigid3::identity();
-    let sp = Rigid3::new(UnitQuaternion::from_scaled_axis(Vec3::new(0.0, 0.05, 0.0)), Vec3::new(-0.5, 0.0, 0.0));
+    let sp = Rigid3::new(
+        UnitQuaternion::from_scaled_axis(Vec3::new(0.0, 0.05, 0.0)),
+        Vec3::new(-0.5, 0.0, 0.0),
+    );
     let warp = FrontoParallelWarp::new(&cam, &rp, &cam, &sp);
     let (w, h) = (3072usize, 32usize);
     let mut vals = vec![0.0f32; w * h];

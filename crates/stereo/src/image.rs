@@ -88,7 +88,8 @@ mod tests {
 
     #[test]
     fn gray_of_pure_colours() {
-        let rgb = Map2::from_vec(3, 1, vec![[255u8, 0, 0], [0, 255, 0], [255, 255, 255]]).expect("size");
+        let rgb =
+            Map2::from_vec(3, 1, vec![[255u8, 0, 0], [0, 255, 0], [255, 255, 255]]).expect("size");
         let g = rgb_to_gray(&rgb);
         assert!((g.get(0, 0) - 0.299).abs() < 1e-6);
         assert!((g.get(1, 0) - 0.587).abs() < 1e-6);

@@ -85,7 +85,12 @@ fn geometry_score(model: &SparseModel, reference: &Image, cand: &Image, scale: f
 /// point (or when the model has no points) are ranked after, by a camera-geometry score: how
 /// many samples of the reference frustum they see, weighted by the same angle weight.
 /// Ties are broken by image id, so the result is deterministic.
-pub fn select_source_views(model: &SparseModel, ref_image_id: u32, candidates: &[u32], k: usize) -> Vec<u32> {
+pub fn select_source_views(
+    model: &SparseModel,
+    ref_image_id: u32,
+    candidates: &[u32],
+    k: usize,
+) -> Vec<u32> {
     let Some(reference) = model.images.get(&ref_image_id) else {
         return Vec::new();
     };
@@ -102,10 +107,15 @@ pub fn select_source_views(model: &SparseModel, ref_image_id: u32, candidates: &
     // scale of the layout for the geometry fallback: median distance to the candidates, or the
     // median depth of the sparse points when there are some
     let depths = model.point_depths_in(reference);
-    let scale = percentile_range(&depths, 50.0, 50.0).map(|r| r.0).unwrap_or_else(|| {
-        let d: Vec<f64> = cands.iter().map(|c| (c.center_in_world() - c_ref).norm()).collect();
-        percentile_range(&d, 50.0, 50.0).map_or(1.0, |r| r.0 * 3.0)
-    });
+    let scale = percentile_range(&depths, 50.0, 50.0)
+        .map(|r| r.0)
+        .unwrap_or_else(|| {
+            let d: Vec<f64> = cands
+                .iter()
+                .map(|c| (c.center_in_world() - c_ref).norm())
+                .collect();
+            percentile_range(&d, 50.0, 50.0).map_or(1.0, |r| r.0 * 3.0)
+        });
     let mut scored: Vec<(f64, f64, u32)> = cands
         .drain(..)
         .map(|cand| {
@@ -120,7 +130,11 @@ pub fn select_source_views(model: &SparseModel, ref_image_id: u32, candidates: &
             (sparse, geom, cand.id)
         })
         .collect();
-    scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.total_cmp(&a.1)).then(a.2.cmp(&b.2)));
+    scored.sort_by(|a, b| {
+        b.0.total_cmp(&a.0)
+            .then(b.1.total_cmp(&a.1))
+            .then(a.2.cmp(&b.2))
+    });
     scored.into_iter().take(k).map(|s| s.2).collect()
 }
 
@@ -147,7 +161,8 @@ mod tests {
     /// Cameras on the x axis at `xs`, all looking down +z; points on a grid at z = 5.
     fn model(xs: &[f64], with_points: bool) -> SparseModel {
         let mut m = SparseModel::default();
-        m.cameras.insert(1, Camera::pinhole(1, 200, 150, 150.0, 150.0, 100.0, 75.0));
+        m.cameras
+            .insert(1, Camera::pinhole(1, 200, 150, 150.0, 150.0, 100.0, 75.0));
         for (i, &x) in xs.iter().enumerate() {
             let id = i as u32 + 1;
             let pose = Rigid3::new(UnitQuaternion::identity(), Vec3::new(-x, 0.0, 0.0));
@@ -167,7 +182,11 @@ mod tests {
             for gy in -3..=3 {
                 for gx in -3..=3 {
                     pid += 1;
-                    let p = Vec3::new(f64::from(gx) * 0.5, f64::from(gy) * 0.4, 5.0 + 0.1 * f64::from(gx));
+                    let p = Vec3::new(
+                        f64::from(gx) * 0.5,
+                        f64::from(gy) * 0.4,
+                        5.0 + 0.1 * f64::from(gx),
+                    );
                     let mut track = vec![];
                     for img in m.images.values_mut() {
                         let cam = &m.cameras[&1];
@@ -175,10 +194,22 @@ mod tests {
                             && cam.contains(&uv)
                         {
                             track.push((img.id, img.points2d.len() as u32));
-                            img.points2d.push(Point2D { xy: uv, point3d_id: Some(pid) });
+                            img.points2d.push(Point2D {
+                                xy: uv,
+                                point3d_id: Some(pid),
+                            });
                         }
                     }
-                    m.points3d.insert(pid, Point3D { id: pid, p_in_world: p, rgb: [0; 3], error: 0.5, track });
+                    m.points3d.insert(
+                        pid,
+                        Point3D {
+                            id: pid,
+                            p_in_world: p,
+                            rgb: [0; 3],
+                            error: 0.5,
+                            track,
+                        },
+                    );
                 }
             }
         }

@@ -23,10 +23,7 @@ pub fn plane_sweep_homography(
 ) -> Matrix3<f64> {
     let r = src_from_ref.rotation_matrix();
     let t = src_from_ref.translation;
-    let k_r_inv = ref_cam
-        .k()
-        .try_inverse()
-        .unwrap_or_else(Matrix3::identity);
+    let k_r_inv = ref_cam.k().try_inverse().unwrap_or_else(Matrix3::identity);
     let n_over_d = Vector3::new(0.0, 0.0, 1.0 / depth);
     src_cam.k() * (r + t * n_over_d.transpose()) * k_r_inv
 }
@@ -80,9 +77,15 @@ impl FrontoParallelWarp {
         let a = &self.a;
         let b = &self.b;
         Matrix3::new(
-            a[0][0], a[0][1], a[0][2] + rho * b[0],
-            a[1][0], a[1][1], a[1][2] + rho * b[1],
-            a[2][0], a[2][1], a[2][2] + rho * b[2],
+            a[0][0],
+            a[0][1],
+            a[0][2] + rho * b[0],
+            a[1][0],
+            a[1][1],
+            a[1][2] + rho * b[1],
+            a[2][0],
+            a[2][1],
+            a[2][2] + rho * b[2],
         )
     }
 
@@ -178,13 +181,24 @@ pub fn sample_bilinear(img: &Map2<f32>, x: f64, y: f64) -> Option<f32> {
     if w == 0 || h == 0 || !(x >= 0.0 && y >= 0.0 && x <= w as f64 && y <= h as f64) {
         return None;
     }
-    Some(bilinear_clamped(img.as_slice(), w, h, (x - 0.5) as f32, (y - 0.5) as f32))
+    Some(bilinear_clamped(
+        img.as_slice(),
+        w,
+        h,
+        (x - 0.5) as f32,
+        (y - 0.5) as f32,
+    ))
 }
 
 /// Warps `src` into a `width × height` reference grid with `homography` (reference continuous
 /// coordinates → source continuous coordinates, e.g. from [`plane_sweep_homography`]). Pixels
 /// that map outside the source image, or behind it, are NaN.
-pub fn warp_bilinear(src: &Map2<f32>, homography: &Matrix3<f64>, width: usize, height: usize) -> Map2<f32> {
+pub fn warp_bilinear(
+    src: &Map2<f32>,
+    homography: &Matrix3<f64>,
+    width: usize,
+    height: usize,
+) -> Map2<f32> {
     Map2::from_fn(width, height, |c, r| {
         let p = homography * Vector3::new(c as f64 + 0.5, r as f64 + 0.5, 1.0);
         if p.z <= 1e-12 {
@@ -252,7 +266,9 @@ mod tests {
     #[test]
     fn warp_block_matches_warp_bilinear() {
         let (rc, sc, rp, sp) = setup();
-        let src = Map2::from_fn(300, 200, |c, r| ((c as f32 * 0.13).sin() + (r as f32 * 0.07).cos()) * 0.5);
+        let src = Map2::from_fn(300, 200, |c, r| {
+            ((c as f32 * 0.13).sin() + (r as f32 * 0.07).cos()) * 0.5
+        });
         let warp = FrontoParallelWarp::new(&rc, &rp, &sc, &sp);
         let d = 4.0;
         let full = warp_bilinear(&src, &warp.homography(d), 320, 240);

@@ -52,7 +52,12 @@ fn integral(w: usize, h: usize, f: impl Fn(usize, usize) -> f64) -> Vec<f64> {
 /// The clipped window `[c0, c1) × [r0, r1)` of pixel `(c, r)`.
 #[inline]
 fn window_of(c: usize, r: usize, half: usize, w: usize, h: usize) -> (usize, usize, usize, usize) {
-    (c.saturating_sub(half), (c + half + 1).min(w), r.saturating_sub(half), (r + half + 1).min(h))
+    (
+        c.saturating_sub(half),
+        (c + half + 1).min(w),
+        r.saturating_sub(half),
+        (r + half + 1).min(h),
+    )
 }
 
 #[inline]
@@ -98,8 +103,20 @@ pub fn zncc_box(a: &Map2<f32>, b: &Map2<f32>, window: usize) -> Map2<f32> {
     }
     let half = window / 2;
     let ok = |c: usize, r: usize| a.get(c, r).is_finite() && b.get(c, r).is_finite();
-    let va = |c: usize, r: usize| if ok(c, r) { f64::from(*a.get(c, r)) } else { 0.0 };
-    let vb = |c: usize, r: usize| if ok(c, r) { f64::from(*b.get(c, r)) } else { 0.0 };
+    let va = |c: usize, r: usize| {
+        if ok(c, r) {
+            f64::from(*a.get(c, r))
+        } else {
+            0.0
+        }
+    };
+    let vb = |c: usize, r: usize| {
+        if ok(c, r) {
+            f64::from(*b.get(c, r))
+        } else {
+            0.0
+        }
+    };
     let bad = integral(w, h, |c, r| if ok(c, r) { 0.0 } else { 1.0 });
     let sa = integral(w, h, va);
     let saa = integral(w, h, |c, r| va(c, r).powi(2));
@@ -177,11 +194,16 @@ mod tests {
     #[test]
     fn matches_brute_force_and_handles_nan_and_flat() {
         let a = Map2::from_fn(25, 20, texture);
-        let mut b = Map2::from_fn(25, 20, |c, r| texture(c + 1, r) * 0.8 + 0.05 * ((c * r) % 3) as f32);
+        let mut b = Map2::from_fn(25, 20, |c, r| {
+            texture(c + 1, r) * 0.8 + 0.05 * ((c * r) % 3) as f32
+        });
         let cost = zncc_box(&a, &b, 7);
         for &(c, r) in &[(0usize, 0usize), (12, 10), (24, 19), (3, 17), (20, 2)] {
             let want = brute(&a, &b, c, r, 3);
-            assert!((f64::from(*cost.get(c, r)) - want).abs() < 1e-4, "({c},{r})");
+            assert!(
+                (f64::from(*cost.get(c, r)) - want).abs() < 1e-4,
+                "({c},{r})"
+            );
         }
         *b.get_mut(10, 10) = f32::NAN;
         let cost = zncc_box(&a, &b, 7);

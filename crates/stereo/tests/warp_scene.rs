@@ -15,9 +15,19 @@ fn warping_a_source_at_the_true_plane_reproduces_the_reference() {
     let (ref_img, _) = render(&planes, &cam, &rp, 2);
     let (src_img, _) = render(&planes, &cam, &sp, 2);
     let src_from_ref = sp.compose(&rp.inverse());
-    let warped = warp_bilinear(&src_img, &plane_sweep_homography(&cam, &cam, &src_from_ref, 4.0), 160, 120);
+    let warped = warp_bilinear(
+        &src_img,
+        &plane_sweep_homography(&cam, &cam, &src_from_ref, 4.0),
+        160,
+        120,
+    );
     let cost = zncc_box(&ref_img, &warped, 7);
-    let wrong = warp_bilinear(&src_img, &plane_sweep_homography(&cam, &cam, &src_from_ref, 3.0), 160, 120);
+    let wrong = warp_bilinear(
+        &src_img,
+        &plane_sweep_homography(&cam, &cam, &src_from_ref, 3.0),
+        160,
+        120,
+    );
     let cost_wrong = zncc_box(&ref_img, &wrong, 7);
     let (mut n, mut good, mut sum_wrong) = (0, 0, 0.0);
     for r in 0..120 {

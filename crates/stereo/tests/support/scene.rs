@@ -22,7 +22,14 @@ pub struct Plane {
 impl Plane {
     /// The fronto-parallel plane z = `z`.
     pub fn z(z: f64, seed: u32) -> Self {
-        Self { n: Vec3::new(0.0, 0.0, 1.0), offset: z, clip: None, flat: None, seed, scale: 0.1 }
+        Self {
+            n: Vec3::new(0.0, 0.0, 1.0),
+            offset: z,
+            clip: None,
+            flat: None,
+            seed,
+            scale: 0.1,
+        }
     }
 }
 
@@ -59,11 +66,16 @@ impl Plane {
             return 0.5;
         }
         // two in-plane axes
-        let helper = if self.n.x.abs() < 0.9 { Vec3::x() } else { Vec3::y() };
+        let helper = if self.n.x.abs() < 0.9 {
+            Vec3::x()
+        } else {
+            Vec3::y()
+        };
         let e1 = self.n.cross(&helper).normalize();
         let e2 = self.n.cross(&e1);
         let (u, v) = (p.dot(&e1) / self.scale, p.dot(&e2) / self.scale);
-        let t = 0.55 * value_noise(u, v, self.seed) + 0.3 * value_noise(2.1 * u, 2.1 * v, self.seed + 1)
+        let t = 0.55 * value_noise(u, v, self.seed)
+            + 0.3 * value_noise(2.1 * u, 2.1 * v, self.seed + 1)
             + 0.15 * value_noise(4.3 * u, 4.3 * v, self.seed + 2);
         0.1 + 0.8 * t
     }
@@ -81,7 +93,12 @@ pub fn look_at(center: Vec3, target: Vec3) -> Rigid3 {
 
 /// Renders gray intensities and the GT depth (along the optical axis; NaN where nothing is hit)
 /// with `ss × ss` supersampling of the intensity (depth at the pixel centre).
-pub fn render(planes: &[Plane], cam: &Camera, cam_from_world: &Rigid3, ss: usize) -> (Map2<f32>, Map2<f32>) {
+pub fn render(
+    planes: &[Plane],
+    cam: &Camera,
+    cam_from_world: &Rigid3,
+    ss: usize,
+) -> (Map2<f32>, Map2<f32>) {
     let world_from_cam = cam_from_world.inverse();
     let origin = world_from_cam.translation;
     let hit = |x: f64, y: f64| -> Option<(f64, f64)> {

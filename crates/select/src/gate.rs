@@ -165,8 +165,11 @@ impl Gate {
     fn logit(&self, x: &[f32; GATE_INPUTS]) -> f32 {
         let mut z = self.b2;
         for ((row, b), w2) in self.w1.iter().zip(&self.b1).zip(&self.w2) {
+            if *w2 == 0.0 {
+                continue; // a unit with no output weight contributes nothing
+            }
             let a = b + row.iter().zip(x).map(|(p, q)| p * q).sum::<f32>();
-            z += w2 * a.tanh();
+            z += w2 * fast_tanh(a);
         }
         z
     }
@@ -234,6 +237,12 @@ impl WeightsFile for Gate {
     fn validate(&self) -> Result<(), SelectError> {
         Gate::validate(self)
     }
+}
+
+/// `tanh(a) = 1 − 2 / (e^{2a} + 1)`: one `exp`, exact to ~1e-7 absolute, saturating correctly.
+#[inline]
+fn fast_tanh(a: f32) -> f32 {
+    1.0 - 2.0 / ((2.0 * a).exp() + 1.0)
 }
 
 #[inline]
@@ -399,4 +408,17 @@ pub fn fit_gate(samples: &[GateSample], opts: &TrainOptions) -> Result<Gate, Sel
     };
     gate.validate()?;
     Ok(gate)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn fast_tanh_matches_std() {
+        for i in -2000..=2000 {
+            let a = i as f32 * 0.01;
+            assert!((super::fast_tanh(a) - a.tanh()).abs() < 1e-6, "{a}");
+        }
+        assert_eq!(super::fast_tanh(100.0), 1.0);
+        assert_eq!(super::fast_tanh(-100.0), -1.0);
+    }
 }

@@ -240,7 +240,7 @@ impl Selector {
             score_full.as_slice()
         };
         let idx: Vec<u32> = match (self.opts.fraction, self.opts.alpha) {
-            (Some(f), _) => top_k_indices(values, round_count(f, n)),
+            (Some(f), _) => top_k_radix(values, round_count(f, n)),
             (None, Some(a)) => values
                 .iter()
                 .enumerate()
@@ -296,7 +296,9 @@ pub(crate) fn rank_key(v: f32, index: usize) -> u64 {
     (u64::from(descending_key(v)) << 32) | index as u64
 }
 
-/// The indices of the `k` highest values (ties: lower index first), sorted ascending.
+/// The indices of the `k` highest values (ties: lower index first), sorted ascending, by
+/// `select_nth_unstable` on packed keys: the oracle of [`top_k_radix`].
+#[cfg(test)]
 pub(crate) fn top_k_indices(values: &[f32], k: usize) -> Vec<u32> {
     let n = values.len();
     let k = k.min(n);
@@ -317,6 +319,69 @@ pub(crate) fn top_k_indices(values: &[f32], k: usize) -> Vec<u32> {
     idx
 }
 
+/// The same set as [`top_k_indices`] by a two-pass radix select on the 32-bit descending keys
+/// (16-bit histograms; no sort), gathered in index order, so ties at the cut go to the lower
+/// indices and the output is already sorted. O(N).
+pub(crate) fn top_k_radix(values: &[f32], k: usize) -> Vec<u32> {
+    let n = values.len();
+    let k = k.min(n);
+    if k == 0 {
+        return Vec::new();
+    }
+    if k == n {
+        return (0..n as u32).collect();
+    }
+    let keys: Vec<u32> = values.par_iter().map(|&v| descending_key(v)).collect();
+    // the k-th smallest key: its high 16 bits first, then its low 16 bits
+    let hist = |pred: &(dyn Fn(u32) -> Option<usize> + Sync)| -> Vec<usize> {
+        keys.par_chunks(1 << 16)
+            .map(|c| {
+                let mut h = vec![0usize; 1 << 16];
+                for &key in c {
+                    if let Some(b) = pred(key) {
+                        h[b] += 1;
+                    }
+                }
+                h
+            })
+            .reduce(
+                || vec![0usize; 1 << 16],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            )
+    };
+    // returns (bin, count strictly below the bin)
+    let find = |h: &[usize], rank: usize| -> (usize, usize) {
+        let mut below = 0usize;
+        for (b, &c) in h.iter().enumerate() {
+            if below + c > rank {
+                return (b, below);
+            }
+            below += c;
+        }
+        (h.len() - 1, below)
+    };
+    let h1 = hist(&|key| Some((key >> 16) as usize));
+    let (hi, below_hi) = find(&h1, k - 1);
+    let h2 = hist(&|key| ((key >> 16) as usize == hi).then_some((key & 0xFFFF) as usize));
+    let (lo, below_lo) = find(&h2, k - 1 - below_hi);
+    let t = ((hi as u32) << 16) | lo as u32;
+    // keys < t are all taken; of the keys == t, the first `need` in index order
+    let mut need = k - below_hi - below_lo;
+    let mut out = Vec::with_capacity(k);
+    for (i, &key) in keys.iter().enumerate() {
+        if key < t {
+            out.push(i as u32);
+        } else if key == t && need > 0 {
+            out.push(i as u32);
+            need -= 1;
+        }
+    }
+    out
+}
+
 /// The share of a `width × height` image that `n_selected` pixels cover (0 for an empty image).
 pub fn fraction_selected(n_selected: usize, width: usize, height: usize) -> f64 {
     let n = width * height;
@@ -330,6 +395,7 @@ pub fn fraction_selected(n_selected: usize, width: usize, height: usize) -> f64 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::strategy::Strategy;
 
     #[test]
     fn kind_names_round_trip() {
@@ -365,6 +431,22 @@ mod tests {
             })
             .is_err()
         );
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn radix_top_k_matches_the_sorting_oracle(
+            vals in proptest::collection::vec(proptest::prop_oneof![
+                (0u8..6).prop_map(|v| f32::from(v) / 4.0),
+                -1e6f32..1e6,
+                proptest::strategy::Just(f32::NAN),
+                proptest::strategy::Just(-0.0f32),
+            ], 0..400),
+            frac in 0.0f64..=1.0,
+        ) {
+            let k = round_count(frac, vals.len());
+            proptest::prop_assert_eq!(top_k_radix(&vals, k), top_k_indices(&vals, k));
+        }
     }
 
     #[test]

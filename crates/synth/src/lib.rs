@@ -58,7 +58,11 @@ pub struct SynthScene {
 impl SynthScene {
     /// The image names, in view order.
     pub fn image_names(&self) -> Vec<String> {
-        self.model.images_by_name().iter().map(|i| i.name.clone()).collect()
+        self.model
+            .images_by_name()
+            .iter()
+            .map(|i| i.name.clone())
+            .collect()
     }
 }
 
@@ -81,7 +85,11 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthScene, SynthError> {
         gt_depth.push(r.depth);
         gt_object.push(r.object);
     }
-    tracing::debug!(views = views.len(), secs = start.elapsed().as_secs_f64(), "synth: rendered");
+    tracing::debug!(
+        views = views.len(),
+        secs = start.elapsed().as_secs_f64(),
+        "synth: rendered"
+    );
 
     let ext = opts.image_format.extension();
     let mut model_images: Vec<Image> = views
@@ -95,7 +103,15 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthScene, SynthError> {
             points2d: Vec::new(),
         })
         .collect();
-    let points3d = points::make_points(&mesh, &views, &gt_depth, &images, &mut model_images, opts.points_per_view, opts.seed);
+    let points3d = points::make_points(
+        &mesh,
+        &views,
+        &gt_depth,
+        &images,
+        &mut model_images,
+        opts.points_per_view,
+        opts.seed,
+    );
 
     let scans = scan::scanner_poses(opts, &world_from_scene)
         .iter()
@@ -112,7 +128,10 @@ pub fn generate(opts: &SynthOptions) -> Result<SynthScene, SynthError> {
     );
 
     let model = SparseModel {
-        cameras: views.iter().map(|v| (v.camera.id, v.camera.clone())).collect::<BTreeMap<_, _>>(),
+        cameras: views
+            .iter()
+            .map(|v| (v.camera.id, v.camera.clone()))
+            .collect::<BTreeMap<_, _>>(),
         images: model_images.into_iter().map(|i| (i.id, i)).collect(),
         points3d,
     };

@@ -94,7 +94,10 @@ impl SceneMesh {
                 triangles.len()
             )));
         }
-        if let Some(bad) = triangle_object.iter().find(|&&o| o as usize >= objects.len()) {
+        if let Some(bad) = triangle_object
+            .iter()
+            .find(|&&o| o as usize >= objects.len())
+        {
             return Err(SynthError::Mesh(format!(
                 "object id {bad} out of range ({} objects)",
                 objects.len()
@@ -104,11 +107,20 @@ impl SceneMesh {
             return Err(SynthError::Mesh("non-finite vertex".into()));
         }
         let nv = vertices.len();
-        if let Some(t) = triangles.iter().find(|t| t.iter().any(|&i| i as usize >= nv)) {
-            return Err(SynthError::Mesh(format!("triangle {t:?} indexes past {nv} vertices")));
+        if let Some(t) = triangles
+            .iter()
+            .find(|t| t.iter().any(|&i| i as usize >= nv))
+        {
+            return Err(SynthError::Mesh(format!(
+                "triangle {t:?} indexes past {nv} vertices"
+            )));
         }
-        let verts: Vec<Vector> = vertices.iter().map(|v| Vector::new(v[0], v[1], v[2])).collect();
-        let trimesh = TriMesh::new(verts, triangles.clone()).map_err(|e| SynthError::Mesh(format!("{e:?}")))?;
+        let verts: Vec<Vector> = vertices
+            .iter()
+            .map(|v| Vector::new(v[0], v[1], v[2]))
+            .collect();
+        let trimesh = TriMesh::new(verts, triangles.clone())
+            .map_err(|e| SynthError::Mesh(format!("{e:?}")))?;
         Ok(Self {
             vertices,
             triangles,
@@ -159,8 +171,14 @@ impl SceneMesh {
             Vector::new(origin.x as f32, origin.y as f32, origin.z as f32),
             Vector::new(dir.x as f32, dir.y as f32, dir.z as f32),
         );
-        let max = if max_t.is_finite() { max_t as f32 } else { f32::MAX };
-        let hit = self.trimesh.cast_local_ray_and_get_normal(&ray, max, false)?;
+        let max = if max_t.is_finite() {
+            max_t as f32
+        } else {
+            f32::MAX
+        };
+        let hit = self
+            .trimesh
+            .cast_local_ray_and_get_normal(&ray, max, false)?;
         let tri = hit.subshape;
         if tri as usize >= self.triangles.len() {
             return None;
@@ -200,7 +218,11 @@ impl SceneMesh {
     pub fn distance_to_point(&self, p: Vec3) -> f64 {
         let q = Vector::new(p.x as f32, p.y as f32, p.z as f32);
         let proj = self.trimesh.project_local_point(q, false);
-        let c = Vec3::new(f64::from(proj.point.x), f64::from(proj.point.y), f64::from(proj.point.z));
+        let c = Vec3::new(
+            f64::from(proj.point.x),
+            f64::from(proj.point.y),
+            f64::from(proj.point.z),
+        );
         (c - p).norm()
     }
 
@@ -250,8 +272,16 @@ pub(crate) struct MeshBuilder {
 }
 
 impl MeshBuilder {
-    fn begin(&mut self, kind: ObjectKind, name: &str, thickness: Option<f64>, axis: Vec<Vec3>, material: Material) -> u32 {
-        self.objects.push((kind, name.to_string(), thickness, axis, material));
+    fn begin(
+        &mut self,
+        kind: ObjectKind,
+        name: &str,
+        thickness: Option<f64>,
+        axis: Vec<Vec3>,
+        material: Material,
+    ) -> u32 {
+        self.objects
+            .push((kind, name.to_string(), thickness, axis, material));
         (self.objects.len() - 1) as u32
     }
 
@@ -272,14 +302,36 @@ impl MeshBuilder {
     }
 
     /// A flat rectangle `centre ± u ± v` (u, v are half-extent vectors).
-    pub fn plane(&mut self, kind: ObjectKind, name: &str, centre: Vec3, u: Vec3, v: Vec3, material: Material) -> u32 {
+    pub fn plane(
+        &mut self,
+        kind: ObjectKind,
+        name: &str,
+        centre: Vec3,
+        u: Vec3,
+        v: Vec3,
+        material: Material,
+    ) -> u32 {
         let o = self.begin(kind, name, None, Vec::new(), material);
-        self.quad(o, centre - u - v, centre + u - v, centre + u + v, centre - u + v);
+        self.quad(
+            o,
+            centre - u - v,
+            centre + u - v,
+            centre + u + v,
+            centre - u + v,
+        );
         o
     }
 
     /// A box with half sizes `half`, rotated by `yaw` about z, centred at `centre`.
-    pub fn cuboid(&mut self, kind: ObjectKind, name: &str, centre: Vec3, half: Vec3, yaw: f64, material: Material) -> u32 {
+    pub fn cuboid(
+        &mut self,
+        kind: ObjectKind,
+        name: &str,
+        centre: Vec3,
+        half: Vec3,
+        yaw: f64,
+        material: Material,
+    ) -> u32 {
         let o = self.begin(kind, name, None, Vec::new(), material);
         let (s, c) = yaw.sin_cos();
         let ex = Vec3::new(c, s, 0.0) * half.x;
@@ -287,12 +339,48 @@ impl MeshBuilder {
         let ez = Vec3::z() * half.z;
         let p = |sx: f64, sy: f64, sz: f64| centre + ex * sx + ey * sy + ez * sz;
         // six outward-facing faces
-        self.quad(o, p(-1., -1., -1.), p(-1., 1., -1.), p(1., 1., -1.), p(1., -1., -1.));
-        self.quad(o, p(-1., -1., 1.), p(1., -1., 1.), p(1., 1., 1.), p(-1., 1., 1.));
-        self.quad(o, p(-1., -1., -1.), p(1., -1., -1.), p(1., -1., 1.), p(-1., -1., 1.));
-        self.quad(o, p(1., 1., -1.), p(-1., 1., -1.), p(-1., 1., 1.), p(1., 1., 1.));
-        self.quad(o, p(-1., 1., -1.), p(-1., -1., -1.), p(-1., -1., 1.), p(-1., 1., 1.));
-        self.quad(o, p(1., -1., -1.), p(1., 1., -1.), p(1., 1., 1.), p(1., -1., 1.));
+        self.quad(
+            o,
+            p(-1., -1., -1.),
+            p(-1., 1., -1.),
+            p(1., 1., -1.),
+            p(1., -1., -1.),
+        );
+        self.quad(
+            o,
+            p(-1., -1., 1.),
+            p(1., -1., 1.),
+            p(1., 1., 1.),
+            p(-1., 1., 1.),
+        );
+        self.quad(
+            o,
+            p(-1., -1., -1.),
+            p(1., -1., -1.),
+            p(1., -1., 1.),
+            p(-1., -1., 1.),
+        );
+        self.quad(
+            o,
+            p(1., 1., -1.),
+            p(-1., 1., -1.),
+            p(-1., 1., 1.),
+            p(1., 1., 1.),
+        );
+        self.quad(
+            o,
+            p(-1., 1., -1.),
+            p(-1., -1., -1.),
+            p(-1., -1., 1.),
+            p(-1., 1., 1.),
+        );
+        self.quad(
+            o,
+            p(1., -1., -1.),
+            p(1., 1., -1.),
+            p(1., 1., 1.),
+            p(1., -1., 1.),
+        );
         o
     }
 
@@ -305,7 +393,9 @@ impl MeshBuilder {
             let th = std::f64::consts::PI * j as f64 / nv as f64;
             for i in 0..nu {
                 let ph = std::f64::consts::TAU * i as f64 / nu as f64;
-                self.vert(centre + radius * Vec3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()));
+                self.vert(
+                    centre + radius * Vec3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()),
+                );
             }
         }
         let idx = |i: usize, j: usize| base + (j * nu + i % nu) as u32;
@@ -325,7 +415,14 @@ impl MeshBuilder {
 
     /// A tube of diameter `diameter` along the polyline `axis` (at least two points), closed with
     /// flat caps. Used for poles, cables and rails.
-    pub fn tube(&mut self, kind: ObjectKind, name: &str, axis: &[Vec3], diameter: f64, material: Material) -> u32 {
+    pub fn tube(
+        &mut self,
+        kind: ObjectKind,
+        name: &str,
+        axis: &[Vec3],
+        diameter: f64,
+        material: Material,
+    ) -> u32 {
         let o = self.begin(kind, name, Some(diameter), axis.to_vec(), material);
         if axis.len() < 2 {
             return o;
@@ -339,7 +436,11 @@ impl MeshBuilder {
             (b - a).normalize()
         };
         let t0 = tangent(0);
-        let helper = if t0.z.abs() < 0.9 { Vec3::z() } else { Vec3::x() };
+        let helper = if t0.z.abs() < 0.9 {
+            Vec3::z()
+        } else {
+            Vec3::x()
+        };
         let mut n = t0.cross(&helper).normalize();
         let mut rings = Vec::with_capacity(axis.len());
         for k in 0..axis.len() {
@@ -390,14 +491,19 @@ impl MeshBuilder {
             .objects
             .into_iter()
             .enumerate()
-            .map(|(i, (kind, name, thickness_m, axis, material))| SceneObject {
-                id: i as u32,
-                kind,
-                name,
-                thickness_m,
-                axis_in_world: axis.iter().map(|p| world_from_scene.transform_point(p)).collect(),
-                material,
-            })
+            .map(
+                |(i, (kind, name, thickness_m, axis, material))| SceneObject {
+                    id: i as u32,
+                    kind,
+                    name,
+                    thickness_m,
+                    axis_in_world: axis
+                        .iter()
+                        .map(|p| world_from_scene.transform_point(p))
+                        .collect(),
+                    material,
+                },
+            )
             .collect();
         SceneMesh::new(vertices, self.triangles, self.triangle_object, objects)
     }

@@ -45,11 +45,21 @@ impl FromStr for Preset {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let l = s.trim().to_ascii_lowercase();
         match l.as_str() {
-            "thin" | "thin-structures" | "thin_structures" | "thinstructures" => Ok(Preset::ThinStructures),
-            _ => Preset::all().iter().copied().find(|p| p.name() == l).ok_or_else(|| SynthError::UnknownPreset {
-                name: s.to_string(),
-                known: Preset::all().iter().map(|p| p.name()).collect::<Vec<_>>().join(", "),
-            }),
+            "thin" | "thin-structures" | "thin_structures" | "thinstructures" => {
+                Ok(Preset::ThinStructures)
+            }
+            _ => Preset::all()
+                .iter()
+                .copied()
+                .find(|p| p.name() == l)
+                .ok_or_else(|| SynthError::UnknownPreset {
+                    name: s.to_string(),
+                    known: Preset::all()
+                        .iter()
+                        .map(|p| p.name())
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                }),
         }
     }
 }
@@ -175,34 +185,58 @@ impl SynthOptions {
         let bad = |m: String| Err(SynthError::InvalidOptions(m));
         let finite_in = |v: f64, lo: f64, hi: f64| v.is_finite() && v >= lo && v <= hi;
         if !(8..=16384).contains(&self.width) || !(8..=16384).contains(&self.height) {
-            return bad(format!("image size {}x{} is outside 8..=16384", self.width, self.height));
+            return bad(format!(
+                "image size {}x{} is outside 8..=16384",
+                self.width, self.height
+            ));
         }
         if !(2..=64).contains(&self.num_views) {
             return bad(format!("num_views = {} is outside 2..=64", self.num_views));
         }
         if !(1..=2).contains(&self.num_scanners) {
-            return bad(format!("num_scanners = {} must be 1 or 2", self.num_scanners));
+            return bad(format!(
+                "num_scanners = {} must be 1 or 2",
+                self.num_scanners
+            ));
         }
         if !finite_in(self.scan_step_deg, 0.01, 10.0) {
-            return bad(format!("scan_step_deg = {} is outside [0.01, 10]", self.scan_step_deg));
+            return bad(format!(
+                "scan_step_deg = {} is outside [0.01, 10]",
+                self.scan_step_deg
+            ));
         }
         for v in self.scan_fov_deg {
             if !(v.is_finite() && v > 0.0 && v <= 180.0) {
-                return bad(format!("scan_fov_deg {:?} must be in (0, 180]", self.scan_fov_deg));
+                return bad(format!(
+                    "scan_fov_deg {:?} must be in (0, 180]",
+                    self.scan_fov_deg
+                ));
             }
         }
-        let rays = (self.scan_fov_deg[0] / self.scan_step_deg).ceil() * (self.scan_fov_deg[1] / self.scan_step_deg).ceil();
+        let rays = (self.scan_fov_deg[0] / self.scan_step_deg).ceil()
+            * (self.scan_fov_deg[1] / self.scan_step_deg).ceil();
         if rays > 5.0e7 {
-            return bad(format!("the scan grid would have {rays:.0} rays per scanner (max 5e7)"));
+            return bad(format!(
+                "the scan grid would have {rays:.0} rays per scanner (max 5e7)"
+            ));
         }
         if !finite_in(self.scan_noise_m, 0.0, 0.01) {
-            return bad(format!("scan_noise_m = {} is outside [0, 0.01]", self.scan_noise_m));
+            return bad(format!(
+                "scan_noise_m = {} is outside [0, 0.01]",
+                self.scan_noise_m
+            ));
         }
         if !finite_in(self.view_distance_m, 2.0, 6.0) {
-            return bad(format!("view_distance_m = {} is outside [2, 6]", self.view_distance_m));
+            return bad(format!(
+                "view_distance_m = {} is outside [2, 6]",
+                self.view_distance_m
+            ));
         }
         if !finite_in(self.view_step_deg, 1.0, 45.0) {
-            return bad(format!("view_step_deg = {} is outside [1, 45]", self.view_step_deg));
+            return bad(format!(
+                "view_step_deg = {} is outside [1, 45]",
+                self.view_step_deg
+            ));
         }
         if self.view_step_deg * (self.num_views as f64 - 1.0) > 300.0 {
             return bad(format!(
@@ -211,13 +245,22 @@ impl SynthOptions {
             ));
         }
         if !finite_in(self.focal_factor, 0.3, 3.0) {
-            return bad(format!("focal_factor = {} is outside [0.3, 3]", self.focal_factor));
+            return bad(format!(
+                "focal_factor = {} is outside [0.3, 3]",
+                self.focal_factor
+            ));
         }
         if !(1..=8).contains(&self.samples_per_axis) {
-            return bad(format!("samples_per_axis = {} is outside 1..=8", self.samples_per_axis));
+            return bad(format!(
+                "samples_per_axis = {} is outside 1..=8",
+                self.samples_per_axis
+            ));
         }
         if self.points_per_view > 100_000 {
-            return bad(format!("points_per_view = {} is above 100000", self.points_per_view));
+            return bad(format!(
+                "points_per_view = {} is above 100000",
+                self.points_per_view
+            ));
         }
         Ok(())
     }
@@ -233,17 +276,33 @@ mod tests {
             assert_eq!(p.to_string().parse::<Preset>(), Ok(*p));
         }
         assert_eq!("Thin".parse::<Preset>(), Ok(Preset::ThinStructures));
-        assert!(matches!("nope".parse::<Preset>(), Err(SynthError::UnknownPreset { .. })));
+        assert!(matches!(
+            "nope".parse::<Preset>(),
+            Err(SynthError::UnknownPreset { .. })
+        ));
         assert_eq!("JPEG".parse::<ImageFormat>(), Ok(ImageFormat::Jpeg));
         assert!(SynthOptions::default().validate().is_ok());
         assert!(SynthOptions::small(64, 48).validate().is_ok());
-        let o = SynthOptions { num_scanners: 3, ..SynthOptions::default() };
+        let o = SynthOptions {
+            num_scanners: 3,
+            ..SynthOptions::default()
+        };
         assert!(o.validate().is_err());
-        let o = SynthOptions { scan_noise_m: f64::NAN, ..SynthOptions::default() };
+        let o = SynthOptions {
+            scan_noise_m: f64::NAN,
+            ..SynthOptions::default()
+        };
         assert!(o.validate().is_err());
-        let o = SynthOptions { width: 4, ..SynthOptions::default() };
+        let o = SynthOptions {
+            width: 4,
+            ..SynthOptions::default()
+        };
         assert!(o.validate().is_err());
-        let o = SynthOptions { num_views: 40, view_step_deg: 20.0, ..SynthOptions::default() };
+        let o = SynthOptions {
+            num_views: 40,
+            view_step_deg: 20.0,
+            ..SynthOptions::default()
+        };
         assert!(o.validate().is_err());
     }
 }

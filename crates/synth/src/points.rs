@@ -63,7 +63,10 @@ pub(crate) fn make_points(
         }
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
         let cell = ((w * h) as f64 / per_view as f64).sqrt().max(1.0);
-        let (nc, nr) = (((w as f64 / cell).floor() as usize).max(1), ((h as f64 / cell).floor() as usize).max(1));
+        let (nc, nr) = (
+            ((w as f64 / cell).floor() as usize).max(1),
+            ((h as f64 / cell).floor() as usize).max(1),
+        );
         let centre = view.cam_from_world.inverse_translation();
         let rot = view.cam_from_world.inverse().rotation_matrix();
         for gr in 0..nr {

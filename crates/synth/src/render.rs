@@ -48,8 +48,10 @@ pub(crate) fn make_views(opts: &SynthOptions, world_from_scene: &Rigid3) -> Vec<
                 0.5 * w * 1.0062,
                 0.5 * h * 0.9954,
             );
-            let az = (-90.0 + (i as f64 - (n as f64 - 1.0) / 2.0) * opts.view_step_deg + rng.random_range(-1.5..1.5))
-                .to_radians();
+            let az = (-90.0
+                + (i as f64 - (n as f64 - 1.0) / 2.0) * opts.view_step_deg
+                + rng.random_range(-1.5..1.5))
+            .to_radians();
             let dist = opts.view_distance_m * (1.0 + rng.random_range(-0.05..0.05));
             let height = 1.25 + 0.3 * (i % 2) as f64 + rng.random_range(-0.05..0.05);
             let dz = height - t.z;
@@ -64,8 +66,11 @@ pub(crate) fn make_views(opts: &SynthOptions, world_from_scene: &Rigid3) -> Vec<
             let f = (target - centre).normalize();
             let x = f.cross(&Vec3::z()).normalize();
             let y = f.cross(&x);
-            let scene_from_cam_rot = Matrix3::from_columns(&[x, y, f]) * Rotation3::from_axis_angle(&Vec3::z_axis(), roll).matrix();
-            let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(scene_from_cam_rot));
+            let scene_from_cam_rot = Matrix3::from_columns(&[x, y, f])
+                * Rotation3::from_axis_angle(&Vec3::z_axis(), roll).matrix();
+            let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+                scene_from_cam_rot,
+            ));
             let world_from_cam = world_from_scene.compose(&Rigid3::new(rot, centre));
             View {
                 camera,
@@ -99,7 +104,9 @@ impl<'a> Shader<'a> {
             mesh,
             light_in_world: world_from_scene.rotation * light,
             up_in_world: world_from_scene.rotation * Vec3::z(),
-            normals: (0..mesh.num_triangles()).map(|t| mesh.triangle_normal(t as u32)).collect(),
+            normals: (0..mesh.num_triangles())
+                .map(|t| mesh.triangle_normal(t as u32))
+                .collect(),
         }
     }
 
@@ -120,10 +127,16 @@ impl<'a> Shader<'a> {
                 }
                 let cos_view = (-n.dot(&d)).max(0.2);
                 let fp = hit.t * dn * px_angle / cos_view;
-                let albedo = self.mesh.objects[hit.object as usize].material.albedo(p, fp);
+                let albedo = self.mesh.objects[hit.object as usize]
+                    .material
+                    .albedo(p, fp);
                 let lambert = (0.3 + 0.7 * n.dot(&self.light_in_world).max(0.0)) as f32;
                 (
-                    [albedo[0] * lambert, albedo[1] * lambert, albedo[2] * lambert],
+                    [
+                        albedo[0] * lambert,
+                        albedo[1] * lambert,
+                        albedo[2] * lambert,
+                    ],
                     Some((hit.t, hit.triangle, hit.object)),
                 )
             }
@@ -185,7 +198,12 @@ fn thin_structure_mask(shader: &Shader<'_>, view: &View, mask: &mut [bool]) {
 /// Render one view. Every pixel gets the ray through its centre (GT depth and object id, plus a
 /// band-limited shading sample); pixels on edges, creases and near thin structures are then
 /// re-shaded with `samples_per_axis²` stratified, hash-jittered samples.
-pub(crate) fn render_view(shader: &Shader<'_>, view: &View, samples_per_axis: u32, view_index: u32) -> Rendered {
+pub(crate) fn render_view(
+    shader: &Shader<'_>,
+    view: &View,
+    samples_per_axis: u32,
+    view_index: u32,
+) -> Rendered {
     let cam = &view.camera;
     let (w, h) = (cam.width as usize, cam.height as usize);
     let world_from_cam = view.cam_from_world.inverse();
@@ -226,7 +244,13 @@ pub(crate) fn render_view(shader: &Shader<'_>, view: &View, samples_per_axis: u3
     let mut mask = vec![false; w * h];
     if samples_per_axis > 1 {
         thin_structure_mask(shader, view, &mut mask);
-        let normal_of = |t: u32| if t == u32::MAX { Vec3::zeros() } else { shader.normals[t as usize] };
+        let normal_of = |t: u32| {
+            if t == u32::MAX {
+                Vec3::zeros()
+            } else {
+                shader.normals[t as usize]
+            }
+        };
         for r in 0..h {
             for c in 0..w {
                 let i = r * w + c;
@@ -237,7 +261,12 @@ pub(crate) fn render_view(shader: &Shader<'_>, view: &View, samples_per_axis: u3
                 'nb: for dr in -1i64..=1 {
                     for dc in -1i64..=1 {
                         let (rr, cc) = (r as i64 + dr, c as i64 + dc);
-                        if rr < 0 || cc < 0 || rr >= h as i64 || cc >= w as i64 || (dr == 0 && dc == 0) {
+                        if rr < 0
+                            || cc < 0
+                            || rr >= h as i64
+                            || cc >= w as i64
+                            || (dr == 0 && dc == 0)
+                        {
                             continue;
                         }
                         let j = rr as usize * w + cc as usize;

@@ -1,8 +1,8 @@
 //! GT laser scans: rays over an azimuth/inclination grid from 1–2 scanner positions.
 
+use crate::SynthOptions;
 use crate::mesh::SceneMesh;
 use crate::scene::TARGET_IN_SCENE;
-use crate::SynthOptions;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -26,8 +26,11 @@ impl SynthScan {
         self.points_in_scan
             .iter()
             .map(|p| {
-                self.global_from_scan
-                    .transform_point(&Vec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+                self.global_from_scan.transform_point(&Vec3::new(
+                    f64::from(p[0]),
+                    f64::from(p[1]),
+                    f64::from(p[2]),
+                ))
             })
             .collect()
     }
@@ -39,14 +42,22 @@ impl SynthScan {
 pub(crate) fn scanner_poses(opts: &SynthOptions, world_from_scene: &Rigid3) -> Vec<Rigid3> {
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5CA2_0000_0000_0005);
     let t = Vec3::from(TARGET_IN_SCENE);
-    let azimuths: &[f64] = if opts.num_scanners == 1 { &[-90.0] } else { &[-118.0, -62.0] };
+    let azimuths: &[f64] = if opts.num_scanners == 1 {
+        &[-90.0]
+    } else {
+        &[-118.0, -62.0]
+    };
     azimuths
         .iter()
         .take(opts.num_scanners)
         .map(|az_deg| {
             let az = (az_deg + rng.random_range(-3.0..3.0)).to_radians();
             let rho = 0.8 * opts.view_distance_m;
-            let pos = Vec3::new(t.x + rho * az.cos(), t.y + rho * az.sin(), 1.5 + rng.random_range(-0.1..0.1));
+            let pos = Vec3::new(
+                t.x + rho * az.cos(),
+                t.y + rho * az.sin(),
+                1.5 + rng.random_range(-0.1..0.1),
+            );
             let to_t = t - pos;
             let x = Vec3::new(to_t.x, to_t.y, 0.0).normalize();
             let z = Vec3::z();
@@ -57,8 +68,11 @@ pub(crate) fn scanner_poses(opts: &SynthOptions, world_from_scene: &Rigid3) -> V
                 rng.random_range(-1.0..1.0),
                 rng.random_range(-1.0..1.0),
             );
-            let tilt = Rotation3::from_scaled_axis(tilt_axis.normalize() * rng.random_range(0.02..0.05));
-            let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(level * tilt.matrix()));
+            let tilt =
+                Rotation3::from_scaled_axis(tilt_axis.normalize() * rng.random_range(0.02..0.05));
+            let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+                level * tilt.matrix(),
+            ));
             world_from_scene.compose(&Rigid3::new(rot, pos))
         })
         .collect()
@@ -71,9 +85,16 @@ fn direction(az: f64, inc: f64) -> Vec3 {
 }
 
 /// Cast one scan. The grid is centred on the scene centre as seen from the scanner.
-pub(crate) fn cast_scan(mesh: &SceneMesh, global_from_scan: &Rigid3, opts: &SynthOptions, index: usize, world_from_scene: &Rigid3) -> SynthScan {
+pub(crate) fn cast_scan(
+    mesh: &SceneMesh,
+    global_from_scan: &Rigid3,
+    opts: &SynthOptions,
+    index: usize,
+    world_from_scene: &Rigid3,
+) -> SynthScan {
     let scan_from_global = global_from_scan.inverse();
-    let target = scan_from_global.transform_point(&world_from_scene.transform_point(&Vec3::from(TARGET_IN_SCENE)));
+    let target = scan_from_global
+        .transform_point(&world_from_scene.transform_point(&Vec3::from(TARGET_IN_SCENE)));
     let r = target.norm();
     let az0 = target.y.atan2(target.x);
     let inc0 = (target.z / r).clamp(-1.0, 1.0).acos();
@@ -85,7 +106,8 @@ pub(crate) fn cast_scan(mesh: &SceneMesh, global_from_scan: &Rigid3, opts: &Synt
     let rows: Vec<Vec<[f32; 3]>> = (0..n_inc)
         .into_par_iter()
         .map(|i| {
-            let inc = (inc0 + (i as f64 - (n_inc as f64 - 1.0) / 2.0) * step).clamp(1e-6, std::f64::consts::PI - 1e-6);
+            let inc = (inc0 + (i as f64 - (n_inc as f64 - 1.0) / 2.0) * step)
+                .clamp(1e-6, std::f64::consts::PI - 1e-6);
             let mut row = Vec::new();
             for a in 0..n_az {
                 let az = az0 + (a as f64 - (n_az as f64 - 1.0) / 2.0) * step;

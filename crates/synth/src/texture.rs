@@ -108,7 +108,11 @@ pub(crate) fn fbm(p: Vec3, max_wavelength: f64, seed: u32, fp: f64) -> f64 {
         k += 1;
     }
     // value noise has a standard deviation of about 0.3; scale so the sum spans about [-1, 1]
-    if norm > 0.0 { (sum / norm * 2.2).clamp(-1.0, 1.0) } else { 0.0 }
+    if norm > 0.0 {
+        (sum / norm * 2.2).clamp(-1.0, 1.0)
+    } else {
+        0.0
+    }
 }
 
 impl Material {
@@ -119,7 +123,8 @@ impl Material {
             Pattern::Noise => 0.0,
             Pattern::Checker { cell } => {
                 let q = p / cell;
-                let parity = (q.x.floor() as i64 + q.y.floor() as i64 + q.z.floor() as i64).rem_euclid(2);
+                let parity =
+                    (q.x.floor() as i64 + q.y.floor() as i64 + q.z.floor() as i64).rem_euclid(2);
                 let s = if parity == 0 { 1.0 } else { -1.0 };
                 s * band_weight(2.0 * cell, fp)
             }
@@ -159,13 +164,19 @@ mod tests {
         let mean_step: f64 = fine.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>() / 1999.0;
         assert!(mean_step > 0.01, "mean 1 mm step {mean_step}");
         // and the total contrast is large
-        let (lo, hi) = fine.iter().fold((1.0f64, -1.0f64), |(l, h), &v| (l.min(v), h.max(v)));
+        let (lo, hi) = fine
+            .iter()
+            .fold((1.0f64, -1.0f64), |(l, h), &v| (l.min(v), h.max(v)));
         assert!(hi - lo > 0.8, "range {lo}..{hi}");
         // a large footprint removes the fine octaves: the 1 mm steps become much smaller
         let blurred: Vec<f64> = (0..2000)
             .map(|i| fbm(Vec3::new(0.3 + i as f64 * 0.001, 1.1, -0.2), 0.5, 3, 0.02))
             .collect();
-        let blurred_step: f64 = blurred.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>() / 1999.0;
-        assert!(blurred_step < 0.5 * mean_step, "{blurred_step} vs {mean_step}");
+        let blurred_step: f64 =
+            blurred.windows(2).map(|w| (w[1] - w[0]).abs()).sum::<f64>() / 1999.0;
+        assert!(
+            blurred_step < 0.5 * mean_step,
+            "{blurred_step} vs {mean_step}"
+        );
     }
 }

@@ -50,10 +50,16 @@ pub fn write_eth3d(scene: &SynthScene, root: &Path) -> Result<(), IoError> {
     let eval = root.join(SCAN_EVAL_DIR);
     mkdir(&eval)?;
     for scan in &scene.scans {
-        retrofit_io::ply::write_ply(&eval.join(&scan.filename), &PointCloud::from_positions(scan.points_in_scan.clone()))?;
+        retrofit_io::ply::write_ply(
+            &eval.join(&scan.filename),
+            &PointCloud::from_positions(scan.points_in_scan.clone()),
+        )?;
     }
-    let entries: Vec<(String, retrofit_core::Rigid3)> =
-        scene.scans.iter().map(|s| (s.filename.clone(), s.global_from_scan)).collect();
+    let entries: Vec<(String, retrofit_core::Rigid3)> = scene
+        .scans
+        .iter()
+        .map(|s| (s.filename.clone(), s.global_from_scan))
+        .collect();
     retrofit_io::mlp::write_mlp(&eval.join("scan_alignment.mlp"), &entries)?;
     tracing::info!(root = %root.display(), views = scene.images.len(), "synth: wrote ETH3D scene");
     Ok(())

@@ -25,7 +25,11 @@ fn v3(p: [f32; 3]) -> Vec3 {
 fn brute_force_cast(scene: &SynthScene, o: Vec3, d: Vec3) -> Option<f64> {
     let mut best: Option<f64> = None;
     for tri in &scene.mesh.triangles {
-        let (a, b, c) = (v3(scene.mesh.vertices[tri[0] as usize]), v3(scene.mesh.vertices[tri[1] as usize]), v3(scene.mesh.vertices[tri[2] as usize]));
+        let (a, b, c) = (
+            v3(scene.mesh.vertices[tri[0] as usize]),
+            v3(scene.mesh.vertices[tri[1] as usize]),
+            v3(scene.mesh.vertices[tri[2] as usize]),
+        );
         let (e1, e2) = (b - a, c - a);
         let p = d.cross(&e2);
         let det = e1.dot(&p);
@@ -72,12 +76,19 @@ fn gt_depth_unprojects_onto_the_mesh() {
                 }
                 valid += 1;
                 assert!(z > 0.5 && z < 20.0, "depth {z} at ({c},{r})");
-                let p = world_from_cam.transform_point(&cam.unproject(&Camera::pixel_center(c, r), z));
+                let p =
+                    world_from_cam.transform_point(&cam.unproject(&Camera::pixel_center(c, r), z));
                 worst = worst.max(scene.mesh.distance_to_point(p));
             }
         }
-        assert!(worst < 1e-3, "view {vi}: worst distance to the mesh {worst} m");
-        assert!(valid > depth.len() / 2, "view {vi}: only {valid} valid pixels");
+        assert!(
+            worst < 1e-3,
+            "view {vi}: worst distance to the mesh {worst} m"
+        );
+        assert!(
+            valid > depth.len() / 2,
+            "view {vi}: only {valid} valid pixels"
+        );
     }
     // against a brute-force oracle on a sparse set of pixels of view 0 (hits and misses)
     let img = images[0];
@@ -91,10 +102,16 @@ fn gt_depth_unprojects_onto_the_mesh() {
             let want = brute_force_cast(scene, centre, dir);
             let got = f64::from(*scene.gt_depth[0].get(c, r));
             match want {
-                Some(t) => assert!((t - got).abs() < 1e-5 * t, "pixel ({c},{r}): depth {got}, brute force {t}"),
+                Some(t) => assert!(
+                    (t - got).abs() < 1e-5 * t,
+                    "pixel ({c},{r}): depth {got}, brute force {t}"
+                ),
                 None => {
                     misses += 1;
-                    assert!(got.is_infinite(), "pixel ({c},{r}): depth {got}, brute force: no hit");
+                    assert!(
+                        got.is_infinite(),
+                        "pixel ({c},{r}): depth {got}, brute force: no hit"
+                    );
                 }
             }
         }
@@ -108,10 +125,17 @@ fn scans_points3d_and_depth_maps_agree() {
     assert_eq!(scene.scans.len(), 2);
     for (k, scan) in scene.scans.iter().enumerate() {
         assert_eq!(scan.filename, format!("scan{}.ply", k + 1));
-        assert!(scan.points_in_scan.len() > 3000, "scan {k}: {} points", scan.points_in_scan.len());
+        assert!(
+            scan.points_in_scan.len() > 3000,
+            "scan {k}: {} points",
+            scan.points_in_scan.len()
+        );
         // a generic rotation: no axis of the scan frame is a world axis
         let m = scan.global_from_scan.rotation_matrix();
-        assert!(m.iter().all(|v| v.abs() < 0.9999), "rotation too close to axis-aligned: {m}");
+        assert!(
+            m.iter().all(|v| v.abs() < 0.9999),
+            "rotation too close to axis-aligned: {m}"
+        );
         let origin = scan.global_from_scan.translation;
         for p in scan.points_in_world() {
             let d = scene.mesh.distance_to_point(p);
@@ -128,7 +152,11 @@ fn scans_points3d_and_depth_maps_agree() {
     }
 
     let model = &scene.model;
-    assert!(model.points3d.len() > 300, "{} points3D", model.points3d.len());
+    assert!(
+        model.points3d.len() > 300,
+        "{} points3D",
+        model.points3d.len()
+    );
     let images = model.images_by_name();
     let view_of = |id: u32| images.iter().position(|i| i.id == id).expect("image id");
     for (id, pt) in &model.points3d {
@@ -138,14 +166,26 @@ fn scans_points3d_and_depth_maps_agree() {
         for &(image_id, idx) in &pt.track {
             let img = &model.images[&image_id];
             let obs = &img.points2d[idx as usize];
-            assert_eq!(obs.point3d_id, Some(*id), "track link not mirrored in POINTS2D");
+            assert_eq!(
+                obs.point3d_id,
+                Some(*id),
+                "track link not mirrored in POINTS2D"
+            );
             let cam = model.camera_of(img).expect("camera");
             let pc = img.cam_from_world.transform_point(&pt.p_in_world);
             let xy = cam.project(&pc).expect("in front");
-            assert!((xy - obs.xy).norm() < 0.01, "reprojection {} px", (xy - obs.xy).norm());
+            assert!(
+                (xy - obs.xy).norm() < 0.01,
+                "reprojection {} px",
+                (xy - obs.xy).norm()
+            );
             let depth = &scene.gt_depth[view_of(image_id)];
             let z = f64::from(*depth.get(obs.xy.x.floor() as usize, obs.xy.y.floor() as usize));
-            assert!((z - pc.z).abs() <= 0.01 * pc.z, "GT depth {z} vs point depth {}", pc.z);
+            assert!(
+                (z - pc.z).abs() <= 0.01 * pc.z,
+                "GT depth {z} vs point depth {}",
+                pc.z
+            );
         }
     }
     // and every linked POINTS2D is in its point's track
@@ -158,25 +198,44 @@ fn scans_points3d_and_depth_maps_agree() {
             }
         }
     }
-    assert_eq!(links, model.points3d.values().map(|p| p.track.len()).sum::<usize>());
+    assert_eq!(
+        links,
+        model
+            .points3d
+            .values()
+            .map(|p| p.track.len())
+            .sum::<usize>()
+    );
 }
 
 #[test]
 fn views_are_an_arc_with_stereo_baselines() {
     let scene = small_scene();
     let images = scene.model.images_by_name();
-    let target = scene.world_from_scene.transform_point(&Vec3::new(0.0, 0.6, 0.7));
-    let dirs: Vec<Vec3> = images.iter().map(|i| i.center_in_world() - target).collect();
+    let target = scene
+        .world_from_scene
+        .transform_point(&Vec3::new(0.0, 0.6, 0.7));
+    let dirs: Vec<Vec3> = images
+        .iter()
+        .map(|i| i.center_in_world() - target)
+        .collect();
     for (img, d) in images.iter().zip(&dirs) {
         let dist = d.norm();
         assert!((2.0..=6.0).contains(&dist), "camera at {dist} m");
         let cam = scene.model.camera_of(img).expect("camera");
-        let uv = cam.project(&img.cam_from_world.transform_point(&target)).expect("in front");
+        let uv = cam
+            .project(&img.cam_from_world.transform_point(&target))
+            .expect("in front");
         let centre = Vec2::new(128.0, 85.5);
         assert!((uv - centre).norm() < 40.0, "target projects to {uv:?}");
     }
     for w in dirs.windows(2) {
-        let ang = w[0].normalize().dot(&w[1].normalize()).clamp(-1.0, 1.0).acos().to_degrees();
+        let ang = w[0]
+            .normalize()
+            .dot(&w[1].normalize())
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees();
         assert!((10.0..=25.0).contains(&ang), "neighbour angle {ang}°");
     }
 }
@@ -196,7 +255,10 @@ fn images_are_textured() {
             if !scene.gt_depth[1].get(c, r).is_finite() {
                 continue;
             }
-            let vals: Vec<f64> = (r - 2..=r + 2).flat_map(|rr| (c - 2..=c + 2).map(move |cc| (cc, rr))).map(|(cc, rr)| lum(cc, rr)).collect();
+            let vals: Vec<f64> = (r - 2..=r + 2)
+                .flat_map(|rr| (c - 2..=c + 2).map(move |cc| (cc, rr)))
+                .map(|(cc, rr)| lum(cc, rr))
+                .collect();
             let mean = vals.iter().sum::<f64>() / 25.0;
             stds.push((vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 25.0).sqrt());
         }
@@ -217,7 +279,10 @@ fn generation_is_deterministic_across_thread_counts() {
         ..SynthOptions::small(96, 64)
     };
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
         pool.install(|| generate(&opts).expect("generate"))
     };
     let a = run(1);
@@ -235,12 +300,23 @@ fn generation_is_deterministic_across_thread_counts() {
         assert_eq!(a.mesh.vertices, other.mesh.vertices);
     }
     // a different seed changes the output
-    let d = generate(&SynthOptions { seed: 4, ..opts.clone() }).expect("generate");
+    let d = generate(&SynthOptions {
+        seed: 4,
+        ..opts.clone()
+    })
+    .expect("generate");
     assert_ne!(a.images, d.images);
     // the noise option moves scan points off the surface by about its sigma
-    let off: Vec<f64> = a.scans[0].points_in_world().iter().map(|p| a.mesh.distance_to_point(*p)).collect();
+    let off: Vec<f64> = a.scans[0]
+        .points_in_world()
+        .iter()
+        .map(|p| a.mesh.distance_to_point(*p))
+        .collect();
     let rms = (off.iter().map(|d| d * d).sum::<f64>() / off.len() as f64).sqrt();
-    assert!(rms > 0.0005 && rms < 0.003, "rms offset {rms} for sigma 2 mm");
+    assert!(
+        rms > 0.0005 && rms < 0.003,
+        "rms offset {rms} for sigma 2 mm"
+    );
 }
 
 #[test]
@@ -253,7 +329,12 @@ fn thin_structures_are_visible_with_their_width() {
         ..SynthOptions::small(768, 512)
     };
     let scene = generate(&opts).expect("generate");
-    let thin: Vec<_> = scene.mesh.objects.iter().filter(|o| o.kind.is_thin()).collect();
+    let thin: Vec<_> = scene
+        .mesh
+        .objects
+        .iter()
+        .filter(|o| o.kind.is_thin())
+        .collect();
     assert!(thin.iter().any(|o| o.kind == ObjectKind::Pole));
     assert!(thin.iter().any(|o| o.kind == ObjectKind::Cable));
     assert!(thin.iter().any(|o| o.kind == ObjectKind::Rail));
@@ -294,17 +375,32 @@ fn thin_structures_are_visible_with_their_width() {
             }
             if runs >= 20 {
                 let mean = sum_ratio / runs as f64;
-                assert!((0.8..=1.25).contains(&mean), "{} in view {vi}: measured/expected width {mean} over {runs} rows", pole.name);
+                assert!(
+                    (0.8..=1.25).contains(&mean),
+                    "{} in view {vi}: measured/expected width {mean} over {runs} rows",
+                    pole.name
+                );
                 poles_checked += 1;
             }
         }
     }
-    assert!(poles_checked >= 3, "only {poles_checked} (pole, view) pairs had enough rows");
+    assert!(
+        poles_checked >= 3,
+        "only {poles_checked} (pole, view) pairs had enough rows"
+    );
     // cables show up too
     let cable_px: usize = scene
         .gt_object
         .iter()
-        .map(|m| m.as_slice().iter().filter(|&&o| thin.iter().any(|t| t.kind == ObjectKind::Cable && t.id == o)).count())
+        .map(|m| {
+            m.as_slice()
+                .iter()
+                .filter(|&&o| {
+                    thin.iter()
+                        .any(|t| t.kind == ObjectKind::Cable && t.id == o)
+                })
+                .count()
+        })
         .sum();
     assert!(cable_px > 50, "{cable_px} cable pixels");
 }
@@ -321,7 +417,11 @@ fn every_preset_generates() {
         };
         let s = generate(&opts).expect("generate");
         assert_eq!(s.images.len(), 2);
-        let valid = s.gt_depth[0].as_slice().iter().filter(|z| z.is_finite()).count();
+        let valid = s.gt_depth[0]
+            .as_slice()
+            .iter()
+            .filter(|z| z.is_finite())
+            .count();
         assert!(valid > 64 * 48 / 2, "{p}: {valid} valid pixels");
         assert!(!s.scans[0].points_in_scan.is_empty());
     }

@@ -11,7 +11,12 @@ fn files_under(root: &Path) -> Vec<String> {
             if p.is_dir() {
                 walk(&p, root, out);
             } else {
-                out.push(p.strip_prefix(root).expect("prefix").to_string_lossy().into_owned());
+                out.push(
+                    p.strip_prefix(root)
+                        .expect("prefix")
+                        .to_string_lossy()
+                        .into_owned(),
+                );
             }
         }
     }
@@ -43,7 +48,9 @@ fn writes_the_eth3d_layout_and_reads_back() {
         "dslr_scan_eval/scan_alignment.mlp".to_string(),
     ];
     for i in 0..3 {
-        want.push(format!("ground_truth_depth/dslr_images_undistorted/{i:04}.png"));
+        want.push(format!(
+            "ground_truth_depth/dslr_images_undistorted/{i:04}.png"
+        ));
         want.push(format!("images/dslr_images_undistorted/{i:04}.png"));
     }
     want.sort();
@@ -58,7 +65,11 @@ fn writes_the_eth3d_layout_and_reads_back() {
         assert_eq!(depth_path, root.join("ground_truth_depth").join(&img.name));
         let depth = retrofit_io::depth::read_depth_raw(&depth_path, 80, 60).expect("depth");
         let a: Vec<u32> = depth.as_slice().iter().map(|v| v.to_bits()).collect();
-        let b: Vec<u32> = scene.gt_depth[k].as_slice().iter().map(|v| v.to_bits()).collect();
+        let b: Vec<u32> = scene.gt_depth[k]
+            .as_slice()
+            .iter()
+            .map(|v| v.to_bits())
+            .collect();
         assert_eq!(a, b);
     }
     let mlp = opened.scan_alignment_path().expect("scan_alignment.mlp");
@@ -68,7 +79,9 @@ fn writes_the_eth3d_layout_and_reads_back() {
         assert_eq!(sref.path, root.join("dslr_scan_eval").join(&want.filename));
         assert_eq!(pts, &want.points_in_scan);
         let p = Vec3::new(0.3, -1.2, 2.0);
-        let d = (sref.global_from_scan.transform_point(&p) - want.global_from_scan.transform_point(&p)).norm();
+        let d = (sref.global_from_scan.transform_point(&p)
+            - want.global_from_scan.transform_point(&p))
+        .norm();
         assert!(d < 1e-9, "global_from_scan differs by {d}");
     }
 }
@@ -84,7 +97,13 @@ fn jpeg_names_and_files() {
         ..SynthOptions::small(64, 48)
     };
     let scene = generate(&opts).expect("generate");
-    assert_eq!(scene.image_names(), vec!["dslr_images_undistorted/0000.jpg", "dslr_images_undistorted/0001.jpg"]);
+    assert_eq!(
+        scene.image_names(),
+        vec![
+            "dslr_images_undistorted/0000.jpg",
+            "dslr_images_undistorted/0001.jpg"
+        ]
+    );
     let dir = tempfile::tempdir().expect("tempdir");
     write_eth3d(&scene, dir.path()).expect("write");
     let opened = retrofit_io::eth3d::open_scene(dir.path(), None).expect("open_scene");
@@ -96,10 +115,28 @@ fn jpeg_names_and_files() {
             .as_slice()
             .iter()
             .zip(scene.images[k].as_slice())
-            .map(|(a, b)| (0..3).map(|i| (f64::from(a[i]) - f64::from(b[i])).abs()).sum::<f64>() / 3.0)
+            .map(|(a, b)| {
+                (0..3)
+                    .map(|i| (f64::from(a[i]) - f64::from(b[i])).abs())
+                    .sum::<f64>()
+                    / 3.0
+            })
             .sum::<f64>()
             / rgb.len() as f64;
         assert!(mad < 8.0, "mean abs difference {mad}");
     }
     assert!(!dir.path().join("dslr_scan_eval/scan2.ply").exists());
+}
+
+/// Writes a scene for looking at: `SYNTH_PREVIEW_DIR=/tmp/x cargo test -p retrofit-synth --test
+/// write -- --ignored preview`.
+#[test]
+#[ignore = "writes a preview scene into $SYNTH_PREVIEW_DIR"]
+fn preview() {
+    let Some(dir) = std::env::var_os("SYNTH_PREVIEW_DIR") else {
+        return;
+    };
+    let opts = SynthOptions { num_views: 3, ..SynthOptions::small(1024, 683) };
+    let scene = generate(&opts).expect("generate");
+    write_eth3d(&scene, Path::new(&dir)).expect("write");
 }

@@ -263,8 +263,8 @@ pub fn fuse(views: &[FuseView<'_>], opts: &FuseOptions) -> Result<FusedCloud, Fu
 
         let rows: Vec<usize> = (0..seed.k.h).step_by(opts.pixel_stride).collect();
         let outs: Vec<RowOut> = rows
-            .par_iter()
-            .map(|&r| fuse_row(&prepared, i, &pairs, r, opts, any_colors))
+            .par_chunks(BAND)
+            .map(|band| fuse_band(&prepared, i, &pairs, band, opts, any_colors))
             .collect();
 
         let mut vs = ViewFuseStats {
@@ -410,24 +410,61 @@ fn grid_index(qx: f64, qy: f64, w: usize, h: usize, stride: usize) -> usize {
     snap(qy, h) * w + snap(qx, w)
 }
 
-fn fuse_row(
+/// Seeds are processed in bands of `BAND` stride rows, and within a band in tiles of `TILE`
+/// columns (row-major inside a tile), so that the neighbours' pixels they read stay in cache.
+const BAND: usize = 16;
+const TILE: usize = 256;
+
+fn fuse_band(
+    prepared: &[Prepared<'_>],
+    i: usize,
+    pairs: &[Pair],
+    rows: &[usize],
+    opts: &FuseOptions,
+    any_colors: bool,
+) -> RowOut {
+    let w = prepared[i].k.w;
+    let tile = TILE.div_ceil(opts.pixel_stride) * opts.pixel_stride;
+    let mut out = RowOut::default();
+    let mut marks: Vec<(usize, usize)> = Vec::with_capacity(pairs.len());
+    for c0 in (0..w).step_by(tile) {
+        for &r in rows {
+            fuse_span(
+                prepared,
+                i,
+                pairs,
+                r,
+                c0..(c0 + tile).min(w),
+                opts,
+                any_colors,
+                &mut out,
+                &mut marks,
+            );
+        }
+    }
+    out
+}
+
+#[allow(clippy::too_many_arguments)]
+fn fuse_span(
     prepared: &[Prepared<'_>],
     i: usize,
     pairs: &[Pair],
     r: usize,
+    cols: std::ops::Range<usize>,
     opts: &FuseOptions,
     any_colors: bool,
-) -> RowOut {
+    out: &mut RowOut,
+    marks: &mut Vec<(usize, usize)>,
+) {
     let seed = &prepared[i];
     let k = seed.k;
     let stride = opts.pixel_stride;
     let min_views = opts.min_consistent_views;
     let max_err2 = opts.max_reproj_error_px * opts.max_reproj_error_px;
     let max_rel = opts.max_relative_depth_error;
-    let mut out = RowOut::default();
-    let mut marks: Vec<(usize, usize)> = Vec::with_capacity(pairs.len());
     let v = r as f64 + 0.5;
-    for c in (0..k.w).step_by(stride) {
+    for c in cols.step_by(stride) {
         let idx = r * k.w + c;
         let Some(d) = seed.depth_at(idx) else {
             continue;
@@ -494,7 +531,7 @@ fn fuse_row(
         if count < min_views {
             continue;
         }
-        for &(j, m) in &marks {
+        for &(j, m) in marks.iter() {
             prepared[j].mark_used(m);
         }
         let (p_cam, conf, rgb) = if opts.average_consistent {
@@ -511,7 +548,6 @@ fn fuse_row(
         }
         out.support.push(count.min(usize::from(u16::MAX)) as u16);
     }
-    out
 }
 
 /// Every valid pixel of `view` (finite depth `> 0`) in world coordinates with its

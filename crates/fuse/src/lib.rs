@@ -23,8 +23,9 @@
 //! Determinism: views are processed in order; within a view the seeds are processed in parallel
 //! (rayon) but each seed reads only its own view's used-mask, which no thread writes while that
 //! view is processed (marks go to *other* views, as an order-independent set union), and the
-//! results are concatenated in row-major order. The output is therefore bit-identical for any
-//! number of threads.
+//! results are concatenated in a fixed order (per view: bands of 16 seed rows, tiles of 256
+//! columns within a band, row-major within a tile). The output is therefore bit-identical for
+//! any number of threads.
 //!
 //! Memory: besides the inputs and the output, fusion keeps one bit per input pixel (the used
 //! masks) and one view's worth of output at a time.

@@ -1,1 +1,50 @@
-//! retrofit-pipeline (to be written).
+//! The reconstruction pipeline of 2K Retrofit, wiring the stage crates together:
+//!
+//! 1. load the scene's images (full resolution) and calibration;
+//! 2. run the backbone at low resolution (plane sweep by default, or an ONNX model), giving
+//!    per-view depth, confidence and the normalised entropy H(p);
+//! 3. upsample nearest to full resolution, score and select the uncertain pixels;
+//! 4. refine only the selected pixels at full resolution, then fuse coarse and refined with the
+//!    gate w = σ(MLP([Ŷ; ΔY; H(Ŷ); H(ΔY)]));
+//! 5. fuse every view into one cloud with a multi-view consistency check.
+//!
+//! `Mode::Coarse` stops after step 2; `Mode::Dense` replaces steps 2–4 by the same plane sweep at
+//! full resolution, the baseline the paper compares against.
+//!
+//! File access goes through `retrofit-io` only.
+
+mod options;
+mod progress;
+mod run;
+pub mod stats;
+pub mod training;
+
+pub use options::{BackboneKind, Mode, ReconstructOptions};
+pub use progress::{NoProgress, Progress};
+pub use run::{Reconstruction, StageTimes, ViewMaps, ViewReport, reconstruct};
+
+use thiserror::Error;
+
+/// Errors of the pipeline. Per-view problems are warnings (the view is skipped); these are the
+/// ones that stop a run.
+#[derive(Debug, Error)]
+pub enum PipelineError {
+    #[error(transparent)]
+    Io(#[from] retrofit_io::IoError),
+    #[error("invalid options: {0}")]
+    InvalidOptions(String),
+    #[error("no usable view: {0}")]
+    NoUsableView(String),
+    #[error("no sparse points bound the depth of any view: give --depth-range NEAR,FAR")]
+    NoDepthRange,
+    #[error("backbone: {0}")]
+    Backbone(String),
+    #[error("selector: {0}")]
+    Select(String),
+    #[error("refinement of view {view}: {message}")]
+    Refine { view: String, message: String },
+    #[error("fusion: {0}")]
+    Fuse(String),
+    #[error("alignment to the calibrated frame: {0}")]
+    Align(String),
+}

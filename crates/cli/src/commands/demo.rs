@@ -1,0 +1,85 @@
+//! `retrofit demo`: the main job on the embedded default. A synthetic scene with thin
+//! structures → sparse reconstruction (plane-sweep backbone) → ETH3D evaluation against the
+//! scene's GT scans. Writes the scene, the cloud and the per-view PNGs under `--out`.
+
+use super::reconstruct::{PipelineArgs, print_summary, reconstruct_scene, summary_json};
+use super::{Context, out, print_json};
+use anyhow::Result;
+use serde_json::json;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Output folder: scene/, cloud.ply and dump/ are written there.
+    #[arg(long, default_value = "out/demo")]
+    pub out: PathBuf,
+    /// Synthetic scene preset.
+    #[arg(long, default_value = "thin")]
+    pub preset: String,
+    /// Image width.
+    #[arg(long, default_value_t = 2048)]
+    pub width: u32,
+    /// Image height.
+    #[arg(long, default_value_t = 1365)]
+    pub height: u32,
+    /// Number of views.
+    #[arg(long, default_value_t = 6)]
+    pub views: usize,
+    /// Random seed of the scene.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// ETH3D tolerances in metres.
+    #[arg(long, default_value = "0.01,0.02,0.05")]
+    pub tolerances: String,
+    #[command(flatten)]
+    pub pipeline: PipelineArgs,
+}
+
+pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
+    let t0 = Instant::now();
+    let scene_dir = args.out.join("scene");
+    let synth_args = super::synth::Args {
+        preset: args.preset.clone(),
+        out: scene_dir.clone(),
+        width: args.width,
+        height: args.height,
+        views: args.views,
+        seed: args.seed,
+    };
+    let opts = super::synth::options(&synth_args)?;
+    tracing::info!("synthesising a {} scene: {} views at {}x{}", args.preset, opts.num_views, opts.width, opts.height);
+    let synth = retrofit_synth::generate(&opts)?;
+    retrofit_synth::write_eth3d(&synth, &scene_dir)?;
+    drop(synth);
+    let t_synth = t0.elapsed().as_secs_f64();
+
+    if args.pipeline.dump.is_none() {
+        args.pipeline.dump = Some(args.out.join("dump"));
+    }
+    let cloud_path = args.out.join("cloud.ply");
+    let (scene, rec) = reconstruct_scene(&scene_dir, None, &args.pipeline, &cloud_path)?;
+
+    let mlp = scene
+        .scan_alignment_path()
+        .ok_or_else(|| anyhow::anyhow!("the synthetic scene has no GT scans"))?;
+    let tolerances = super::eval::parse_tolerances(&args.tolerances)?;
+    let eth = super::eval::eth3d_on_points(&rec.cloud.positions, &mlp, tolerances)?;
+    let total = t0.elapsed().as_secs_f64();
+    if ctx.json {
+        return print_json(&json!({
+            "scene": scene_dir,
+            "cloud": cloud_path,
+            "synth_s": t_synth,
+            "total_s": total,
+            "reconstruction": summary_json(&rec),
+            "eth3d": super::eval::eth3d_json(&eth),
+        }));
+    }
+    out(format!("scene         {} ({t_synth:.1} s to synthesise)", scene_dir.display()));
+    print_summary(&rec);
+    out(format!("wrote         {}", cloud_path.display()));
+    super::eval::print_eth3d_table(&eth);
+    out(format!("total         {total:.1} s"));
+    Ok(())
+}

@@ -1,0 +1,402 @@
+//! `retrofit eval`: ETH3D-exact (default), nearest-neighbour, or depth metrics.
+//!
+//! ETH3D mode takes the official evaluator's flags with the same defaults and ends its output
+//! with the same four lines, numbers printed as C++ `std::cout` prints them.
+
+use super::{Context, out, print_json};
+use crate::exit::{BadInput, WithCode};
+use anyhow::Result;
+use retrofit_eval::{Eth3dOptions, Eth3dResult, GtScan};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// eth3d (official semantics, default), nn (nearest-neighbour distances), depth (depth maps).
+    #[arg(long, default_value = "eth3d")]
+    pub metric: String,
+    /// The reconstruction, in the global frame.
+    #[arg(long = "reconstruction_ply_path", alias = "reconstruction-ply-path")]
+    pub reconstruction_ply_path: Option<PathBuf>,
+    /// MeshLab project of the GT scans (global_from_scan matrices + scanner-local PLYs).
+    #[arg(long = "ground_truth_mlp_path", alias = "ground-truth-mlp-path")]
+    pub ground_truth_mlp_path: Option<PathBuf>,
+    /// GT as a plain PLY in the global frame (nn mode).
+    #[arg(long = "ground_truth_ply_path", alias = "ground-truth-ply-path")]
+    pub ground_truth_ply_path: Option<PathBuf>,
+    /// Comma-separated tolerances in metres, ascending.
+    #[arg(long, default_value = "0.01,0.02,0.05,0.1,0.2,0.5")]
+    pub tolerances: String,
+    /// Voxel size of the ETH3D cell weighting, in metres.
+    #[arg(long = "voxel_size", alias = "voxel-size", default_value_t = 0.01)]
+    pub voxel_size: f64,
+    /// Laser beam radius at the scanner, in metres.
+    #[arg(long = "beam_start_radius_meters", alias = "beam-start-radius-meters", default_value_t = 0.001125)]
+    pub beam_start_radius_meters: f64,
+    /// Laser beam divergence half-angle, in degrees.
+    #[arg(long = "beam_divergence_halfangle_deg", alias = "beam-divergence-halfangle-deg", default_value_t = 0.011)]
+    pub beam_divergence_halfangle_deg: f64,
+    /// Write one coloured GT cloud per tolerance: green complete, red incomplete.
+    #[arg(long = "completeness_cloud_output_path", alias = "completeness-cloud-output-path")]
+    pub completeness_cloud_output_path: Option<PathBuf>,
+    /// Write one coloured reconstruction per tolerance: green accurate, red inaccurate, blue unobserved.
+    #[arg(long = "accuracy_cloud_output_path", alias = "accuracy-cloud-output-path")]
+    pub accuracy_cloud_output_path: Option<PathBuf>,
+    /// nn mode: align the reconstruction to the GT first (none, sim3).
+    #[arg(long, default_value = "none")]
+    pub align: String,
+    /// nn mode, --align sim3: a correspondence file, one "xs ys zs xd yd zd [w]" line each (source = reconstruction).
+    #[arg(long)]
+    pub correspondences: Option<PathBuf>,
+    /// nn mode: refine the alignment with point-to-point ICP (as the Pi3 protocol).
+    #[arg(long)]
+    pub icp: bool,
+    /// depth mode: the scene whose GT depth maps are the reference.
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
+    /// depth mode: folder of predicted depth maps `<image stem>.depth.pfm` (as `reconstruct --dump` writes).
+    #[arg(long)]
+    pub depth_dir: Option<PathBuf>,
+    /// depth mode: comma-separated δ thresholds (default 1.25^0.5,1.25,1.25^2,1.25^3).
+    #[arg(long)]
+    pub taus: Option<String>,
+    /// Draw precision / recall / F1 against tolerance into this PNG.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+pub fn parse_tolerances(s: &str) -> Result<Vec<f64>> {
+    let mut v = Vec::new();
+    for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let t: f64 = part
+            .parse()
+            .map_err(|e| BadInput(format!("--tolerances: {part:?} is not a number ({e})")))?;
+        v.push(t);
+    }
+    if v.is_empty() {
+        return Err(BadInput("--tolerances: the list is empty".into()).into());
+    }
+    if let Some(t) = v.iter().find(|t| !(t.is_finite() && **t > 0.0)) {
+        return Err(BadInput(format!("--tolerances: {t} is not a positive length")).into());
+    }
+    Ok(v)
+}
+
+fn read_gt_scans(mlp: &Path) -> Result<Vec<GtScan>> {
+    let scans = retrofit_io::mlp::read_scans(mlp).map_err(|e| anyhow::Error::new(e).context(WithCode(1)))?;
+    Ok(scans
+        .into_iter()
+        .map(|(r, pts)| GtScan {
+            global_from_scan: r.global_from_scan,
+            points_in_scan: pts,
+        })
+        .collect())
+}
+
+/// ETH3D evaluation of in-memory points against a `.mlp`.
+pub fn eth3d_on_points(points: &[[f32; 3]], mlp: &Path, tolerances: Vec<f64>) -> Result<Eth3dResult> {
+    let scans = read_gt_scans(mlp)?;
+    let opts = Eth3dOptions {
+        tolerances,
+        ..Eth3dOptions::default()
+    };
+    Ok(retrofit_eval::evaluate_eth3d(points, &scans, &opts, false)?)
+}
+
+pub fn eth3d_json(r: &Eth3dResult) -> serde_json::Value {
+    json!({
+        "metric": "eth3d",
+        "tolerances": r.tolerances,
+        "precision": r.accuracy,
+        "recall": r.completeness,
+        "f1": r.f1,
+        "accuracy": r.accuracy,
+        "completeness": r.completeness,
+        "num_recon_points": r.num_recon_points,
+        "num_gt_points": r.num_gt_points,
+        "num_skipped_nonfinite": r.num_skipped_nonfinite,
+    })
+}
+
+pub fn print_eth3d_table(r: &Eth3dResult) {
+    out(format!("{:>10}  {:>12}  {:>12}  {:>8}", "tolerance", "completeness", "accuracy", "F1"));
+    for i in 0..r.tolerances.len() {
+        out(format!(
+            "{:>8.3} m  {:>12.4}  {:>12.4}  {:>8.4}",
+            r.tolerances[i], r.completeness[i], r.accuracy[i], r.f1[i]
+        ));
+    }
+}
+
+pub fn run(ctx: &Context, args: Args) -> Result<()> {
+    match args.metric.as_str() {
+        "eth3d" => run_eth3d(ctx, &args),
+        "nn" => run_nn(ctx, &args),
+        "depth" => run_depth(ctx, &args),
+        other => Err(BadInput(format!("unknown --metric {other:?} (eth3d, nn, depth)")).into()),
+    }
+}
+
+fn need<'a>(p: &'a Option<PathBuf>, flag: &str) -> Result<&'a Path> {
+    p.as_deref()
+        .ok_or_else(|| BadInput(format!("{flag} is required")).into())
+}
+
+fn read_recon(path: &Path) -> Result<Vec<[f32; 3]>> {
+    // The official evaluator exits 2 when it cannot read the reconstruction.
+    retrofit_io::ply::read_ply_positions(path).map_err(|e| anyhow::Error::new(e).context(WithCode(2)))
+}
+
+fn run_eth3d(ctx: &Context, args: &Args) -> Result<()> {
+    let tolerances = parse_tolerances(&args.tolerances).map_err(|e| e.context(WithCode(1)))?;
+    let recon_path = need(&args.reconstruction_ply_path, "--reconstruction_ply_path")?;
+    let mlp = need(&args.ground_truth_mlp_path, "--ground_truth_mlp_path")?;
+    let opts = Eth3dOptions {
+        tolerances,
+        voxel_size: args.voxel_size,
+        beam_start_radius_meters: args.beam_start_radius_meters,
+        beam_divergence_halfangle_deg: args.beam_divergence_halfangle_deg,
+    };
+    opts.validate().map_err(|e| anyhow::Error::new(BadInput(e.to_string())).context(WithCode(1)))?;
+    let scans = read_gt_scans(mlp)?;
+    let recon = read_recon(recon_path)?;
+    let keep = args.completeness_cloud_output_path.is_some() || args.accuracy_cloud_output_path.is_some();
+    let r = retrofit_eval::evaluate_eth3d(&recon, &scans, &opts, keep)?;
+    write_eth3d_clouds(args, &recon, &scans, &r)?;
+    if let Some(p) = &args.plot {
+        crate::plot::precision_recall(p, &r.tolerances, &r.accuracy, &r.completeness, &r.f1, "ETH3D")?;
+    }
+    if ctx.json {
+        return print_json(&eth3d_json(&r));
+    }
+    out(format!("Reconstruction points: {} ({} observed for accuracy)", r.num_recon_points, r.num_observed_recon_points));
+    out(format!("Ground truth points: {}", r.num_gt_points));
+    print_eth3d_table(&r);
+    out(retrofit_eval::eth3d_official_stdout_tail(&r).trim_end());
+    Ok(())
+}
+
+fn write_eth3d_clouds(args: &Args, recon: &[[f32; 3]], scans: &[GtScan], r: &Eth3dResult) -> Result<()> {
+    let with_suffix = |base: &Path, t: f64| {
+        let mut s = base.as_os_str().to_owned();
+        s.push(retrofit_eval::eth3d_cloud_file_suffix(t));
+        PathBuf::from(s)
+    };
+    if let (Some(base), Some(classes)) = (&args.accuracy_cloud_output_path, &r.recon_classes) {
+        for (t, c) in r.tolerances.iter().zip(classes) {
+            let cloud = retrofit_io::ply::PointCloud {
+                positions: recon.to_vec(),
+                colors: Some(retrofit_eval::eth3d_accuracy_colors(c)),
+                ..Default::default()
+            };
+            retrofit_io::ply::write_ply(&with_suffix(base, *t), &cloud)?;
+        }
+    }
+    if let (Some(base), Some(complete)) = (&args.completeness_cloud_output_path, &r.gt_complete) {
+        let gt = retrofit_eval::eth3d_gt_points_global(scans);
+        for (t, c) in r.tolerances.iter().zip(complete) {
+            let cloud = retrofit_io::ply::PointCloud {
+                positions: gt.clone(),
+                colors: Some(retrofit_eval::eth3d_completeness_colors(c)),
+                ..Default::default()
+            };
+            retrofit_io::ply::write_ply(&with_suffix(base, *t), &cloud)?;
+        }
+    }
+    Ok(())
+}
+
+/// Correspondences for `--align sim3`: `xs ys zs xd yd zd [w]` per line (source = the
+/// reconstruction's frame, destination = the GT's), `#` comments.
+fn read_correspondences(path: &Path) -> Result<(Vec<[f64; 3]>, Vec<[f64; 3]>, Option<Vec<f64>>)> {
+    let text = std::fs::read_to_string(path).map_err(|e| BadInput(format!("{}: {e}", path.display())))?;
+    let (mut src, mut dst, mut w) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(str::parse)
+            .collect::<Result<_, _>>()
+            .map_err(|e| BadInput(format!("{}:{}: {e}", path.display(), i + 1)))?;
+        if !(v.len() == 6 || v.len() == 7) || v.iter().any(|x| !x.is_finite()) {
+            return Err(BadInput(format!(
+                "{}:{}: expected 6 or 7 finite numbers (xs ys zs xd yd zd [w])",
+                path.display(),
+                i + 1
+            ))
+            .into());
+        }
+        src.push([v[0], v[1], v[2]]);
+        dst.push([v[3], v[4], v[5]]);
+        w.push(v.get(6).copied().unwrap_or(1.0));
+    }
+    let weights = w.iter().any(|x| *x != 1.0).then_some(w);
+    Ok((src, dst, weights))
+}
+
+fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
+    let tolerances = parse_tolerances(&args.tolerances)?;
+    let recon_path = need(&args.reconstruction_ply_path, "--reconstruction_ply_path")?;
+    let gt: Vec<[f32; 3]> = match (&args.ground_truth_ply_path, &args.ground_truth_mlp_path) {
+        (Some(p), _) => retrofit_io::ply::read_ply_positions(p)?,
+        (None, Some(mlp)) => retrofit_eval::eth3d_gt_points_global(&read_gt_scans(mlp)?),
+        (None, None) => {
+            return Err(BadInput("nn mode needs --ground_truth_ply_path or --ground_truth_mlp_path".into()).into());
+        }
+    };
+    let mut recon = retrofit_io::ply::read_ply_positions(recon_path)?;
+    let mut alignment = serde_json::Value::Null;
+    match args.align.as_str() {
+        "none" => {}
+        "sim3" => {
+            let (src, dst, w) = match &args.correspondences {
+                Some(p) => read_correspondences(p)?,
+                None if recon.len() == gt.len() => {
+                    // Pixel-aligned point maps: the i-th points correspond.
+                    let f = |v: &[[f32; 3]]| v.iter().map(|p| p.map(f64::from)).collect::<Vec<_>>();
+                    let keep: Vec<usize> = (0..recon.len())
+                        .filter(|&i| recon[i].iter().chain(&gt[i]).all(|x| x.is_finite()))
+                        .collect();
+                    let (a, b) = (f(&recon), f(&gt));
+                    (keep.iter().map(|&i| a[i]).collect(), keep.iter().map(|&i| b[i]).collect(), None)
+                }
+                None => {
+                    return Err(BadInput(
+                        "--align sim3 needs correspondences: --correspondences FILE, or pixel-aligned clouds of equal size".into(),
+                    )
+                    .into());
+                }
+            };
+            let mut t = retrofit_align::umeyama(&src, &dst, w.as_deref(), true)
+                .map_err(|e| BadInput(format!("Sim(3) alignment: {e}")))?;
+            let mut report = retrofit_align::residual_report(&src, &dst, &t, tolerances[0])?;
+            if args.icp {
+                let (t2, r2) = retrofit_align::icp_point_to_point(&recon, &gt, t, &retrofit_align::IcpOptions::default())
+                    .map_err(|e| BadInput(format!("ICP: {e}")))?;
+                t = t2;
+                report = r2;
+            }
+            for p in &mut recon {
+                let q = t.transform_point(&retrofit_core::Vec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])));
+                *p = [q.x as f32, q.y as f32, q.z as f32];
+            }
+            alignment = json!({
+                "scale": t.scale,
+                "rotation_xyzw": t.rotation.coords.as_slice(),
+                "translation": t.translation.as_slice(),
+                "rms_residual": report.rms_residual,
+                "median_residual": report.median_residual,
+                "icp": args.icp,
+            });
+            tracing::info!("aligned by Sim(3): scale {:.6}, RMS residual {:.4} m", t.scale, report.rms_residual);
+        }
+        other => return Err(BadInput(format!("unknown --align {other:?} (none, sim3)")).into()),
+    }
+    let opts = retrofit_eval::NnOptions { tolerances };
+    let r = retrofit_eval::evaluate_nn(&recon, &gt, &opts)?;
+    if let Some(p) = &args.plot {
+        crate::plot::precision_recall(p, &r.tolerances, &r.precision, &r.recall, &r.f1, "nearest neighbour")?;
+    }
+    if ctx.json {
+        return print_json(&json!({
+            "metric": "nn",
+            "tolerances": r.tolerances,
+            "precision": r.precision,
+            "recall": r.recall,
+            "f1": r.f1,
+            "accuracy_mean": r.accuracy_mean,
+            "accuracy_median": r.accuracy_median,
+            "completeness_mean": r.completeness_mean,
+            "completeness_median": r.completeness_median,
+            "overall": r.overall,
+            "num_recon_points": r.num_recon_points,
+            "num_gt_points": r.num_gt_points,
+            "num_skipped_nonfinite": r.num_skipped_nonfinite,
+            "alignment": alignment,
+        }));
+    }
+    out(format!("reconstruction points {} · GT points {}", r.num_recon_points, r.num_gt_points));
+    out(format!(
+        "accuracy     mean {:.5} m  median {:.5} m",
+        r.accuracy_mean, r.accuracy_median
+    ));
+    out(format!(
+        "completeness mean {:.5} m  median {:.5} m",
+        r.completeness_mean, r.completeness_median
+    ));
+    out(format!("overall      {:.5} m", r.overall));
+    out(format!("{:>10}  {:>10}  {:>10}  {:>8}", "tolerance", "precision", "recall", "F1"));
+    for i in 0..r.tolerances.len() {
+        out(format!(
+            "{:>8.3} m  {:>10.4}  {:>10.4}  {:>8.4}",
+            r.tolerances[i], r.precision[i], r.recall[i], r.f1[i]
+        ));
+    }
+    Ok(())
+}
+
+fn run_depth(ctx: &Context, args: &Args) -> Result<()> {
+    let scene_dir = need(&args.scene, "--scene")?;
+    let depth_dir = need(&args.depth_dir, "--depth-dir")?;
+    let mut opts = retrofit_eval::DepthOptions::default();
+    if let Some(t) = &args.taus {
+        opts.taus = t
+            .split(',')
+            .map(|s| {
+                s.trim()
+                    .parse::<f64>()
+                    .map_err(|e| BadInput(format!("--taus: {s:?}: {e}")))
+            })
+            .collect::<Result<_, _>>()?;
+    }
+    let scene = retrofit_io::eth3d::open_scene(scene_dir, None)?;
+    let (mut pred, mut gt, mut names) = (Vec::new(), Vec::new(), Vec::new());
+    for image in scene.views() {
+        let stem = Path::new(&image.name)
+            .file_stem()
+            .map_or_else(|| image.name.clone(), |s| s.to_string_lossy().into_owned());
+        let p = depth_dir.join(format!("{stem}.depth.pfm"));
+        let Some(g) = scene.gt_depth_path(image) else {
+            tracing::warn!("{}: no GT depth map; skipped", image.name);
+            continue;
+        };
+        if !p.exists() {
+            tracing::warn!("{}: no predicted depth {}; skipped", image.name, p.display());
+            continue;
+        }
+        let cam = scene
+            .model
+            .camera_of(image)
+            .ok_or_else(|| BadInput(format!("{}: camera {} missing", image.name, image.camera_id)))?;
+        pred.push(retrofit_io::depth::read_pfm(&p)?);
+        gt.push(retrofit_io::depth::read_depth_raw(&g, cam.width as usize, cam.height as usize)?);
+        names.push(image.name.clone());
+    }
+    if pred.is_empty() {
+        return Err(BadInput(format!("no view has both a GT depth map and {}/<stem>.depth.pfm", depth_dir.display())).into());
+    }
+    let r = retrofit_eval::evaluate_depth(&pred, &gt, &opts)?;
+    let m = |d: &retrofit_eval::DepthMetrics| json!({"abs_rel": d.abs_rel, "rmse": d.rmse, "delta": d.delta, "num_valid": d.num_valid});
+    if ctx.json {
+        return print_json(&json!({
+            "metric": "depth",
+            "taus": opts.taus,
+            "overall": m(&r.overall),
+            "per_view": names.iter().zip(&r.per_view).map(|(n, d)| { let mut v = m(d); v["name"] = json!(n); v }).collect::<Vec<_>>(),
+        }));
+    }
+    let header: String = opts.taus.iter().map(|t| format!("  δ<{t:<6.4}")).collect();
+    out(format!("{:<40} {:>8} {:>9}{header}", "view", "AbsRel", "RMSE (m)"));
+    let row = |name: &str, d: &retrofit_eval::DepthMetrics| {
+        let ds: String = d.delta.iter().map(|x| format!("  {x:>8.4}")).collect();
+        out(format!("{name:<40} {:>8.5} {:>9.5}{ds}", d.abs_rel, d.rmse));
+    };
+    for (n, d) in names.iter().zip(&r.per_view) {
+        row(n, d);
+    }
+    row("overall", &r.overall);
+    Ok(())
+}

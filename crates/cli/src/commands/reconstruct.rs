@@ -1,0 +1,254 @@
+//! `retrofit reconstruct SCENE --out cloud.ply`
+
+use super::{Context, out, print_json};
+use crate::exit::BadInput;
+use crate::progress::Bars;
+use anyhow::{Context as _, Result};
+use retrofit_core::Map2;
+use retrofit_pipeline::{BackboneKind, Mode, ReconstructOptions, Reconstruction};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scene root in ETH3D layout.
+    pub scene: PathBuf,
+    /// Output point cloud (binary little-endian float32 PLY with colour and confidence).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Calibration folder, if not dslr_calibration_undistorted/ or rig_calibration_undistorted/.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    #[command(flatten)]
+    pub opts: PipelineArgs,
+}
+
+/// Pipeline options shared by `reconstruct` and `demo`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PipelineArgs {
+    /// sparse (backbone + sparse refinement, default), coarse (backbone only) or dense (full-resolution sweep).
+    #[arg(long, default_value = "sparse")]
+    pub mode: String,
+    /// plane-sweep (embedded default) or onnx (needs --model).
+    #[arg(long, default_value = "plane-sweep")]
+    pub backbone: String,
+    /// ONNX model with the VGGT contract (for --backbone onnx).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Longer image side of the backbone's input.
+    #[arg(long, default_value_t = 512)]
+    pub backbone_resolution: u32,
+    /// Longer side of the output depth maps (default: the images' own resolution).
+    #[arg(long)]
+    pub resolution: Option<u32>,
+    /// Depth range NEAR,FAR in metres (default: from the sparse points).
+    #[arg(long, value_parser = parse_range)]
+    pub depth_range: Option<(f64, f64)>,
+    /// Selector: entropy, mixture-entropy, edge, learned, random, all.
+    #[arg(long)]
+    pub selector: Option<String>,
+    /// Fraction of pixels to refine (top-k by score), e.g. 0.15.
+    #[arg(long)]
+    pub fraction: Option<f64>,
+    /// Threshold α on the calibrated score instead of a fraction (the paper's H > α).
+    #[arg(long, conflicts_with = "fraction")]
+    pub alpha: Option<f32>,
+    /// Fusion of coarse and refined depth: gated (default), direct, entropy.
+    #[arg(long)]
+    pub fusion: Option<String>,
+    /// Depth hypotheses of the backbone's plane sweep.
+    #[arg(long)]
+    pub num_depths: Option<usize>,
+    /// Voxel size in metres for downsampling the fused cloud.
+    #[arg(long)]
+    pub voxel: Option<f64>,
+    /// Write per-view PNGs (image, coarse depth, entropy, selection, refined depth, error vs GT) and PFMs here.
+    #[arg(long)]
+    pub dump: Option<PathBuf>,
+}
+
+fn parse_range(s: &str) -> Result<(f64, f64), String> {
+    let (a, b) = s.split_once(',').ok_or("expected NEAR,FAR")?;
+    let a: f64 = a.trim().parse().map_err(|e| format!("{a}: {e}"))?;
+    let b: f64 = b.trim().parse().map_err(|e| format!("{b}: {e}"))?;
+    Ok((a, b))
+}
+
+impl PipelineArgs {
+    pub fn to_options(&self) -> Result<ReconstructOptions> {
+        let bad = |m: String| anyhow::Error::new(BadInput(m));
+        let mut o = ReconstructOptions {
+            mode: self.mode.parse::<Mode>().map_err(bad)?,
+            backbone_longer_side: self.backbone_resolution,
+            output_longer_side: self.resolution,
+            depth_range: self.depth_range,
+            keep_maps: self.dump.is_some(),
+            ..ReconstructOptions::default()
+        };
+        o.backbone = match self.backbone.as_str() {
+            "plane-sweep" | "planesweep" => BackboneKind::PlaneSweep,
+            "onnx" => BackboneKind::Onnx {
+                model: self
+                    .model
+                    .clone()
+                    .ok_or_else(|| bad("--backbone onnx needs --model FILE.onnx".into()))?,
+            },
+            other => return Err(bad(format!("unknown backbone {other:?} (plane-sweep, onnx)"))),
+        };
+        if let Some(s) = &self.selector {
+            o.select.kind = s.parse().map_err(|e| bad(format!("--selector {s}: {e}")))?;
+        }
+        if let Some(f) = self.fraction {
+            o.select.fraction = Some(f);
+        }
+        if let Some(a) = self.alpha {
+            o.select.fraction = None;
+            o.select.alpha = Some(a);
+        }
+        if let Some(f) = &self.fusion {
+            o.fusion = f.parse().map_err(|e| bad(format!("--fusion {f}: {e}")))?;
+        }
+        if let Some(d) = self.num_depths {
+            o.plane_sweep.num_depths = d;
+        }
+        if let Some(v) = self.voxel {
+            o.fuse.voxel_size = Some(v);
+        }
+        o.validate().map_err(|e| bad(e.to_string()))?;
+        Ok(o)
+    }
+}
+
+/// Run the pipeline, write the cloud and the dump; returns the result for the caller's report.
+pub fn reconstruct_scene(
+    scene_dir: &Path,
+    calibration: Option<&Path>,
+    args: &PipelineArgs,
+    out_ply: &Path,
+) -> Result<(retrofit_io::eth3d::Eth3dScene, Reconstruction)> {
+    let opts = args.to_options()?;
+    let scene = retrofit_io::eth3d::open_scene(scene_dir, calibration)?;
+    tracing::info!(
+        "reconstructing {} views of {} ({} mode)",
+        scene.model.images.len(),
+        scene_dir.display(),
+        opts.mode
+    );
+    let bars = Bars::default();
+    let rec = retrofit_pipeline::reconstruct(&scene, &opts, &bars).context("reconstruction failed")?;
+    let cloud = retrofit_io::ply::PointCloud {
+        positions: rec.cloud.positions.clone(),
+        colors: Some(rec.cloud.colors.clone()),
+        normals: None,
+        confidence: Some(rec.cloud.confidence.clone()),
+    };
+    retrofit_io::ply::write_ply(out_ply, &cloud)?;
+    if let Some(dir) = &args.dump {
+        dump(&scene, &rec, dir)?;
+    }
+    Ok((scene, rec))
+}
+
+/// Per-view inspection images.
+fn dump(scene: &retrofit_io::eth3d::Eth3dScene, rec: &Reconstruction, dir: &Path) -> Result<()> {
+    use retrofit_io::depth::{write_depth_png, write_mask_png, write_pfm, write_scalar_png};
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    for m in &rec.maps {
+        let stem = Path::new(&m.name)
+            .file_stem()
+            .map_or_else(|| m.name.replace('/', "_"), |s| s.to_string_lossy().into_owned());
+        let p = |suffix: &str| dir.join(format!("{stem}.{suffix}"));
+        // A common colour range for every depth map of the view.
+        let range = valid_range(&m.depth);
+        retrofit_io::eth3d::write_image_rgb(&p("image.png"), &m.rgb)?;
+        write_depth_png(&p("coarse_depth.png"), &m.coarse_depth, range)?;
+        write_scalar_png(&p("entropy.png"), &m.entropy, (0.0, 1.0))?;
+        if let Some(s) = &m.score {
+            write_scalar_png(&p("score.png"), s, (0.0, 1.0))?;
+        }
+        if let Some(sel) = &m.selected {
+            write_mask_png(&p("selected.png"), sel)?;
+        }
+        if let Some(r) = &m.refined {
+            write_depth_png(&p("refined_depth.png"), r, range)?;
+        }
+        write_depth_png(&p("depth.png"), &m.depth, range)?;
+        write_pfm(&p("depth.pfm"), &m.depth)?;
+        if let Some(gt_path) = scene.gt_depth_path(&m.image) {
+            let gt = retrofit_io::depth::read_depth_raw(&gt_path, m.camera.width as usize, m.camera.height as usize);
+            match gt {
+                Ok(gt) if gt.width() == m.depth.width() => {
+                    let err = retrofit_pipeline::stats::relative_error(&m.depth, &gt);
+                    write_scalar_png(&p("error.png"), &err, (0.0, 0.05))?;
+                }
+                Ok(_) => tracing::warn!("{}: GT depth size differs from the output resolution; no error map", m.name),
+                Err(e) => tracing::warn!("{e}; no error map"),
+            }
+        }
+    }
+    Ok(())
+}
+
+fn valid_range(d: &Map2<f32>) -> Option<(f32, f32)> {
+    let v: Vec<f64> = d
+        .as_slice()
+        .iter()
+        .filter(|x| x.is_finite() && **x > 0.0)
+        .map(|&x| f64::from(x))
+        .collect();
+    retrofit_core::scene::percentile_range(&v, 2.0, 98.0).map(|(a, b)| (a as f32, b as f32))
+}
+
+pub fn summary_json(rec: &Reconstruction) -> serde_json::Value {
+    json!({
+        "backbone": rec.backbone,
+        "uncertainty": rec.uncertainty,
+        "points": rec.cloud.positions.len(),
+        "selected_fraction": rec.selected_fraction,
+        "selected_pixels": rec.views.iter().map(|v| v.selected_pixels).sum::<usize>(),
+        "times_s": rec.times,
+        "sim3_residual_rms": rec.sim3_residual_rms,
+        "views": rec.views,
+    })
+}
+
+pub fn print_summary(rec: &Reconstruction) {
+    let t = &rec.times;
+    out(format!("backbone      {}", rec.backbone));
+    if let Some(u) = &rec.uncertainty {
+        match u {
+            retrofit_core::UncertaintySource::LogitEntropy { channels } => {
+                out(format!("uncertainty   softmax entropy over {channels} channels"));
+            }
+            retrofit_core::UncertaintySource::Confidence => {
+                out("uncertainty   derived from confidence (the model exposes no head features)");
+            }
+        }
+    }
+    let used = rec.views.iter().filter(|v| v.skipped.is_none()).count();
+    out(format!("views         {used} used, {} skipped", rec.views.len() - used));
+    for v in rec.views.iter().filter(|v| v.skipped.is_some()) {
+        out(format!("  skipped     {}: {}", v.name, v.skipped.as_deref().unwrap_or("")));
+    }
+    out(format!("selected      {:.1} % of pixels", 100.0 * rec.selected_fraction));
+    out(format!("points        {}", rec.cloud.positions.len()));
+    out(format!(
+        "time          {:.1} s (load {:.1}, backbone {:.1}, select {:.1}, refine {:.1}, gate {:.2}, fuse {:.1})",
+        t.total_s, t.load_s, t.backbone_s, t.select_s, t.refine_s, t.gate_s, t.fuse_s
+    ));
+    if let Some(r) = rec.sim3_residual_rms {
+        out(format!("sim3 residual {r:.4} m (RMS, camera centres)"));
+    }
+}
+
+pub fn run(ctx: &Context, args: Args) -> Result<()> {
+    let (_, rec) = reconstruct_scene(&args.scene, args.calibration.as_deref(), &args.opts, &args.out)?;
+    if ctx.json {
+        let mut v = summary_json(&rec);
+        v["out"] = json!(args.out);
+        return print_json(&v);
+    }
+    print_summary(&rec);
+    out(format!("wrote         {}", args.out.display()));
+    Ok(())
+}

@@ -1,0 +1,67 @@
+//! The `retrofit` command-line tool (library half; `main.rs` is one line).
+//!
+//! `retrofit`: the command-line tool. A thin binary: argument parsing, progress bars, printing
+//! for people (`--json` for machines), and mapping errors to exit codes. The work is done by the
+//! library crates.
+
+mod commands;
+mod plot;
+mod exit;
+mod progress;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// High-resolution multi-view reconstruction (2K Retrofit) and ETH3D-style evaluation.
+#[derive(Debug, Parser)]
+#[command(name = "retrofit", version, about, long_about = None)]
+struct Cli {
+    /// Print results as one JSON object on stdout (logs go to stderr).
+    #[arg(long, global = true)]
+    json: bool,
+    /// More logging (-v: debug, -vv: trace). RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    /// Only warnings and errors, no progress bars.
+    #[arg(short, long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Summarise a scene in ETH3D layout: views, resolution, camera model, depth range.
+    Info(commands::info::Args),
+    /// Generate a synthetic scene with exact ground truth, in ETH3D layout.
+    Synth(commands::synth::Args),
+    /// Score a reconstruction: ETH3D (default), nearest-neighbour, or depth metrics.
+    Eval(commands::eval::Args),
+    /// Reconstruct a scene into one fused point cloud (plane-sweep or ONNX backbone).
+    Reconstruct(commands::reconstruct::Args),
+    /// The main job: synthetic scene → sparse reconstruction → ETH3D evaluation.
+    Demo(commands::demo::Args),
+    /// Fit the learned selector and the fusion gate on synthetic scenes with ground truth.
+    TrainGate(commands::train::Args),
+}
+
+/// Parse the arguments, run the command, report an error once and return the exit code.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    progress::init_logging(cli.verbose, cli.quiet);
+    let ctx = commands::Context {
+        json: cli.json,
+    };
+    let result = match cli.command {
+        Command::Info(a) => commands::info::run(&ctx, a),
+        Command::Synth(a) => commands::synth::run(&ctx, a),
+        Command::Eval(a) => commands::eval::run(&ctx, a),
+        Command::Reconstruct(a) => commands::reconstruct::run(&ctx, a),
+        Command::Demo(a) => commands::demo::run(&ctx, a),
+        Command::TrainGate(a) => commands::train::run(&ctx, a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => exit::report(&err),
+    }
+}

@@ -1,0 +1,134 @@
+use crate::PipelineError;
+use std::path::PathBuf;
+
+/// What to compute.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Backbone at low resolution, sparse full-resolution refinement of the selected pixels,
+    /// gated fusion (the paper's method; the default).
+    Sparse,
+    /// Backbone only, fused at the backbone's resolution.
+    Coarse,
+    /// The same plane sweep at full resolution for every pixel (the baseline).
+    Dense,
+}
+
+impl std::str::FromStr for Mode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "sparse" => Ok(Self::Sparse),
+            "coarse" => Ok(Self::Coarse),
+            "dense" => Ok(Self::Dense),
+            _ => Err(format!("unknown mode {s:?} (sparse, coarse, dense)")),
+        }
+    }
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Sparse => "sparse",
+            Self::Coarse => "coarse",
+            Self::Dense => "dense",
+        })
+    }
+}
+
+/// Which backbone gives the coarse prediction.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BackboneKind {
+    /// The embedded plane-sweep stereo (metric, needs no weights).
+    PlaneSweep,
+    /// A VGGT-style ONNX model run through ONNX Runtime (up to scale: aligned by Sim(3)).
+    Onnx { model: PathBuf },
+}
+
+/// Options of `reconstruct`. Every stage keeps its own documented options struct.
+#[derive(Debug, Clone)]
+pub struct ReconstructOptions {
+    pub mode: Mode,
+    pub backbone: BackboneKind,
+    /// Longer image side at which the backbone runs (default 512).
+    pub backbone_longer_side: u32,
+    /// Longer side of the output depth maps; `None` keeps the images' own resolution.
+    pub output_longer_side: Option<u32>,
+    /// Depth range (near, far) in metres for every view, overriding the sparse points.
+    pub depth_range: Option<(f64, f64)>,
+    /// Number of source views per reference view.
+    pub num_sources: usize,
+    pub plane_sweep: retrofit_backbone::PlaneSweepOptions,
+    /// Depth hypotheses of the dense baseline at full resolution.
+    pub dense_num_depths: usize,
+    pub onnx: retrofit_onnx::OnnxOptions,
+    pub select: retrofit_select::SelectOptions,
+    pub refine: retrofit_refine::RefineOptions,
+    pub fusion: retrofit_select::FusionMode,
+    pub fuse: retrofit_fuse::FuseOptions,
+    /// Keep the per-view maps in the result (for `--dump` and benchmarks).
+    pub keep_maps: bool,
+}
+
+impl Default for ReconstructOptions {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Sparse,
+            backbone: BackboneKind::PlaneSweep,
+            backbone_longer_side: 512,
+            output_longer_side: None,
+            depth_range: None,
+            num_sources: 4,
+            plane_sweep: retrofit_backbone::PlaneSweepOptions::default(),
+            dense_num_depths: 192,
+            onnx: retrofit_onnx::OnnxOptions::default(),
+            select: retrofit_select::SelectOptions::default(),
+            refine: retrofit_refine::RefineOptions::default(),
+            fusion: retrofit_select::FusionMode::Gated,
+            fuse: retrofit_fuse::FuseOptions::default(),
+            keep_maps: false,
+        }
+    }
+}
+
+impl ReconstructOptions {
+    /// Checks every stage's options.
+    pub fn validate(&self) -> Result<(), PipelineError> {
+        let bad = |m: String| Err(PipelineError::InvalidOptions(m));
+        if self.backbone_longer_side < 32 {
+            return bad(format!("backbone resolution {} is below 32 px", self.backbone_longer_side));
+        }
+        if let Some(o) = self.output_longer_side {
+            if o < self.backbone_longer_side {
+                return bad(format!(
+                    "output resolution {o} is below the backbone resolution {}",
+                    self.backbone_longer_side
+                ));
+            }
+        }
+        if let Some((a, b)) = self.depth_range {
+            if !(a.is_finite() && b.is_finite() && a > 0.0 && b > a) {
+                return bad(format!("depth range {a},{b} must satisfy 0 < near < far"));
+            }
+        }
+        if self.num_sources == 0 {
+            return bad("at least one source view is needed".into());
+        }
+        if self.dense_num_depths < 2 {
+            return bad("the dense sweep needs at least 2 depth hypotheses".into());
+        }
+        self.plane_sweep
+            .validate()
+            .map_err(|e| PipelineError::InvalidOptions(format!("plane sweep: {e}")))?;
+        self.select
+            .validate()
+            .map_err(|e| PipelineError::InvalidOptions(format!("selector: {e}")))?;
+        self.refine
+            .validate()
+            .map_err(|e| PipelineError::InvalidOptions(format!("refiner: {e}")))?;
+        self.fuse
+            .validate()
+            .map_err(|e| PipelineError::InvalidOptions(format!("fusion: {e}")))?;
+        Ok(())
+    }
+}

@@ -1,0 +1,555 @@
+use crate::{BackboneKind, Mode, PipelineError, Progress, ReconstructOptions};
+use rayon::prelude::*;
+use retrofit_core::{
+    Backbone, BackboneInput, BackboneView, Camera, Image, Map2, Rigid3, UncertaintySource,
+};
+use retrofit_fuse::{FuseView, FusedCloud};
+use retrofit_io::eth3d::Eth3dScene;
+use std::time::Instant;
+
+/// Wall-clock seconds per stage.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct StageTimes {
+    pub load_s: f64,
+    pub backbone_s: f64,
+    pub select_s: f64,
+    pub refine_s: f64,
+    pub gate_s: f64,
+    pub fuse_s: f64,
+    pub total_s: f64,
+}
+
+/// What happened to one view.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ViewReport {
+    pub name: String,
+    /// Why the view was skipped, if it was.
+    pub skipped: Option<String>,
+    pub width: u32,
+    pub height: u32,
+    pub selected_pixels: usize,
+    pub selected_fraction: f64,
+    pub source_views: Vec<String>,
+}
+
+/// Per-view maps, kept when `keep_maps` is set.
+#[derive(Debug, Clone)]
+pub struct ViewMaps {
+    pub name: String,
+    pub image: Image,
+    /// Output-resolution camera.
+    pub camera: Camera,
+    pub rgb: Map2<[u8; 3]>,
+    pub coarse_depth: Map2<f32>,
+    pub entropy: Map2<f32>,
+    /// Selector score at backbone resolution (empty for coarse/dense).
+    pub score: Option<Map2<f32>>,
+    /// Selected pixels at output resolution.
+    pub selected: Option<Map2<bool>>,
+    /// Refined depth at the selected pixels (NaN elsewhere).
+    pub refined: Option<Map2<f32>>,
+    /// The final depth map that is fused (output resolution; backbone resolution in coarse mode).
+    pub depth: Map2<f32>,
+}
+
+/// The result of a run.
+#[derive(Debug, Clone)]
+pub struct Reconstruction {
+    pub cloud: FusedCloud,
+    pub views: Vec<ViewReport>,
+    pub maps: Vec<ViewMaps>,
+    pub times: StageTimes,
+    pub backbone: String,
+    pub uncertainty: Option<UncertaintySource>,
+    /// Selected pixels over all used views' pixels.
+    pub selected_fraction: f64,
+    pub sim3_residual_rms: Option<f64>,
+}
+
+/// One loaded view.
+pub(crate) struct Loaded<'a> {
+    pub(crate) image: &'a Image,
+    /// Output-resolution camera and RGB.
+    pub(crate) camera: Camera,
+    pub(crate) rgb: Map2<[u8; 3]>,
+    pub(crate) gray: Map2<f32>,
+    pub(crate) depth_range: Option<(f64, f64)>,
+}
+
+/// Per-view working state once the backbone has run.
+struct Work {
+    depth: Map2<f32>,
+    confidence: Map2<f32>,
+    camera: Camera,
+    colors_low: Option<Map2<[u8; 3]>>,
+}
+
+fn rgb_to_f32(rgb: &Map2<[u8; 3]>) -> Map2<[f32; 3]> {
+    rgb.map(|p| [f32::from(p[0]) / 255.0, f32::from(p[1]) / 255.0, f32::from(p[2]) / 255.0])
+}
+
+/// Area-resample an RGB image channel by channel.
+fn resize_rgb(rgb: &Map2<[u8; 3]>, w: usize, h: usize) -> Map2<[u8; 3]> {
+    if rgb.width() == w && rgb.height() == h {
+        return rgb.clone();
+    }
+    let chans: Vec<Map2<f32>> = (0..3)
+        .map(|c| retrofit_stereo::resize_area(&rgb.map(|p| f32::from(p[c])), w, h))
+        .collect();
+    Map2::from_fn(w, h, |x, y| {
+        let v = |c: usize| chans[c].get(x, y).round().clamp(0.0, 255.0) as u8;
+        [v(0), v(1), v(2)]
+    })
+}
+
+/// Run the pipeline on a scene.
+pub fn reconstruct(
+    scene: &Eth3dScene,
+    opts: &ReconstructOptions,
+    progress: &dyn Progress,
+) -> Result<Reconstruction, PipelineError> {
+    opts.validate()?;
+    let t_total = Instant::now();
+    let mut times = StageTimes::default();
+    let model = &scene.model;
+    let images = scene.views();
+    if images.is_empty() {
+        return Err(PipelineError::NoUsableView("the scene has no images".into()));
+    }
+
+    // 1. Load.
+    let t = Instant::now();
+    progress.stage("load", images.len() as u64);
+    let loaded: Vec<Result<Loaded<'_>, String>> = images
+        .par_iter()
+        .map(|image| {
+            let r = load_view(scene, image, opts);
+            progress.advance(1);
+            r
+        })
+        .collect();
+    progress.finish();
+    let mut views: Vec<Loaded<'_>> = Vec::new();
+    let mut reports = Vec::new();
+    for (image, r) in images.iter().zip(loaded) {
+        match r {
+            Ok(v) => views.push(v),
+            Err(why) => {
+                tracing::warn!("view {}: {why}; skipped", image.name);
+                reports.push(skipped_report(image, why));
+            }
+        }
+    }
+    if views.is_empty() {
+        return Err(PipelineError::NoUsableView("every view failed to load".into()));
+    }
+    if views.iter().all(|v| v.depth_range.is_none()) {
+        return Err(PipelineError::NoDepthRange);
+    }
+    times.load_s = t.elapsed().as_secs_f64();
+
+    // Source views (indices into `views`).
+    let ids: Vec<u32> = views.iter().map(|v| v.image.id).collect();
+    let sources: Vec<Vec<usize>> = views
+        .iter()
+        .map(|v| {
+            let others: Vec<u32> = ids.iter().copied().filter(|&i| i != v.image.id).collect();
+            retrofit_stereo::select_source_views(model, v.image.id, &others, opts.num_sources)
+                .into_iter()
+                .filter_map(|id| ids.iter().position(|&i| i == id))
+                .collect()
+        })
+        .collect();
+
+    // 2. Backbone (or the dense sweep) for every view.
+    let t = Instant::now();
+    let level_full = opts.mode == Mode::Dense;
+    let inputs: Vec<BackboneInput> = views
+        .iter()
+        .enumerate()
+        .map(|(i, v)| backbone_input(i, v, &sources[i], opts, level_full))
+        .collect();
+    let (predictions, backbone_name, uncertainty, sim3_rms) = run_backbone(&views, &inputs, opts, progress)?;
+    times.backbone_s = t.elapsed().as_secs_f64();
+
+    let mut works: Vec<Option<Work>> = Vec::with_capacity(views.len());
+    let mut maps = Vec::new();
+    let mut total_selected = 0usize;
+    let mut total_pixels = 0usize;
+    let mut view_reports = Vec::new();
+    let selector = match opts.mode {
+        Mode::Sparse => Some(
+            retrofit_select::Selector::new(opts.select.clone())
+                .map_err(|e| PipelineError::Select(e.to_string()))?,
+        ),
+        _ => None,
+    };
+    let gate = retrofit_select::Gate::default_weights();
+    if opts.mode == Mode::Sparse {
+        progress.stage("refine", views.len() as u64);
+    }
+    for (i, (v, pred)) in views.iter().zip(&predictions).enumerate() {
+        let report_base = |skipped: Option<String>, sel: usize, w: u32, h: u32| ViewReport {
+            name: v.image.name.clone(),
+            skipped,
+            width: w,
+            height: h,
+            selected_pixels: sel,
+            selected_fraction: sel as f64 / (f64::from(w) * f64::from(h)).max(1.0),
+            source_views: sources[i].iter().map(|&j| views[j].image.name.clone()).collect(),
+        };
+        let bv = match pred {
+            Ok(bv) => bv,
+            Err(why) => {
+                tracing::warn!("view {}: {why}; skipped", v.image.name);
+                view_reports.push(report_base(Some(why.clone()), 0, v.camera.width, v.camera.height));
+                works.push(None);
+                continue;
+            }
+        };
+        match opts.mode {
+            Mode::Coarse => {
+                let (w, h) = (bv.depth.width(), bv.depth.height());
+                let colors = resize_rgb(&v.rgb, w, h);
+                if opts.keep_maps {
+                    maps.push(view_maps(v, bv, None, None, None, bv.depth.clone()));
+                }
+                works.push(Some(Work {
+                    depth: bv.depth.clone(),
+                    confidence: bv.confidence.clone(),
+                    camera: bv.camera.clone(),
+                    colors_low: Some(colors),
+                }));
+                view_reports.push(report_base(None, 0, w as u32, h as u32));
+            }
+            Mode::Dense => {
+                if opts.keep_maps {
+                    maps.push(view_maps(v, bv, None, None, None, bv.depth.clone()));
+                }
+                works.push(Some(Work {
+                    depth: bv.depth.clone(),
+                    confidence: bv.confidence.clone(),
+                    camera: bv.camera.clone(),
+                    colors_low: None,
+                }));
+                view_reports.push(report_base(None, 0, v.camera.width, v.camera.height));
+            }
+            Mode::Sparse => {
+                let (w, h) = (v.camera.width as usize, v.camera.height as usize);
+                let t = Instant::now();
+                let Some(selector) = selector.as_ref() else {
+                    return Err(PipelineError::Select("no selector".into()));
+                };
+                let gray_low = retrofit_stereo::resize_area(&v.gray, bv.depth.width(), bv.depth.height());
+                let features = retrofit_select::compute_features(bv, &gray_low, None);
+                let score_low = selector.score(&features);
+                let score_full = score_low.resize_nearest(w, h);
+                let selected = selector.select(&score_full);
+                times.select_s += t.elapsed().as_secs_f64();
+
+                let t = Instant::now();
+                let coarse_full = bv.depth.resize_nearest(w, h);
+                let entropy_full = bv.entropy.resize_nearest(w, h);
+                let mut confidence = bv.confidence.resize_nearest(w, h);
+                let mut depth = coarse_full.clone();
+                let mut refined_map = opts.keep_maps.then(|| Map2::filled(w, h, f32::NAN));
+                let mut selected_map = opts.keep_maps.then(|| Map2::filled(w, h, false));
+                if !selected.is_empty() && !sources[i].is_empty() {
+                    let src_views: Vec<retrofit_refine::RefineView<'_>> = sources[i]
+                        .iter()
+                        .map(|&j| retrofit_refine::RefineView {
+                            gray: &views[j].gray,
+                            camera: &views[j].camera,
+                            cam_from_world: &views[j].image.cam_from_world,
+                        })
+                        .collect();
+                    let input = retrofit_refine::RefineInput {
+                        reference: retrofit_refine::RefineView {
+                            gray: &v.gray,
+                            camera: &v.camera,
+                            cam_from_world: &v.image.cam_from_world,
+                        },
+                        sources: src_views,
+                        coarse: bv,
+                        depth_range: v.depth_range.or(opts.depth_range).unwrap_or((0.1, 100.0)),
+                        num_coarse_planes: opts.plane_sweep.num_depths,
+                        selected: &selected,
+                    };
+                    let out = retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|e| {
+                        PipelineError::Refine {
+                            view: v.image.name.clone(),
+                            message: e.to_string(),
+                        }
+                    })?;
+                    times.refine_s += t.elapsed().as_secs_f64();
+                    let t = Instant::now();
+                    for (k, &(c, r)) in selected.iter().enumerate() {
+                        let (c, r) = (c as usize, r as usize);
+                        let yc = *coarse_full.get(c, r);
+                        let yr = out.depth[k];
+                        let fused = if yr.is_finite() && yr > 0.0 {
+                            if yc.is_finite() && yc > 0.0 {
+                                gate.fuse(opts.fusion, yc, yr, *entropy_full.get(c, r), out.entropy[k])
+                            } else {
+                                yr
+                            }
+                        } else {
+                            yc
+                        };
+                        *depth.get_mut(c, r) = fused;
+                        if yr.is_finite() {
+                            *confidence.get_mut(c, r) = out.confidence[k];
+                        }
+                        if let Some(m) = refined_map.as_mut() {
+                            *m.get_mut(c, r) = yr;
+                        }
+                        if let Some(m) = selected_map.as_mut() {
+                            *m.get_mut(c, r) = true;
+                        }
+                    }
+                    times.gate_s += t.elapsed().as_secs_f64();
+                }
+                total_selected += selected.len();
+                total_pixels += w * h;
+                if opts.keep_maps {
+                    maps.push(view_maps(v, bv, Some(score_low), selected_map, refined_map, depth.clone()));
+                }
+                view_reports.push(report_base(None, selected.len(), w as u32, h as u32));
+                works.push(Some(Work {
+                    depth,
+                    confidence,
+                    camera: v.camera.clone(),
+                    colors_low: None,
+                }));
+                progress.advance(1);
+            }
+        }
+    }
+    if opts.mode == Mode::Sparse {
+        progress.finish();
+    }
+
+    // 5. Fuse.
+    let t = Instant::now();
+    progress.stage("fuse", 1);
+    let fuse_views: Vec<FuseView<'_>> = works
+        .iter()
+        .enumerate()
+        .filter_map(|(i, w)| {
+            let w = w.as_ref()?;
+            Some(FuseView {
+                name: &views[i].image.name,
+                camera: &w.camera,
+                cam_from_world: &views[i].image.cam_from_world,
+                depth: &w.depth,
+                confidence: Some(&w.confidence),
+                colors: Some(w.colors_low.as_ref().unwrap_or(&views[i].rgb)),
+                neighbours: &sources[i],
+            })
+        })
+        .collect();
+    if fuse_views.is_empty() {
+        return Err(PipelineError::NoUsableView("no view produced a depth map".into()));
+    }
+    // `neighbours` index the loaded views; re-map them to the fused subset.
+    let kept: Vec<usize> = works
+        .iter()
+        .enumerate()
+        .filter_map(|(i, w)| w.as_ref().map(|_| i))
+        .collect();
+    let remapped: Vec<Vec<usize>> = kept
+        .iter()
+        .map(|&i| sources[i].iter().filter_map(|j| kept.iter().position(|k| k == j)).collect())
+        .collect();
+    let fuse_views: Vec<FuseView<'_>> = fuse_views
+        .into_iter()
+        .zip(&remapped)
+        .map(|(mut fv, n)| {
+            fv.neighbours = n;
+            fv
+        })
+        .collect();
+    let cloud = retrofit_fuse::fuse(&fuse_views, &opts.fuse).map_err(|e| PipelineError::Fuse(e.to_string()))?;
+    progress.advance(1);
+    progress.finish();
+    times.fuse_s = t.elapsed().as_secs_f64();
+    times.total_s = t_total.elapsed().as_secs_f64();
+
+    let mut all_reports = view_reports;
+    all_reports.extend(reports);
+    Ok(Reconstruction {
+        cloud,
+        views: all_reports,
+        maps,
+        times,
+        backbone: backbone_name,
+        uncertainty,
+        selected_fraction: if total_pixels > 0 {
+            total_selected as f64 / total_pixels as f64
+        } else {
+            0.0
+        },
+        sim3_residual_rms: sim3_rms,
+    })
+}
+
+fn skipped_report(image: &Image, why: String) -> ViewReport {
+    ViewReport {
+        name: image.name.clone(),
+        skipped: Some(why),
+        width: 0,
+        height: 0,
+        selected_pixels: 0,
+        selected_fraction: 0.0,
+        source_views: Vec::new(),
+    }
+}
+
+fn view_maps(
+    v: &Loaded<'_>,
+    bv: &BackboneView,
+    score: Option<Map2<f32>>,
+    selected: Option<Map2<bool>>,
+    refined: Option<Map2<f32>>,
+    depth: Map2<f32>,
+) -> ViewMaps {
+    ViewMaps {
+        name: v.image.name.clone(),
+        image: v.image.clone(),
+        camera: v.camera.clone(),
+        rgb: v.rgb.clone(),
+        coarse_depth: bv.depth.clone(),
+        entropy: bv.entropy.clone(),
+        score,
+        selected,
+        refined,
+        depth,
+    }
+}
+
+pub(crate) fn load_view<'a>(scene: &'a Eth3dScene, image: &'a Image, opts: &ReconstructOptions) -> Result<Loaded<'a>, String> {
+    let camera = scene
+        .model
+        .camera_of(image)
+        .ok_or_else(|| format!("camera {} is not in cameras.txt", image.camera_id))?;
+    let path = scene.image_path(image);
+    let rgb = retrofit_io::eth3d::read_image_rgb(&path).map_err(|e| e.to_string())?;
+    if rgb.width() != camera.width as usize || rgb.height() != camera.height as usize {
+        return Err(format!(
+            "image {} is {}x{} but its calibration says {}x{}",
+            path.display(),
+            rgb.width(),
+            rgb.height(),
+            camera.width,
+            camera.height
+        ));
+    }
+    let (camera, rgb) = match opts.output_longer_side {
+        Some(side) if side != camera.width.max(camera.height) => {
+            let (w, h) = camera.size_with_longer_side(side);
+            (camera.rescaled(w, h), resize_rgb(&rgb, w as usize, h as usize))
+        }
+        _ => (camera.clone(), rgb),
+    };
+    let gray = retrofit_stereo::rgb_to_gray(&rgb);
+    let depth_range = opts
+        .depth_range
+        .or_else(|| retrofit_stereo::depth_range_from_points(&scene.model, image));
+    Ok(Loaded {
+        image,
+        camera,
+        rgb,
+        gray,
+        depth_range,
+    })
+}
+
+pub(crate) fn backbone_input(i: usize, v: &Loaded<'_>, sources: &[usize], opts: &ReconstructOptions, full: bool) -> BackboneInput {
+    let (w, h) = if full {
+        (v.camera.width, v.camera.height)
+    } else {
+        v.camera.size_with_longer_side(opts.backbone_longer_side)
+    };
+    let rgb = resize_rgb(&v.rgb, w as usize, h as usize);
+    BackboneInput {
+        index: i,
+        name: v.image.name.clone(),
+        rgb: rgb_to_f32(&rgb),
+        camera: Some(v.camera.rescaled(w, h)),
+        cam_from_world: Some(v.image.cam_from_world),
+        depth_range: v.depth_range,
+        source_views: sources.to_vec(),
+    }
+}
+
+type BackboneRun = (Vec<Result<BackboneView, String>>, String, Option<UncertaintySource>, Option<f64>);
+
+fn run_backbone(
+    views: &[Loaded<'_>],
+    inputs: &[BackboneInput],
+    opts: &ReconstructOptions,
+    progress: &dyn Progress,
+) -> Result<BackboneRun, PipelineError> {
+    match &opts.backbone {
+        BackboneKind::PlaneSweep => {
+            let mut ps = opts.plane_sweep.clone();
+            if opts.mode == Mode::Dense {
+                ps.num_depths = opts.dense_num_depths;
+            }
+            let name = if opts.mode == Mode::Dense { "plane-sweep (dense, full resolution)" } else { "plane-sweep" };
+            progress.stage(if opts.mode == Mode::Dense { "dense sweep" } else { "backbone" }, inputs.len() as u64);
+            // One reference view at a time (memory streams per view); the sweep itself is parallel.
+            let preds = (0..inputs.len())
+                .map(|i| {
+                    let r = if inputs[i].source_views.is_empty() {
+                        Err("no usable source view".to_string())
+                    } else if inputs[i].depth_range.is_none() {
+                        Err("no sparse points bound its depth (give --depth-range)".to_string())
+                    } else {
+                        retrofit_backbone::sweep_view(i, inputs, &ps).map_err(|e| e.to_string())
+                    };
+                    progress.advance(1);
+                    r
+                })
+                .collect();
+            progress.finish();
+            Ok((preds, name.to_string(), Some(UncertaintySource::LogitEntropy { channels: ps.num_depths }), None))
+        }
+        BackboneKind::Onnx { model } => {
+            if opts.mode == Mode::Dense {
+                return Err(PipelineError::InvalidOptions(
+                    "dense mode is the full-resolution plane sweep; use --backbone plane-sweep".into(),
+                ));
+            }
+            progress.stage("backbone (onnx)", 1);
+            let mut bb = retrofit_onnx::OnnxBackbone::new(model, opts.onnx.clone())
+                .map_err(|e| PipelineError::Backbone(e.to_string()))?;
+            let preds = bb.predict(inputs).map_err(|e| PipelineError::Backbone(e.to_string()))?;
+            progress.advance(1);
+            progress.finish();
+            let uncertainty = preds.first().map(|p| p.uncertainty_source);
+            // Up to scale, in the model's frame: align to the calibrated frame by Sim(3) on the
+            // camera centres, then express every depth map in metres along the calibrated camera.
+            let pred_centres: Vec<[f64; 3]> = preds.iter().map(|p| p.cam_from_world.inverse_translation().into()).collect();
+            let calib_centres: Vec<[f64; 3]> = views.iter().map(|v| v.image.center_in_world().into()).collect();
+            let (world_from_model, report) = retrofit_onnx::align_to_calibration(&pred_centres, &calib_centres, None, None, &retrofit_onnx::CalibAlignOptions::default())
+                .map_err(|e| PipelineError::Align(e.to_string()))?;
+            let preds = preds
+                .into_iter()
+                .zip(views)
+                .map(|(mut p, v)| {
+                    let s = world_from_model.scale as f32;
+                    p.depth.as_mut_slice().iter_mut().for_each(|d| *d *= s);
+                    let (w, h) = (p.depth.width() as u32, p.depth.height() as u32);
+                    p.camera = v.camera.rescaled(w, h);
+                    p.cam_from_world = v.image.cam_from_world;
+                    Ok(p)
+                })
+                .collect();
+            Ok((preds, bb.name().to_string(), uncertainty, Some(report.rms_residual)))
+        }
+    }
+}
+
+#[allow(dead_code)]
+fn _assert_send(_: &Rigid3) {}

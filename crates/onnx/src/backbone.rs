@@ -116,7 +116,7 @@ impl OnnxOptions {
         }
         if self.patch_size == 0
             || self.target_width == 0
-            || self.target_width % self.patch_size != 0
+            || !self.target_width.is_multiple_of(self.patch_size)
         {
             return bad(format!(
                 "target_width ({}) must be a positive multiple of patch_size ({})",
@@ -174,6 +174,17 @@ struct ViewRaw {
     camera: Camera,
 }
 
+/// The decoded outputs of one window.
+struct WindowOut {
+    points: Vec<Vec<[f32; 3]>>,
+    confidence: Vec<Vec<f32>>,
+    raws: Vec<ViewRaw>,
+    channels: Option<usize>,
+}
+
+/// One view's points, confidence and other maps, waiting to be assembled.
+type Slot = Option<(Vec<[f32; 3]>, Vec<f32>, ViewRaw)>;
+
 /// A VGGT-style ONNX backbone (see the module docs).
 #[derive(Debug)]
 pub struct OnnxBackbone {
@@ -211,7 +222,14 @@ impl OnnxBackbone {
         }
         let rt = init_runtime()?;
         let ctx = format!("loading {}", path.display());
-        let mut builder = Session::builder(&rt.env).map_err(|e| OnnxError::ort(&ctx, e))?;
+        // no spinning: ONNX Runtime's idle workers would busy-wait on the cores our own
+        // (rayon) pre- and post-processing runs on
+        let mut builder = Session::builder(&rt.env)
+            .map_err(|e| OnnxError::ort(&ctx, e))?
+            .with_intra_op_spinning(false)
+            .map_err(|e| OnnxError::ort(&ctx, e))?
+            .with_inter_op_spinning(false)
+            .map_err(|e| OnnxError::ort(&ctx, e))?;
         if opts.intra_threads > 0 {
             builder = builder
                 .with_intra_threads(opts.intra_threads)
@@ -300,15 +318,7 @@ impl OnnxBackbone {
         views: &[BackboneInput],
         plan: &ResizePlan,
         t: &mut Timings,
-    ) -> Result<
-        (
-            Vec<Vec<[f32; 3]>>,
-            Vec<Vec<f32>>,
-            Vec<ViewRaw>,
-            Option<usize>,
-        ),
-        OnnxError,
-    > {
+    ) -> Result<WindowOut, OnnxError> {
         let t0 = Instant::now();
         let (w, h) = (plan.model_w, plan.model_h);
         let (s, hw) = (views.len(), plan.model_w * plan.model_h);
@@ -438,7 +448,12 @@ impl OnnxBackbone {
             });
         }
         t.postprocess += t2.elapsed();
-        Ok((all_points, all_conf, raws, feats.map(|f| f.0)))
+        Ok(WindowOut {
+            points: all_points,
+            confidence: all_conf,
+            raws,
+            channels: feats.map(|f| f.0),
+        })
     }
 }
 
@@ -590,14 +605,14 @@ impl Backbone for OnnxBackbone {
         let mut raws = Vec::with_capacity(windows.len());
         let mut channels = None;
         for r in &windows {
-            let (points, confidence, raw, c) = self.run_window(&views[r.clone()], &plan, &mut t)?;
-            channels = c;
+            let wo = self.run_window(&views[r.clone()], &plan, &mut t)?;
+            channels = wo.channels;
             geos.push(WindowGeometry {
                 views: r.clone(),
-                points,
-                confidence,
+                points: wo.points,
+                confidence: wo.confidence,
             });
-            raws.push(raw);
+            raws.push(wo.raws);
         }
         t.windows = windows.len();
 
@@ -635,7 +650,7 @@ impl Backbone for OnnxBackbone {
                 }
             }
         }
-        let mut slots: Vec<Vec<Option<(Vec<[f32; 3]>, Vec<f32>, ViewRaw)>>> = geos
+        let mut slots: Vec<Vec<Slot>> = geos
             .into_iter()
             .zip(raws)
             .map(|(g, r)| {
@@ -707,5 +722,63 @@ impl Backbone for OnnxBackbone {
         self.timings = t;
         self.alignment = alignment;
         Ok(result)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn attention_memory_estimate_matches_vggt() {
+        // 518×350: 37·25 = 925 patches + 5 tokens = 930 per view; S = 8 → 16·7440²·4 B ≈ 3.54 GB
+        let b = estimate_attention_bytes(8, 350, 518, 14, 5);
+        assert_eq!(b, 16 * 7440 * 7440 * 4);
+        assert!((b as f64 / 1e9 - 3.54).abs() < 0.01);
+        assert_eq!(estimate_attention_bytes(0, 350, 518, 14, 5), 0);
+    }
+
+    #[test]
+    fn options_validation() {
+        assert!(OnnxOptions::default().validate().is_ok());
+        for bad in [
+            OnnxOptions {
+                chunk_size: 0,
+                ..Default::default()
+            },
+            OnnxOptions {
+                overlap: 16,
+                ..Default::default()
+            },
+            OnnxOptions {
+                target_width: 500,
+                ..Default::default()
+            },
+            OnnxOptions {
+                patch_size: 0,
+                ..Default::default()
+            },
+        ] {
+            assert!(
+                matches!(bad.validate(), Err(OnnxError::Options(_))),
+                "{bad:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn resample_reads_the_containing_model_pixel() {
+        let plan = ResizePlan::vggt_crop(8, 4, 4, 2).expect("plan");
+        assert_eq!((plan.model_w, plan.model_h), (4, 2));
+        let (cols, rows) = plan.input_to_model_lookup();
+        let src: Vec<u32> = (0..8).collect();
+        let out = resample(&src, 4, &cols, &rows, 99);
+        assert_eq!(
+            out,
+            vec![
+                0, 0, 1, 1, 2, 2, 3, 3, 0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7, 4, 4, 5, 5,
+                6, 6, 7, 7
+            ]
+        );
     }
 }

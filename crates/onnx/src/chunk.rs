@@ -26,7 +26,7 @@ pub fn plan_windows(n: usize, chunk: usize, overlap: usize) -> Vec<Range<usize>>
         return Vec::new();
     }
     if n <= chunk {
-        return vec![0..n];
+        return std::iter::once(0..n).collect();
     }
     let step = chunk - overlap;
     let mut out = Vec::new();
@@ -129,12 +129,15 @@ fn window_view(w: &WindowGeometry, v: usize) -> Result<(&[[f32; 3]], &[f32]), On
     }
 }
 
+/// `(src, dst, weights)` point pairs.
+type Pairs = (Vec<[f32; 3]>, Vec<[f32; 3]>, Vec<f64>);
+
 /// Point pairs `(src in window b, dst in window a, weight)` on the views `a` and `b` share.
 fn overlap_pairs(
     a: &WindowGeometry,
     b: &WindowGeometry,
     opts: &ChunkAlignOptions,
-) -> Result<(Vec<[f32; 3]>, Vec<[f32; 3]>, Vec<f64>), OnnxError> {
+) -> Result<Pairs, OnnxError> {
     let shared = a.views.start.max(b.views.start)..a.views.end.min(b.views.end);
     if shared.is_empty() {
         return Err(OnnxError::Degenerate(format!(

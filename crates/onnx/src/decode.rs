@@ -67,6 +67,25 @@ fn exp_neg(x: f32) -> f32 {
     p * f32::from_bits(bits)
 }
 
+/// `ln(x)` for finite `x >= 1` (here `x = Σ exp(l − max) ∈ [1, C]`), branch-free so that it
+/// vectorises; absolute error below 1e-6.
+#[inline(always)]
+fn ln_ge1(x: f32) -> f32 {
+    const SQRT2: f32 = std::f32::consts::SQRT_2;
+    let bits = x.to_bits();
+    let mut e = ((bits >> 23) & 0xff) as i32 - 127;
+    let mut m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000); // [1, 2)
+    // centre the mantissa on 1: m in [√2/2, √2)
+    let big = m > SQRT2;
+    m = if big { m * 0.5 } else { m };
+    e += i32::from(big);
+    let t = (m - 1.0) / (m + 1.0); // |t| <= 0.1716
+    let t2 = t * t;
+    let p =
+        2.0 * t * (1.0 + t2 * (1.0 / 3.0 + t2 * (1.0 / 5.0 + t2 * (1.0 / 7.0 + t2 * (1.0 / 9.0)))));
+    p + e as f32 * std::f32::consts::LN_2
+}
+
 /// Normalised softmax entropy per pixel of channel-major logits `feat = [C][n]` (as the model's
 /// `[C, H, W]` feature block of one view), written to `out[n]`: `H(p) / log C` in [0, 1], the
 /// same value as [`retrofit_core::prob::softmax_entropy`] at temperature 1 (a pixel with a
@@ -108,7 +127,7 @@ pub fn entropy_channel_major(
             }
         }
         for i in 0..len {
-            o[i] = ((z[i].ln() - zl[i] / z[i]) * inv_log_c).clamp(0.0, 1.0);
+            o[i] = ((ln_ge1(z[i]) - zl[i] / z[i]) * inv_log_c).clamp(0.0, 1.0);
         }
         if !finite {
             let mut logits = vec![0.0f32; channels];
@@ -159,6 +178,18 @@ mod tests {
         assert!(worst < 1e-6, "worst relative error {worst}");
         assert_eq!(exp_neg(0.0), 1.0);
         assert!(exp_neg(-1000.0) < 1e-37);
+    }
+
+    #[test]
+    fn fast_ln_is_accurate() {
+        let mut x = 1.0f32;
+        while x < 1000.0 {
+            assert!(
+                (f64::from(ln_ge1(x)) - f64::from(x).ln()).abs() < 1e-6,
+                "{x}"
+            );
+            x *= 1.0007;
+        }
     }
 
     #[test]

@@ -252,20 +252,23 @@ impl Preprocessor {
         let plane = mw * mh;
         let (r_out, rest) = out.split_at_mut(plane);
         let (g_out, b_out) = rest.split_at_mut(plane);
-        let mut write = |pixels: &mut dyn Iterator<Item = (usize, [f32; 3])>| {
-            for (i, p) in pixels {
-                r_out[i] = p[0].clamp(0.0, 1.0);
-                g_out[i] = p[1].clamp(0.0, 1.0);
-                b_out[i] = p[2].clamp(0.0, 1.0);
+        let mut write = |src: &[[f32; 3]], src_w: usize| {
+            for r in 0..mh {
+                let row = &src[(r + plan.crop_top) * src_w + plan.crop_left..][..mw];
+                let (ro, go, bo) = (
+                    &mut r_out[r * mw..(r + 1) * mw],
+                    &mut g_out[r * mw..(r + 1) * mw],
+                    &mut b_out[r * mw..(r + 1) * mw],
+                );
+                for (c, p) in row.iter().enumerate() {
+                    ro[c] = p[0].clamp(0.0, 1.0);
+                    go[c] = p[1].clamp(0.0, 1.0);
+                    bo[c] = p[2].clamp(0.0, 1.0);
+                }
             }
         };
         if plan.resized_w == plan.input_w && plan.resized_h == plan.input_h {
-            let src = rgb.as_slice();
-            let mut it = (0..mh).flat_map(|r| {
-                let row = (r + plan.crop_top) * plan.input_w + plan.crop_left;
-                (0..mw).map(move |c| (r * mw + c, src[row + c]))
-            });
-            write(&mut it);
+            write(rgb.as_slice(), plan.input_w);
             return Ok(());
         }
         self.src.clear();
@@ -279,13 +282,8 @@ impl Preprocessor {
         self.resizer
             .resize_typed(&src, &mut dst, &opts)
             .map_err(|e| OnnxError::Resize(e.to_string()))?;
-        let px = dst.pixels();
-        let rw = plan.resized_w;
-        let mut it = (0..mh).flat_map(|r| {
-            let row = (r + plan.crop_top) * rw + plan.crop_left;
-            (0..mw).map(move |c| (r * mw + c, px[row + c].0))
-        });
-        write(&mut it);
+        let px: Vec<[f32; 3]> = dst.pixels().iter().map(|p| p.0).collect();
+        write(&px, plan.resized_w);
         Ok(())
     }
 }

@@ -10,7 +10,8 @@
 //! - `depth`: the best plane (lowest cost = highest probability) with a parabolic sub-plane fit
 //!   of the cost in plane-index (inverse-depth) space;
 //! - `confidence`: the peak probability;
-//! - `entropy`: the normalised entropy `H(q) / log D` ([`retrofit_core::prob`]);
+//! - `entropy`: the normalised entropy `H(q) / log D` (computed like
+//!   [`retrofit_core::prob::softmax_entropy`], without a log per plane);
 //! - `points`: the depth unprojected into the world frame;
 //! - `extras`: `"best_cost"` (aggregated cost at the best plane), `"peak_ratio"` (the lowest
 //!   cost among planes at least 2 indices away from the best, divided by the best cost, with the
@@ -24,7 +25,6 @@
 //! resolution is the `dense` baseline: at 3072×2048 with D = 128 it needs a few hundred MB.
 
 use rayon::prelude::*;
-use retrofit_core::prob::{normalized_entropy, softmax_in_place};
 use retrofit_core::{
     Backbone, BackboneInput, BackboneView, Camera, Map2, Rigid3, UncertaintySource,
 };
@@ -330,17 +330,20 @@ impl Ctx<'_> {
         }
         let mut val = vec![0.0f32; nw * wp];
         let mut valid = vec![0.0f32; nw * wp];
-        let mut hsum = [
-            vec![0.0f32; nw * w],
-            vec![0.0f32; nw * w],
-            vec![0.0f32; nw * w],
-            vec![0.0f32; nw * w],
+        let mut bb = vec![0.0f32; nw * wp];
+        let mut ab = vec![0.0f32; nw * wp];
+        // running vertical window sums (b, b², a·b, valid) and their f64 row prefix sums
+        let mut cs = [
+            vec![0.0f32; wp],
+            vec![0.0f32; wp],
+            vec![0.0f32; wp],
+            vec![0.0f32; wp],
         ];
-        let mut vsum = [
-            vec![0.0f32; w],
-            vec![0.0f32; w],
-            vec![0.0f32; w],
-            vec![0.0f32; w],
+        let mut pre = [
+            vec![0.0f64; wp + 1],
+            vec![0.0f64; wp + 1],
+            vec![0.0f64; wp + 1],
+            vec![0.0f64; wp + 1],
         ];
         let mut src_cost = vec![f32::NAN; ns * nv * w];
         let mut vol = vec![f32::NAN; d * nv * w];
@@ -372,60 +375,65 @@ impl Ctx<'_> {
                         valid[row + half + w..row + wp].fill(0.0);
                     }
                 }
-                // horizontal window sums of b, b², a·b, valid
-                let [hb, hbb, hab, hv] = &mut hsum;
-                for i in 0..nw {
-                    let o = i * w;
-                    let (hb, hbb, hab, hv) = (
-                        &mut hb[o..o + w],
-                        &mut hbb[o..o + w],
-                        &mut hab[o..o + w],
-                        &mut hv[o..o + w],
-                    );
-                    hb.fill(0.0);
-                    hbb.fill(0.0);
-                    hab.fill(0.0);
-                    hv.fill(0.0);
-                    for k in 0..win {
-                        let s = i * wp + k;
-                        let (bv, av, mv) = (&val[s..s + w], &a_pad[s..s + w], &valid[s..s + w]);
-                        for c in 0..w {
-                            let b = bv[c];
-                            hb[c] += b;
-                            hbb[c] += b * b;
-                            hab[c] += av[c] * b;
-                            hv[c] += mv[c];
+                for ((b2, ab), (&b, &a)) in
+                    bb.iter_mut().zip(ab.iter_mut()).zip(val.iter().zip(&a_pad))
+                {
+                    *b2 = b * b;
+                    *ab = a * b;
+                }
+                let planes: [&[f32]; 4] = [&val, &bb, &ab, &valid];
+                for i in 0..nv {
+                    // vertical sums over warped rows i .. i + win
+                    for (csx, px) in cs.iter_mut().zip(planes) {
+                        if i == 0 {
+                            csx.fill(0.0);
+                            for k in 0..win {
+                                for (c, v) in csx.iter_mut().zip(&px[k * wp..(k + 1) * wp]) {
+                                    *c += v;
+                                }
+                            }
+                        } else {
+                            let (old, new) = (
+                                &px[(i - 1) * wp..i * wp],
+                                &px[(i + win - 1) * wp..(i + win) * wp],
+                            );
+                            for ((c, o), n) in csx.iter_mut().zip(old).zip(new) {
+                                *c += n - o;
+                            }
                         }
                     }
-                }
-                // vertical sums and ZNCC for each cost row
-                let [sb, sbb, sab, sv] = &mut vsum;
-                for i in 0..nv {
-                    sb.fill(0.0);
-                    sbb.fill(0.0);
-                    sab.fill(0.0);
-                    sv.fill(0.0);
-                    for k in 0..win {
-                        let o = (i + k) * w;
-                        for c in 0..w {
-                            sb[c] += hsum[0][o + c];
-                            sbb[c] += hsum[1][o + c];
-                            sab[c] += hsum[2][o + c];
-                            sv[c] += hsum[3][o + c];
+                    // horizontal sums through f64 prefix sums (exact enough for the variances)
+                    let (mut p0, mut p1, mut p2, mut p3) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+                    {
+                        let [q0, q1, q2, q3] = &mut pre;
+                        for c in 0..wp {
+                            p0 += f64::from(cs[0][c]);
+                            p1 += f64::from(cs[1][c]);
+                            p2 += f64::from(cs[2][c]);
+                            p3 += f64::from(cs[3][c]);
+                            q0[c + 1] = p0;
+                            q1[c + 1] = p1;
+                            q2[c + 1] = p2;
+                            q3[c + 1] = p3;
                         }
                     }
                     let gi = (vr0 + i) * w;
                     let out = &mut src_cost[(si * nv + i) * w..(si * nv + i + 1) * w];
+                    let [q0, q1, q2, q3] = &pre;
                     for c in 0..w {
                         let n = self.stats_n[gi + c];
-                        out[c] = if sv[c] + 0.5 >= n {
+                        let sv = (q3[c + win] - q3[c]) as f32;
+                        out[c] = if sv + 0.5 >= n {
+                            let sb = (q0[c + win] - q0[c]) as f32;
+                            let sbb = (q1[c + win] - q1[c]) as f32;
+                            let sab = (q2[c + win] - q2[c]) as f32;
                             1.0 - zncc_from_sums(
                                 n,
                                 self.stats_sum[gi + c],
                                 self.stats_sq[gi + c],
-                                sb[c],
-                                sbb[c],
-                                sab[c],
+                                sb,
+                                sbb,
+                                sab,
                             )
                         } else {
                             f32::NAN
@@ -446,6 +454,7 @@ impl Ctx<'_> {
     }
 
     /// Per-pixel statistics from the band's cost volume; turns `vol` into probabilities.
+    #[allow(clippy::needless_range_loop)]
     fn finish(&self, r0: usize, r1: usize, vr0: usize, nv: usize, vol: &mut [f32]) -> BandOut {
         let w = self.w;
         let d = self.rhos.len();
@@ -461,7 +470,8 @@ impl Ctx<'_> {
             mixture: vec![1.0; n_out],
             index: vec![f32::NAN; n_out],
         };
-        let t = self.opts.temperature;
+        let inv_t = 1.0 / self.opts.temperature;
+        let inv_log_d = if d > 1 { 1.0 / (d as f32).ln() } else { 0.0 };
         let mut q = vec![0.0f32; d];
         let (rho0, rho_last) = (self.rhos[0], self.rhos[d - 1]);
         let step = if d > 1 {
@@ -469,80 +479,133 @@ impl Ctx<'_> {
         } else {
             0.0
         };
-        for p in 0..stride {
-            let row = vr0 + p / w;
-            for (k, qk) in q.iter_mut().enumerate() {
-                *qk = vol[k * stride + p];
+        // pixels in chunks: gather the chunk's costs contiguously (the volume is plane-major)
+        const CH: usize = 16;
+        let mut block = vec![0.0f32; d * CH];
+        for p0 in (0..stride).step_by(CH) {
+            let nch = CH.min(stride - p0);
+            for k in 0..d {
+                block[k * CH..k * CH + nch]
+                    .copy_from_slice(&vol[k * stride + p0..k * stride + p0 + nch]);
             }
-            // best and second-best (non-adjacent) planes
-            let mut best = usize::MAX;
-            let mut best_c = f32::INFINITY;
-            for (k, &c) in q.iter().enumerate() {
-                if c < best_c {
-                    best_c = c;
-                    best = k;
+            for j in 0..nch {
+                let p = p0 + j;
+                let row = vr0 + p / w;
+                for (k, qk) in q.iter_mut().enumerate() {
+                    *qk = block[k * CH + j];
+                }
+                // best and second-best (non-adjacent) planes
+                let mut best = usize::MAX;
+                let mut best_c = f32::INFINITY;
+                for (k, &c) in q.iter().enumerate() {
+                    if c < best_c {
+                        best_c = c;
+                        best = k;
+                    }
+                }
+                let inner = row >= r0 && row < r1;
+                let o = if inner { (row - r0) * w + p % w } else { 0 };
+                if inner && best != usize::MAX {
+                    let second = q
+                        .iter()
+                        .enumerate()
+                        .filter(|&(k, c)| k.abs_diff(best) >= 2 && c.is_finite())
+                        .map(|(_, &c)| c)
+                        .fold(f32::INFINITY, f32::min);
+                    let off = if self.opts.subpixel && best > 0 && best + 1 < d {
+                        parabola_offset(q[best - 1], best_c, q[best + 1])
+                    } else {
+                        0.0
+                    };
+                    let rho = rho0 + step * (best as f64 + f64::from(off));
+                    out.depth[o] = (1.0 / rho) as f32;
+                    out.best_cost[o] = best_c;
+                    out.peak_ratio[o] = if second.is_finite() {
+                        second / best_c.max(1e-3)
+                    } else {
+                        f32::NAN
+                    };
+                    out.index[o] = best as f32;
+                }
+                // softmax of −cost / T (invalid planes get 0; none valid: uniform) and its
+                // normalised entropy H = log Z − Σ e·x / Z with x = (l − max) / T
+                if best == usize::MAX {
+                    q.fill(1.0 / d as f32);
+                    if inner {
+                        out.entropy[o] = 1.0;
+                        out.confidence[o] = 0.0;
+                    }
+                } else {
+                    let (mut z, mut zx) = (0.0f32, 0.0f32);
+                    for v in q.iter_mut() {
+                        if v.is_finite() {
+                            let x = (best_c - *v) * inv_t;
+                            let e = x.exp();
+                            z += e;
+                            zx += e * x;
+                            *v = e;
+                        } else {
+                            *v = 0.0;
+                        }
+                    }
+                    let inv_z = 1.0 / z;
+                    q.iter_mut().for_each(|v| *v *= inv_z);
+                    if inner {
+                        out.entropy[o] = ((z.ln() - zx * inv_z) * inv_log_d).clamp(0.0, 1.0);
+                        out.confidence[o] = q[best];
+                    }
+                }
+                for (k, &qk) in q.iter().enumerate() {
+                    block[k * CH + j] = qk;
                 }
             }
-            let inner = row >= r0 && row < r1;
-            if inner && best != usize::MAX {
-                let o = (row - r0) * w + p % w;
-                let second = q
-                    .iter()
-                    .enumerate()
-                    .filter(|&(k, c)| k.abs_diff(best) >= 2 && c.is_finite())
-                    .map(|(_, &c)| c)
-                    .fold(f32::INFINITY, f32::min);
-                let off = if self.opts.subpixel && best > 0 && best + 1 < d {
-                    parabola_offset(q[best - 1], best_c, q[best + 1])
-                } else {
-                    0.0
-                };
-                let rho = rho0 + step * (best as f64 + f64::from(off));
-                out.depth[o] = (1.0 / rho) as f32;
-                out.best_cost[o] = best_c;
-                out.peak_ratio[o] = if second.is_finite() {
-                    second / best_c.max(1e-3)
-                } else {
-                    f32::NAN
-                };
-                out.index[o] = best as f32;
-            }
-            // probabilities over depth: softmax of −cost / T (invalid planes get 0)
-            for v in q.iter_mut() {
-                *v = -*v;
-            }
-            softmax_in_place(&mut q, t);
-            if inner {
-                let o = (row - r0) * w + p % w;
-                out.entropy[o] = normalized_entropy(&q);
-                out.confidence[o] = if best == usize::MAX { 0.0 } else { q[best] };
-            }
-            for (k, &qk) in q.iter().enumerate() {
-                vol[k * stride + p] = qk;
+            for k in 0..d {
+                vol[k * stride + p0..k * stride + p0 + nch]
+                    .copy_from_slice(&block[k * CH..k * CH + nch]);
             }
         }
         if self.halo == 0 {
             out.mixture.clone_from(&out.entropy);
             return out;
         }
-        // entropy of the mean distribution of the clipped 3×3 neighbourhood
+        // entropy of the mean distribution of the clipped 3×3 neighbourhood, a row at a time
+        // with contiguous accesses: acc[col] = Σ_k −m_k ln m_k
         let vr1 = vr0 + nv;
-        let mut m = vec![0.0f32; d];
+        let mut m = vec![0.0f32; w];
+        let mut acc = vec![0.0f32; w];
+        let mut cnt = vec![0.0f32; w];
         for row in r0..r1 {
-            for col in 0..w {
+            let rows = row.saturating_sub(1)..(row + 2).min(vr1);
+            let nr = rows.len() as f32;
+            for (c, n) in cnt.iter_mut().enumerate() {
+                let nc = (c + 2).min(w) - c.saturating_sub(1);
+                *n = 1.0 / (nr * nc as f32);
+            }
+            acc.fill(0.0);
+            for k in 0..d {
                 m.fill(0.0);
-                let mut cnt = 0.0f32;
-                for rr in row.saturating_sub(1)..(row + 2).min(vr1) {
-                    for cc in col.saturating_sub(1)..(col + 2).min(w) {
-                        let p = (rr - vr0) * w + cc;
-                        for (k, mk) in m.iter_mut().enumerate() {
-                            *mk += vol[k * stride + p];
+                for rr in rows.clone() {
+                    let src = &vol[k * stride + (rr - vr0) * w..k * stride + (rr - vr0 + 1) * w];
+                    for c in 0..w {
+                        let mut s = src[c];
+                        if c > 0 {
+                            s += src[c - 1];
                         }
-                        cnt += 1.0;
+                        if c + 1 < w {
+                            s += src[c + 1];
+                        }
+                        m[c] += s;
                     }
                 }
-                m.iter_mut().for_each(|v| *v /= cnt);
-                out.mixture[(row - r0) * w + col] = normalized_entropy(&m);
+                for c in 0..w {
+                    let pk = m[c] * cnt[c];
+                    if pk > 0.0 {
+                        acc[c] -= pk * pk.ln();
+                    }
+                }
+            }
+            for c in 0..w {
+                out.mixture[(row - r0) * w + c] = (acc[c] * inv_log_d).clamp(0.0, 1.0);
             }
         }
         out

@@ -108,7 +108,7 @@ impl FrontoParallelWarp {
     /// depth `rho`: writes the bilinearly sampled source intensity into `values` and 1.0 / 0.0
     /// into `valid` (0 where the point is behind the source or outside its image; the value is
     /// then 0). Both slices are `height` rows of `width`, row-major with row stride `stride`.
-    #[allow(clippy::too_many_arguments)]
+    #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
     pub fn warp_block(
         &self,
         src: &Map2<f32>,
@@ -126,6 +126,13 @@ impl FrontoParallelWarp {
         let sh = src.height();
         let (wf, hf) = (sw as f32, sh as f32);
         let data = src.as_slice();
+        if sw == 0 || sh == 0 {
+            for i in 0..height {
+                values[i * stride..i * stride + width].fill(0.0);
+                valid[i * stride..i * stride + width].fill(0.0);
+            }
+            return;
+        }
         // per-column increments in f32 (continuous x = c + 0.5)
         let (s0, s1, s2) = (a[0][0] as f32, a[1][0] as f32, a[2][0] as f32);
         for i in 0..height {
@@ -136,22 +143,53 @@ impl FrontoParallelWarp {
             let base2 = (a[2][0] * x0 + a[2][1] * y + a[2][2] + rho * self.b[2]) as f32;
             let vrow = &mut values[i * stride..i * stride + width];
             let mrow = &mut valid[i * stride..i * stride + width];
-            for (j, (v, m)) in vrow.iter_mut().zip(mrow.iter_mut()).enumerate() {
-                let jf = j as f32;
-                let h2 = base2 + jf * s2;
-                let inv = 1.0 / h2;
-                let u = (base0 + jf * s0) * inv;
-                let w = (base1 + jf * s1) * inv;
-                if h2 > 0.0 && u >= 0.0 && w >= 0.0 && u <= wf && w <= hf {
-                    *v = bilinear_clamped(data, sw, sh, u - 0.5, w - 0.5);
-                    *m = 1.0;
-                } else {
-                    *v = 0.0;
-                    *m = 0.0;
+            // in chunks: first the projective map (branch-free, vectorisable), then the samples
+            const CHUNK: usize = 64;
+            let mut sx = [0.0f32; CHUNK];
+            let mut sy = [0.0f32; CHUNK];
+            let mut ok = [0.0f32; CHUNK];
+            let (xmax, ymax) = ((sw - 1) as f32, (sh - 1) as f32);
+            for j0 in (0..width).step_by(CHUNK) {
+                let n = CHUNK.min(width - j0);
+                for j in 0..n {
+                    let jf = (j0 + j) as f32;
+                    let h2 = base2 + jf * s2;
+                    let inv = 1.0 / h2;
+                    let u = (base0 + jf * s0) * inv;
+                    let w = (base1 + jf * s1) * inv;
+                    let inside = h2 > 0.0 && u >= 0.0 && w >= 0.0 && u <= wf && w <= hf;
+                    ok[j] = if inside { 1.0 } else { 0.0 };
+                    sx[j] = (u - 0.5).clamp(0.0, xmax);
+                    sy[j] = (w - 0.5).clamp(0.0, ymax);
+                }
+                let (vr, mr) = (&mut vrow[j0..j0 + n], &mut mrow[j0..j0 + n]);
+                for j in 0..n {
+                    mr[j] = ok[j];
+                    vr[j] = if ok[j] > 0.0 {
+                        bilinear_in_range(data, sw, sh, sx[j], sy[j])
+                    } else {
+                        0.0
+                    };
                 }
             }
         }
     }
+}
+
+/// Bilinear interpolation at array coordinates already clamped to `[0, w − 1] × [0, h − 1]`
+/// (NaN coordinates, from a degenerate map, read pixel (0, 0)).
+#[inline]
+fn bilinear_in_range(data: &[f32], w: usize, h: usize, sx: f32, sy: f32) -> f32 {
+    let x0 = (sx as usize).min(w.saturating_sub(2));
+    let y0 = (sy as usize).min(h.saturating_sub(2));
+    let fx = (sx - x0 as f32).clamp(0.0, 1.0);
+    let fy = (sy - y0 as f32).clamp(0.0, 1.0);
+    let x1 = (x0 + 1).min(w - 1);
+    let r0 = y0 * w;
+    let r1 = (y0 + 1).min(h - 1) * w;
+    let top = data[r0 + x0] + fx * (data[r0 + x1] - data[r0 + x0]);
+    let bot = data[r1 + x0] + fx * (data[r1 + x1] - data[r1 + x0]);
+    top + fy * (bot - top)
 }
 
 /// Bilinear interpolation at array coordinates `(sx, sy)` (pixel index space, i.e. continuous

@@ -1,0 +1,68 @@
+//! A synthetic scene for the benches: textured background and foreground planes and a slanted
+//! plane, seen by a reference and four source views.
+#![allow(dead_code)]
+#[path = "../../../stereo/tests/support/scene.rs"]
+pub mod scene;
+
+use retrofit_core::{BackboneInput, Camera, Vec3};
+use scene::{Plane, look_at, render, to_rgb};
+
+pub const NEAR: f64 = 2.5;
+pub const FAR: f64 = 8.0;
+
+pub fn planes() -> Vec<Plane> {
+    let mut bg = Plane::z(6.0, 1);
+    bg.scale = 0.03;
+    let mut fg = Plane::z(3.0, 2);
+    fg.scale = 0.03;
+    fg.clip = Some((Vec3::x(), -0.3));
+    let n = Vec3::new(-0.5, 0.0, 0.75f64.sqrt());
+    let slant = Plane {
+        n,
+        offset: n.dot(&Vec3::new(0.8, 0.0, 4.0)),
+        clip: Some((-Vec3::x(), -0.5)),
+        flat: None,
+        seed: 3,
+        scale: 0.03,
+    };
+    vec![bg, fg, slant]
+}
+
+/// A camera of `w × h` with a 60° horizontal field of view.
+pub fn camera(w: u32, h: u32) -> Camera {
+    let f = f64::from(w) / 2.0 / (30f64.to_radians()).tan();
+    Camera::pinhole(1, w, h, f, f, f64::from(w) / 2.0, f64::from(h) / 2.0)
+}
+
+pub fn centers() -> Vec<Vec3> {
+    vec![
+        Vec3::zeros(),
+        Vec3::new(0.35, 0.0, 0.0),
+        Vec3::new(-0.35, 0.0, 0.0),
+        Vec3::new(0.0, 0.3, 0.0),
+        Vec3::new(0.0, -0.3, 0.0),
+    ]
+}
+
+/// The five views at `w × h` (view 0 is the reference with sources 1–4).
+pub fn inputs(w: u32, h: u32) -> Vec<BackboneInput> {
+    let cam = camera(w, h);
+    let target = Vec3::new(0.0, 0.0, 4.5);
+    centers()
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let pose = look_at(*c, target);
+            let (g, _) = render(&planes(), &cam, &pose, 1);
+            BackboneInput {
+                index: i,
+                name: format!("view{i}"),
+                rgb: to_rgb(&g),
+                camera: Some(cam.clone()),
+                cam_from_world: Some(pose),
+                depth_range: Some((NEAR, FAR)),
+                source_views: if i == 0 { vec![1, 2, 3, 4] } else { vec![0] },
+            }
+        })
+        .collect()
+}

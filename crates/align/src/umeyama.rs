@@ -319,12 +319,6 @@ pub struct AlignReport {
     pub num_points: usize,
 }
 
-#[inline(always)]
-fn apply(t: &Sim3, p: [f64; 3]) -> [f64; 3] {
-    let v = t.transform_point(&Vector3::new(p[0], p[1], p[2]));
-    [v.x, v.y, v.z]
-}
-
 fn residuals<P: Point3>(src: &[P], dst: &[P], t: &Sim3) -> Vec<f64> {
     let r = t.rotation.to_rotation_matrix().into_inner() * t.scale;
     let tr = t.translation;
@@ -432,9 +426,4 @@ pub(crate) fn transform_change(a: &Sim3, b: &Sim3) -> f64 {
     let dt = (a.translation - b.translation).norm() / (1.0 + a.translation.norm());
     let ds = ((a.scale - b.scale) / a.scale).abs();
     ang + dt + ds
-}
-
-#[allow(dead_code)]
-pub(crate) fn transform_points<P: Point3>(t: &Sim3, pts: &[P]) -> Vec<[f64; 3]> {
-    pts.iter().map(|p| apply(t, p.xyz())).collect()
 }

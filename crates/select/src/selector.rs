@@ -334,7 +334,9 @@ pub(crate) fn top_k_radix(values: &[f32], k: usize) -> Vec<u32> {
     let keys: Vec<u32> = values.par_iter().map(|&v| descending_key(v)).collect();
     // the k-th smallest key: its high 16 bits first, then its low 16 bits
     let hist = |pred: &(dyn Fn(u32) -> Option<usize> + Sync)| -> Vec<usize> {
-        keys.par_chunks(1 << 16)
+        // few large chunks: one 65536-bin histogram per chunk
+        let chunk = n.div_ceil(rayon::current_num_threads().max(1)).max(1 << 18);
+        keys.par_chunks(chunk)
             .map(|c| {
                 let mut h = vec![0usize; 1 << 16];
                 for &key in c {
@@ -446,6 +448,17 @@ mod tests {
         ) {
             let k = round_count(frac, vals.len());
             proptest::prop_assert_eq!(top_k_radix(&vals, k), top_k_indices(&vals, k));
+        }
+    }
+
+    #[test]
+    fn radix_top_k_matches_the_oracle_over_several_chunks() {
+        // 700k values, few distinct ones: many ties at the cut, histograms over several chunks
+        let vals: Vec<f32> = (0..700_000u64)
+            .map(|i| (crate::unit_random(5, i) * 50.0).floor())
+            .collect();
+        for k in [0, 1, 69_999, 105_000, 699_999, 700_000] {
+            assert_eq!(top_k_radix(&vals, k), top_k_indices(&vals, k), "k = {k}");
         }
     }
 

@@ -635,42 +635,91 @@ fn read_binary_vertices(
     if only_positions && plain_xyz {
         // fast path: the body is exactly the in-memory layout of Vec<[f32; 3]>
         let mut positions = vec![[0f32; 3]; n];
-        read_exact_at(
-            path,
-            r,
-            bytemuck::cast_slice_mut(&mut positions),
-            offset,
-            "the vertex data",
-        )?;
+        read_into_parallel(path, r, bytemuck::cast_slice_mut(&mut positions), offset)?;
         return Ok(PointCloud::from_positions(positions));
     }
-    let mut sink = Sink::new(el, t, n);
+    let at = |i: usize| (offsets[i], types[i]);
+    let xyz = t.xyz.map(at);
+    let rgb = t.rgb.map(|c| c.map(at));
+    let normal = t.normal.map(|c| c.map(at));
+    let conf = t.conf.map(at);
+    let mut cloud = PointCloud {
+        positions: Vec::with_capacity(n),
+        colors: rgb.map(|_| Vec::with_capacity(n)),
+        normals: normal.map(|_| Vec::with_capacity(n)),
+        confidence: conf.map(|_| Vec::with_capacity(n)),
+    };
+    let f3 = |b: &[u8], f: [(usize, Scalar); 3]| f.map(|(o, ty)| ty.decode_f32(&b[o..], big));
     let mut buf = vec![0u8; rec * CHUNK_RECORDS.min(n.max(1))];
-    let [ox, oy, oz] = t.xyz.map(|i| offsets[i]);
-    let [tx, ty, tz] = t.xyz.map(|i| types[i]);
     let mut left = n;
     while left > 0 {
         let k = left.min(CHUNK_RECORDS);
         let chunk = &mut buf[..k * rec];
         read_exact_at(path, r, chunk, offset, "the vertex data")?;
-        if only_positions {
-            sink.cloud
-                .positions
-                .extend(chunk.chunks_exact(rec).map(|b| {
-                    [
-                        tx.decode_f32(&b[ox..], big),
-                        ty.decode_f32(&b[oy..], big),
-                        tz.decode_f32(&b[oz..], big),
-                    ]
-                }));
-        } else {
-            for b in chunk.chunks_exact(rec) {
-                sink.push_values(|i| types[i].decode(&b[offsets[i]..], big));
-            }
+        // one pass per attribute over a cache-sized chunk
+        cloud
+            .positions
+            .extend(chunk.chunks_exact(rec).map(|b| f3(b, xyz)));
+        if let (Some(f), Some(v)) = (rgb, cloud.colors.as_mut()) {
+            v.extend(chunk.chunks_exact(rec).map(|b| {
+                f.map(|(o, ty)| {
+                    if ty == Scalar::U8 {
+                        b[o]
+                    } else {
+                        color_channel(ty.decode(&b[o..], big), ty)
+                    }
+                })
+            }));
+        }
+        if let (Some(f), Some(v)) = (normal, cloud.normals.as_mut()) {
+            v.extend(chunk.chunks_exact(rec).map(|b| f3(b, f)));
+        }
+        if let (Some((o, ty)), Some(v)) = (conf, cloud.confidence.as_mut()) {
+            v.extend(chunk.chunks_exact(rec).map(|b| ty.decode_f32(&b[o..], big)));
         }
         left -= k;
     }
-    Ok(sink.cloud)
+    Ok(cloud)
+}
+
+/// Fill `buf` from absolute offset `*offset` of the reader's file, in parallel blocks (positioned
+/// reads), then leave the reader just after it.
+fn read_into_parallel(
+    path: &Path,
+    r: &mut BufReader<File>,
+    buf: &mut [u8],
+    offset: &mut u64,
+) -> Result<()> {
+    #[cfg(unix)]
+    {
+        use rayon::prelude::*;
+        use std::os::unix::fs::FileExt;
+        const BLOCK: usize = 8 << 20;
+        let base = *offset;
+        let file = r.get_ref();
+        buf.par_chunks_mut(BLOCK)
+            .enumerate()
+            .try_for_each(|(i, c)| file.read_exact_at(c, base + (i * BLOCK) as u64))
+            .map_err(|e| {
+                if e.kind() == std::io::ErrorKind::UnexpectedEof {
+                    IoError::truncated(
+                        path,
+                        None,
+                        format!("the file ends inside the vertex data (after byte {base})"),
+                    )
+                } else {
+                    IoError::io(path, e)
+                }
+            })?;
+        *offset += buf.len() as u64;
+        r.seek(SeekFrom::Start(*offset))
+            .map_err(|e| IoError::io(path, e))?;
+        Ok(())
+    }
+    #[cfg(not(unix))]
+    {
+        read_exact_at(path, r, buf, offset, "the vertex data")
+    }
 }
 
 /// Read a list count, refusing negative ones.

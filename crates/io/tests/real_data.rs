@@ -127,3 +127,40 @@ fn eth3d_reference_recons_load() {
     let empty = ply::read_ply(&small.join("variants/empty.ply")).expect("empty");
     assert!(empty.positions.is_empty());
 }
+
+/// `colmap_like` is recon.ply with COLMAP's fused.ply layout (float x y z nx ny nz, uchar red
+/// green blue); the ply is not stored, so it is built here from recon.ply.
+#[test]
+fn colmap_like_layout_reads_the_same_positions() {
+    let small = shared().join("eth3d-reference/small");
+    let recon = ply::read_ply_positions(&small.join("recon.ply")).expect("recon");
+    let mut bytes = format!(
+        "ply\nformat binary_little_endian 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n\
+         property float nx\nproperty float ny\nproperty float nz\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+        recon.len()
+    )
+    .into_bytes();
+    for (i, p) in recon.iter().enumerate() {
+        for v in p {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        for v in [0.0f32, 0.6, 0.8] {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        bytes.extend_from_slice(&[(i % 256) as u8, 100, 200]);
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let p = dir.path().join("colmap_like.ply");
+    std::fs::write(&p, bytes).expect("write");
+    assert_eq!(ply::read_ply_positions(&p).expect("positions"), recon);
+    let c = ply::read_ply(&p).expect("read");
+    assert_eq!(c.positions, recon);
+    assert_eq!(c.colors.as_ref().expect("colours")[300], [44, 100, 200]);
+    assert!(
+        c.normals
+            .as_ref()
+            .expect("normals")
+            .iter()
+            .all(|n| *n == [0.0, 0.6, 0.8])
+    );
+}

@@ -34,13 +34,15 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("ply_10M");
     g.sample_size(10)
         .warm_up_time(Duration::from_secs(1))
-        .measurement_time(Duration::from_secs(8));
+        .measurement_time(Duration::from_secs(4));
     g.throughput(Throughput::Elements(N as u64));
     for (label, attrs) in [("xyz", false), ("xyz_rgb_conf", true)] {
         let cl = cloud(attrs);
         let path = dir.path().join(format!("{label}.ply"));
         ply::write_ply(&path, &cl).expect("write");
         if !attrs {
+            // the floor: reading the same bytes into a Vec<u8>
+            g.bench_function("baseline_fs_read/xyz", |b| b.iter(|| black_box(std::fs::read(&path).expect("read"))));
             g.bench_function(format!("read_positions/{label}"), |b| {
                 b.iter(|| black_box(ply::read_ply_positions(&path).expect("read")))
             });

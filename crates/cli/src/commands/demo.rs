@@ -17,14 +17,15 @@ pub struct Args {
     /// Synthetic scene preset.
     #[arg(long, default_value = "thin")]
     pub preset: String,
-    /// Image width.
-    #[arg(long, default_value_t = 2048)]
+    /// Image width (the defaults keep the demo within about two minutes on 2 cores; the
+    /// benchmarks run at 2048 px and more).
+    #[arg(long, default_value_t = 1024)]
     pub width: u32,
     /// Image height.
-    #[arg(long, default_value_t = 1365)]
+    #[arg(long, default_value_t = 683)]
     pub height: u32,
     /// Number of views.
-    #[arg(long, default_value_t = 6)]
+    #[arg(long, default_value_t = 5)]
     pub views: usize,
     /// Random seed of the scene.
     #[arg(long, default_value_t = 1)]

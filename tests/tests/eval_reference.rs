@@ -11,7 +11,12 @@ fn retrofit() -> Command {
 
 /// The numbers of the four closing lines.
 fn closing_lines(text: &str) -> Vec<(String, Vec<f64>)> {
-    let keys = ["Tolerances:", "Completenesses:", "Accuracies:", "F1-scores:"];
+    let keys = [
+        "Tolerances:",
+        "Completenesses:",
+        "Accuracies:",
+        "F1-scores:",
+    ];
     keys.iter()
         .map(|k| {
             let line = text
@@ -42,7 +47,11 @@ fn eval(recon: &Path) -> std::process::Output {
 
 fn check(recon: &Path, official: &Path) {
     let out = eval(recon);
-    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let ours = closing_lines(&String::from_utf8_lossy(&out.stdout));
     let theirs = closing_lines(&std::fs::read_to_string(official).expect("official output"));
     for ((k, a), (_, b)) in ours.iter().zip(&theirs) {
@@ -57,7 +66,10 @@ fn check(recon: &Path, official: &Path) {
 fn matches_the_official_output_on_small_and_half() {
     let small = shared_dir().join("eth3d-reference/small");
     check(&small.join("recon.ply"), &small.join("official_output.txt"));
-    check(&small.join("variants/half.ply"), &small.join("variants/half.official_output.txt"));
+    check(
+        &small.join("variants/half.ply"),
+        &small.join("variants/half.official_output.txt"),
+    );
 }
 
 #[test]
@@ -81,7 +93,11 @@ fn json_has_the_documented_keys() {
         .arg(small.join("gt/scan_alignment.mlp"))
         .output()
         .expect("runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
     for k in ["tolerances", "precision", "recall", "f1"] {
         assert_eq!(v[k].as_array().map(Vec::len), Some(6), "{k}");
@@ -97,7 +113,12 @@ fn exit_codes_follow_the_official_evaluator() {
     let bad = dir.path().join("bad.ply");
     std::fs::write(&bad, b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nproperty float y\nproperty float z\nend_header\n\x00\x00").expect("write");
     let out = eval(&bad);
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(String::from_utf8_lossy(&out.stderr).contains("bad.ply"));
     // A missing GT scan named in the .mlp: 1, with the path.
     let mlp = dir.path().join("gt.mlp");
@@ -117,7 +138,13 @@ fn exit_codes_follow_the_official_evaluator() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("scan1.ply"));
     // A negative tolerance: 1.
     let out = retrofit()
-        .args(["-q", "eval", "--tolerances", "0.01,-0.02", "--reconstruction_ply_path"])
+        .args([
+            "-q",
+            "eval",
+            "--tolerances",
+            "0.01,-0.02",
+            "--reconstruction_ply_path",
+        ])
         .arg(small.join("recon.ply"))
         .arg("--ground_truth_mlp_path")
         .arg(small.join("gt/scan_alignment.mlp"))

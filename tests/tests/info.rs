@@ -10,8 +10,16 @@ fn retrofit() -> Command {
 #[test]
 fn fountain_has_11_pinhole_views_at_3072x2048_and_a_plausible_depth_range() {
     let scene = shared_dir().join("data/fountain-P11");
-    let out = retrofit().args(["-q", "info", "--json"]).arg(&scene).output().expect("runs");
-    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
+    let out = retrofit()
+        .args(["-q", "info", "--json"])
+        .arg(&scene)
+        .output()
+        .expect("runs");
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
     assert_eq!(v["num_views"], 11);
     assert_eq!(v["cameras"][0]["width"], 3072);
@@ -32,7 +40,11 @@ fn fountain_has_11_pinhole_views_at_3072x2048_and_a_plausible_depth_range() {
 #[test]
 fn human_output_names_the_essentials() {
     let scene = shared_dir().join("data/templeSparseRing");
-    let out = retrofit().args(["-q", "info"]).arg(&scene).output().expect("runs");
+    let out = retrofit()
+        .args(["-q", "info"])
+        .arg(&scene)
+        .output()
+        .expect("runs");
     assert!(out.status.success());
     let s = String::from_utf8_lossy(&out.stdout);
     assert!(s.contains("views        16"), "{s}");
@@ -41,7 +53,10 @@ fn human_output_names_the_essentials() {
 
 #[test]
 fn a_missing_scene_is_bad_input_with_exit_code_1() {
-    let out = retrofit().args(["-q", "info", "/nonexistent/scene"]).output().expect("runs");
+    let out = retrofit()
+        .args(["-q", "info", "/nonexistent/scene"])
+        .output()
+        .expect("runs");
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/nonexistent/scene"), "{err}");

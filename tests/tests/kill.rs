@@ -26,7 +26,9 @@ fn kill_while_writing(dir: &Path, target: &Path) {
     let t0 = Instant::now();
     loop {
         let growing = temp_files(dir).iter().any(|n| {
-            std::fs::metadata(dir.join(n)).map(|m| m.len() > 1_000_000).unwrap_or(false)
+            std::fs::metadata(dir.join(n))
+                .map(|m| m.len() > 1_000_000)
+                .unwrap_or(false)
         });
         if growing || t0.elapsed() > Duration::from_secs(120) {
             break;
@@ -60,7 +62,11 @@ fn sigkill_mid_write_never_leaves_a_truncated_ply() {
     retrofit_io::ply::write_ply(&target, &old).expect("write old");
     kill_while_writing(dir.path(), &target);
     let c = retrofit_io::ply::read_ply(&target).expect("old or new, complete");
-    assert!(c.positions.len() == 10 || c.positions.len() == 30_000_000, "{}", c.positions.len());
+    assert!(
+        c.positions.len() == 10 || c.positions.len() == 30_000_000,
+        "{}",
+        c.positions.len()
+    );
     if c.positions.len() == 10 {
         assert_eq!(c.positions, old.positions);
     }

@@ -10,7 +10,13 @@ fn bench(c: &mut Criterion) {
     let n = 10_000_000;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let src: Vec<[f32; 3]> = (0..n)
-        .map(|_| [rng.random_range(-5.0f32..5.0), rng.random_range(-5.0f32..5.0), rng.random_range(0.0f32..3.0)])
+        .map(|_| {
+            [
+                rng.random_range(-5.0f32..5.0),
+                rng.random_range(-5.0f32..5.0),
+                rng.random_range(0.0f32..3.0),
+            ]
+        })
         .collect();
     // dst = 1.7 * Rz(0.3) * src + t, plus small noise
     let (s, ct, st) = (1.7f32, 0.3f32.cos(), 0.3f32.sin());
@@ -28,7 +34,9 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("umeyama");
     g.sample_size(10);
     g.throughput(Throughput::Elements(n as u64));
-    g.bench_function("10M_f32_sim3", |b| b.iter(|| umeyama(black_box(&src), black_box(&dst), None, true)));
+    g.bench_function("10M_f32_sim3", |b| {
+        b.iter(|| umeyama(black_box(&src), black_box(&dst), None, true))
+    });
     g.bench_function("10M_f32_sim3_weighted", |b| {
         b.iter(|| umeyama(black_box(&src), black_box(&dst), Some(&w), true))
     });

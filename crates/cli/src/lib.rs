@@ -5,8 +5,8 @@
 //! library crates.
 
 mod commands;
-mod plot;
 mod exit;
+mod plot;
 mod progress;
 
 use clap::{Parser, Subcommand};
@@ -49,9 +49,7 @@ enum Command {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     progress::init_logging(cli.verbose, cli.quiet);
-    let ctx = commands::Context {
-        json: cli.json,
-    };
+    let ctx = commands::Context { json: cli.json };
     let result = match cli.command {
         Command::Info(a) => commands::info::run(&ctx, a),
         Command::Synth(a) => commands::synth::run(&ctx, a),

@@ -20,7 +20,10 @@ pub fn precision_recall(
         let lo = tolerances.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = tolerances.iter().copied().fold(0.0, f64::max);
         let mut chart = ChartBuilder::on(&root)
-            .caption(format!("{title}: precision / recall / F1"), ("sans-serif", 24))
+            .caption(
+                format!("{title}: precision / recall / F1"),
+                ("sans-serif", 24),
+            )
             .margin(16)
             .x_label_area_size(44)
             .y_label_area_size(54)
@@ -30,12 +33,18 @@ pub fn precision_recall(
             .x_desc("tolerance (m)")
             .y_desc("score")
             .draw()?;
-        for (name, ys, colour) in [("precision (accuracy)", precision, &BLUE), ("recall (completeness)", recall, &RED), ("F1", f1, &BLACK)] {
+        for (name, ys, colour) in [
+            ("precision (accuracy)", precision, &BLUE),
+            ("recall (completeness)", recall, &RED),
+            ("F1", f1, &BLACK),
+        ] {
             let pts: Vec<(f64, f64)> = tolerances.iter().copied().zip(ys.iter().copied()).collect();
             chart
                 .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))?
                 .label(name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                });
             chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 4, colour.filled())))?;
         }
         chart

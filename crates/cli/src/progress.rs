@@ -54,12 +54,22 @@ impl retrofit_pipeline::Progress for Bars {
         *cur = Some(bar(name, total));
     }
     fn advance(&self, n: u64) {
-        if let Some(pb) = self.current.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
+        if let Some(pb) = self
+            .current
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .as_ref()
+        {
             pb.inc(n);
         }
     }
     fn finish(&self) {
-        if let Some(pb) = self.current.lock().unwrap_or_else(|e| e.into_inner()).take() {
+        if let Some(pb) = self
+            .current
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .take()
+        {
             pb.finish();
         }
     }

@@ -158,7 +158,9 @@ impl Camera {
             ("cy", self.cy),
         ] {
             if !v.is_finite() {
-                return Err(CoreError::InvalidCamera(format!("{name} = {v} is not finite")));
+                return Err(CoreError::InvalidCamera(format!(
+                    "{name} = {v} is not finite"
+                )));
             }
         }
         if self.fx <= 0.0 || self.fy <= 0.0 {
@@ -209,9 +211,7 @@ impl Camera {
 
     /// The intrinsic matrix K.
     pub fn k(&self) -> nalgebra::Matrix3<f64> {
-        nalgebra::Matrix3::new(
-            self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0,
-        )
+        nalgebra::Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
     }
 
     /// The same camera imaged at another resolution. With the (0.5, 0.5) convention the image
@@ -275,17 +275,28 @@ mod tests {
     fn validation() {
         assert!(matches!(
             Camera::from_params(1, CameraModel::Pinhole, 10, 10, &[1.0, 2.0, 3.0]),
-            Err(CoreError::WrongParameterCount { expected: 4, got: 3, .. })
+            Err(CoreError::WrongParameterCount {
+                expected: 4,
+                got: 3,
+                ..
+            })
         ));
-        assert!(Camera::from_params(1, CameraModel::Pinhole, 10, 10, &[0.0, 1.0, 5.0, 5.0]).is_err());
-        assert!(Camera::from_params(1, CameraModel::SimplePinhole, 10, 10, &[f64::NAN, 5.0, 5.0]).is_err());
+        assert!(
+            Camera::from_params(1, CameraModel::Pinhole, 10, 10, &[0.0, 1.0, 5.0, 5.0]).is_err()
+        );
+        assert!(
+            Camera::from_params(1, CameraModel::SimplePinhole, 10, 10, &[f64::NAN, 5.0, 5.0])
+                .is_err()
+        );
         assert_eq!(
             CameraModel::from_name("OPENCV"),
             Err(CoreError::UnsupportedCameraModel("OPENCV".into()))
         );
         assert_eq!(
             CameraModel::from_colmap_id(10),
-            Err(CoreError::UnsupportedCameraModel("THIN_PRISM_FISHEYE".into()))
+            Err(CoreError::UnsupportedCameraModel(
+                "THIN_PRISM_FISHEYE".into()
+            ))
         );
     }
 }

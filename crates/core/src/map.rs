@@ -124,11 +124,14 @@ impl<T: Clone> Map2<T> {
     /// pixel `c` reads input pixel `floor((c + 0.5) · w_in / w_out)`.
     pub fn resize_nearest(&self, width: usize, height: usize) -> Self {
         let cols: Vec<usize> = (0..width)
-            .map(|c| (((c as f64 + 0.5) * self.width as f64 / width as f64) as usize).min(self.width - 1))
+            .map(|c| {
+                (((c as f64 + 0.5) * self.width as f64 / width as f64) as usize).min(self.width - 1)
+            })
             .collect();
         let mut data = Vec::with_capacity(width * height);
         for r in 0..height {
-            let src_r = (((r as f64 + 0.5) * self.height as f64 / height as f64) as usize).min(self.height - 1);
+            let src_r = (((r as f64 + 0.5) * self.height as f64 / height as f64) as usize)
+                .min(self.height - 1);
             let src = self.row(src_r);
             data.extend(cols.iter().map(|&c| src[c].clone()));
         }

@@ -62,7 +62,10 @@ impl Rigid3 {
             return Err(CoreError::NonFinite("matrix"));
         }
         let last = [m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)]];
-        if last[0].abs() > tol || last[1].abs() > tol || last[2].abs() > tol || (last[3] - 1.0).abs() > tol
+        if last[0].abs() > tol
+            || last[1].abs() > tol
+            || last[2].abs() > tol
+            || (last[3] - 1.0).abs() > tol
         {
             return Err(CoreError::NotRigid(format!(
                 "last row is {last:?}, expected [0, 0, 0, 1]"
@@ -205,7 +208,8 @@ impl Sim3 {
         // p_src = inv(self)(p_tgt); p_cam' = s * (R_c p_src + t_c) (scale the camera frame too)
         let src_from_tgt = self.inverse();
         let r = cam_from_src.rotation * src_from_tgt.rotation;
-        let t = self.scale * (cam_from_src.rotation * src_from_tgt.translation + cam_from_src.translation);
+        let t = self.scale
+            * (cam_from_src.rotation * src_from_tgt.translation + cam_from_src.translation);
         Rigid3::new(r, t)
     }
 }
@@ -223,9 +227,20 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     fn random_rigid(rng: &mut ChaCha8Rng) -> Rigid3 {
-        let axis = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+        let axis = Vec3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
         let rot = UnitQuaternion::from_scaled_axis(axis * 2.0);
-        Rigid3::new(rot, Vec3::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)))
+        Rigid3::new(
+            rot,
+            Vec3::new(
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-5.0..5.0),
+            ),
+        )
     }
 
     #[test]
@@ -236,10 +251,14 @@ mod tests {
             let b = random_rigid(&mut rng);
             let p = Vec3::new(0.1, 2.0, -3.0);
             assert!((a.inverse().transform_point(&a.transform_point(&p)) - p).norm() < 1e-12);
-            assert!(((a * b).transform_point(&p) - a.transform_point(&b.transform_point(&p))).norm() < 1e-12);
+            assert!(
+                ((a * b).transform_point(&p) - a.transform_point(&b.transform_point(&p))).norm()
+                    < 1e-12
+            );
             let m = Rigid3::from_matrix4(&a.to_matrix4(), 1e-9).expect("rigid");
             assert!((m.transform_point(&p) - a.transform_point(&p)).norm() < 1e-10);
-            let c = Rigid3::from_colmap(a.colmap_quaternion(), a.translation.into()).expect("valid");
+            let c =
+                Rigid3::from_colmap(a.colmap_quaternion(), a.translation.into()).expect("valid");
             assert!((c.transform_point(&p) - a.transform_point(&p)).norm() < 1e-12);
         }
     }
@@ -248,14 +267,26 @@ mod tests {
     fn rigid_rejects_bad_matrices_and_quaternions() {
         let mut m = Matrix4::<f64>::identity();
         m[(0, 0)] = 1.1;
-        assert!(matches!(Rigid3::from_matrix4(&m, 1e-6), Err(CoreError::NotRigid(_))));
+        assert!(matches!(
+            Rigid3::from_matrix4(&m, 1e-6),
+            Err(CoreError::NotRigid(_))
+        ));
         let mut m = Matrix4::<f64>::identity();
         m[(2, 2)] = -1.0;
-        assert!(matches!(Rigid3::from_matrix4(&m, 1e-6), Err(CoreError::NotRigid(_))));
+        assert!(matches!(
+            Rigid3::from_matrix4(&m, 1e-6),
+            Err(CoreError::NotRigid(_))
+        ));
         let mut m = Matrix4::<f64>::identity();
         m[(3, 0)] = 0.5;
-        assert!(matches!(Rigid3::from_matrix4(&m, 1e-6), Err(CoreError::NotRigid(_))));
-        assert_eq!(Rigid3::from_colmap([0.0; 4], [0.0; 3]), Err(CoreError::ZeroQuaternion));
+        assert!(matches!(
+            Rigid3::from_matrix4(&m, 1e-6),
+            Err(CoreError::NotRigid(_))
+        ));
+        assert_eq!(
+            Rigid3::from_colmap([0.0; 4], [0.0; 3]),
+            Err(CoreError::ZeroQuaternion)
+        );
         assert_eq!(
             Rigid3::from_colmap([1.0, f64::NAN, 0.0, 0.0], [0.0; 3]),
             Err(CoreError::NonFinite("pose"))
@@ -271,7 +302,9 @@ mod tests {
             let p = Vec3::new(1.0, -2.0, 0.5);
             assert!((s.inverse().transform_point(&s.transform_point(&p)) - p).norm() < 1e-9);
             let s2 = s.compose(&s);
-            assert!((s2.transform_point(&p) - s.transform_point(&s.transform_point(&p))).norm() < 1e-8);
+            assert!(
+                (s2.transform_point(&p) - s.transform_point(&s.transform_point(&p))).norm() < 1e-8
+            );
             // a camera looking at p in the src frame sees s·(its view) in the tgt frame
             let cam_from_src = random_rigid(&mut rng);
             let cam_from_tgt = s.transform_cam_from_world(&cam_from_src);

@@ -17,7 +17,11 @@ pub fn softmax_in_place(logits: &mut [f32], temperature: f32) {
     }
     let mut sum = 0.0f32;
     for v in logits.iter_mut() {
-        *v = if v.is_finite() { ((*v - max) * inv_t).exp() } else { 0.0 };
+        *v = if v.is_finite() {
+            ((*v - max) * inv_t).exp()
+        } else {
+            0.0
+        };
         sum += *v;
     }
     let inv = 1.0 / sum;
@@ -30,11 +34,7 @@ pub fn normalized_entropy(q: &[f32]) -> f32 {
     if q.len() <= 1 {
         return 0.0;
     }
-    let h: f32 = q
-        .iter()
-        .filter(|&&p| p > 0.0)
-        .map(|&p| -p * p.ln())
-        .sum();
+    let h: f32 = q.iter().filter(|&&p| p > 0.0).map(|&p| -p * p.ln()).sum();
     (h / (q.len() as f32).ln()).clamp(0.0, 1.0)
 }
 
@@ -72,7 +72,10 @@ mod tests {
         assert!((normalized_entropy(&[0.25; 4]) - 1.0).abs() < 1e-6);
         // two equal of four: log 2 / log 4 = 0.5
         assert!((normalized_entropy(&[0.5, 0.5, 0.0, 0.0]) - 0.5).abs() < 1e-6);
-        assert!((softmax_entropy(&[3.0, 3.0, f32::NEG_INFINITY, f32::NEG_INFINITY], 1.0) - 0.5).abs() < 1e-6);
+        assert!(
+            (softmax_entropy(&[3.0, 3.0, f32::NEG_INFINITY, f32::NEG_INFINITY], 1.0) - 0.5).abs()
+                < 1e-6
+        );
         assert!((softmax_entropy(&[0.0; 8], 1.0) - 1.0).abs() < 1e-6);
     }
 

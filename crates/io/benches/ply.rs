@@ -42,7 +42,9 @@ fn bench(c: &mut Criterion) {
         ply::write_ply(&path, &cl).expect("write");
         if !attrs {
             // the floor: reading the same bytes into a Vec<u8>
-            g.bench_function("baseline_fs_read/xyz", |b| b.iter(|| black_box(std::fs::read(&path).expect("read"))));
+            g.bench_function("baseline_fs_read/xyz", |b| {
+                b.iter(|| black_box(std::fs::read(&path).expect("read")))
+            });
             g.bench_function(format!("read_positions/{label}"), |b| {
                 b.iter(|| black_box(ply::read_ply_positions(&path).expect("read")))
             });

@@ -96,7 +96,10 @@ impl ReconstructOptions {
     pub fn validate(&self) -> Result<(), PipelineError> {
         let bad = |m: String| Err(PipelineError::InvalidOptions(m));
         if self.backbone_longer_side < 32 {
-            return bad(format!("backbone resolution {} is below 32 px", self.backbone_longer_side));
+            return bad(format!(
+                "backbone resolution {} is below 32 px",
+                self.backbone_longer_side
+            ));
         }
         if let Some(o) = self.output_longer_side {
             if o < self.backbone_longer_side {

@@ -85,7 +85,13 @@ struct Work {
 }
 
 fn rgb_to_f32(rgb: &Map2<[u8; 3]>) -> Map2<[f32; 3]> {
-    rgb.map(|p| [f32::from(p[0]) / 255.0, f32::from(p[1]) / 255.0, f32::from(p[2]) / 255.0])
+    rgb.map(|p| {
+        [
+            f32::from(p[0]) / 255.0,
+            f32::from(p[1]) / 255.0,
+            f32::from(p[2]) / 255.0,
+        ]
+    })
 }
 
 /// Area-resample an RGB image channel by channel.
@@ -114,7 +120,9 @@ pub fn reconstruct(
     let model = &scene.model;
     let images = scene.views();
     if images.is_empty() {
-        return Err(PipelineError::NoUsableView("the scene has no images".into()));
+        return Err(PipelineError::NoUsableView(
+            "the scene has no images".into(),
+        ));
     }
 
     // 1. Load.
@@ -141,7 +149,9 @@ pub fn reconstruct(
         }
     }
     if views.is_empty() {
-        return Err(PipelineError::NoUsableView("every view failed to load".into()));
+        return Err(PipelineError::NoUsableView(
+            "every view failed to load".into(),
+        ));
     }
     if views.iter().all(|v| v.depth_range.is_none()) {
         return Err(PipelineError::NoDepthRange);
@@ -169,7 +179,8 @@ pub fn reconstruct(
         .enumerate()
         .map(|(i, v)| backbone_input(i, v, &sources[i], opts, level_full))
         .collect();
-    let (predictions, backbone_name, uncertainty, sim3_rms) = run_backbone(&views, &inputs, opts, progress)?;
+    let (predictions, backbone_name, uncertainty, sim3_rms) =
+        run_backbone(&views, &inputs, opts, progress)?;
     times.backbone_s = t.elapsed().as_secs_f64();
 
     let mut works: Vec<Option<Work>> = Vec::with_capacity(views.len());
@@ -196,13 +207,21 @@ pub fn reconstruct(
             height: h,
             selected_pixels: sel,
             selected_fraction: sel as f64 / (f64::from(w) * f64::from(h)).max(1.0),
-            source_views: sources[i].iter().map(|&j| views[j].image.name.clone()).collect(),
+            source_views: sources[i]
+                .iter()
+                .map(|&j| views[j].image.name.clone())
+                .collect(),
         };
         let bv = match pred {
             Ok(bv) => bv,
             Err(why) => {
                 tracing::warn!("view {}: {why}; skipped", v.image.name);
-                view_reports.push(report_base(Some(why.clone()), 0, v.camera.width, v.camera.height));
+                view_reports.push(report_base(
+                    Some(why.clone()),
+                    0,
+                    v.camera.width,
+                    v.camera.height,
+                ));
                 works.push(None);
                 continue;
             }
@@ -240,7 +259,8 @@ pub fn reconstruct(
                 let Some(selector) = selector.as_ref() else {
                     return Err(PipelineError::Select("no selector".into()));
                 };
-                let gray_low = retrofit_stereo::resize_area(&v.gray, bv.depth.width(), bv.depth.height());
+                let gray_low =
+                    retrofit_stereo::resize_area(&v.gray, bv.depth.width(), bv.depth.height());
                 let features = retrofit_select::compute_features(bv, &gray_low, None);
                 let score_low = selector.score(&features);
                 let score_full = score_low.resize_nearest(w, h);
@@ -275,12 +295,13 @@ pub fn reconstruct(
                         num_coarse_planes: opts.plane_sweep.num_depths,
                         selected: &selected,
                     };
-                    let out = retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|e| {
-                        PipelineError::Refine {
-                            view: v.image.name.clone(),
-                            message: e.to_string(),
-                        }
-                    })?;
+                    let out =
+                        retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|e| {
+                            PipelineError::Refine {
+                                view: v.image.name.clone(),
+                                message: e.to_string(),
+                            }
+                        })?;
                     times.refine_s += t.elapsed().as_secs_f64();
                     let t = Instant::now();
                     for (k, &(c, r)) in selected.iter().enumerate() {
@@ -289,7 +310,13 @@ pub fn reconstruct(
                         let yr = out.depth[k];
                         let fused = if yr.is_finite() && yr > 0.0 {
                             if yc.is_finite() && yc > 0.0 {
-                                gate.fuse(opts.fusion, yc, yr, *entropy_full.get(c, r), out.entropy[k])
+                                gate.fuse(
+                                    opts.fusion,
+                                    yc,
+                                    yr,
+                                    *entropy_full.get(c, r),
+                                    out.entropy[k],
+                                )
                             } else {
                                 yr
                             }
@@ -312,7 +339,14 @@ pub fn reconstruct(
                 total_selected += selected.len();
                 total_pixels += w * h;
                 if opts.keep_maps {
-                    maps.push(view_maps(v, bv, Some(score_low), selected_map, refined_map, depth.clone()));
+                    maps.push(view_maps(
+                        v,
+                        bv,
+                        Some(score_low),
+                        selected_map,
+                        refined_map,
+                        depth.clone(),
+                    ));
                 }
                 view_reports.push(report_base(None, selected.len(), w as u32, h as u32));
                 works.push(Some(Work {
@@ -349,7 +383,9 @@ pub fn reconstruct(
         })
         .collect();
     if fuse_views.is_empty() {
-        return Err(PipelineError::NoUsableView("no view produced a depth map".into()));
+        return Err(PipelineError::NoUsableView(
+            "no view produced a depth map".into(),
+        ));
     }
     // `neighbours` index the loaded views; re-map them to the fused subset.
     let kept: Vec<usize> = works
@@ -359,7 +395,12 @@ pub fn reconstruct(
         .collect();
     let remapped: Vec<Vec<usize>> = kept
         .iter()
-        .map(|&i| sources[i].iter().filter_map(|j| kept.iter().position(|k| k == j)).collect())
+        .map(|&i| {
+            sources[i]
+                .iter()
+                .filter_map(|j| kept.iter().position(|k| k == j))
+                .collect()
+        })
         .collect();
     let fuse_views: Vec<FuseView<'_>> = fuse_views
         .into_iter()
@@ -369,7 +410,8 @@ pub fn reconstruct(
             fv
         })
         .collect();
-    let cloud = retrofit_fuse::fuse(&fuse_views, &opts.fuse).map_err(|e| PipelineError::Fuse(e.to_string()))?;
+    let cloud = retrofit_fuse::fuse(&fuse_views, &opts.fuse)
+        .map_err(|e| PipelineError::Fuse(e.to_string()))?;
     progress.advance(1);
     progress.finish();
     times.fuse_s = t.elapsed().as_secs_f64();
@@ -427,7 +469,11 @@ fn view_maps(
     }
 }
 
-pub(crate) fn load_view<'a>(scene: &'a Eth3dScene, image: &'a Image, opts: &ReconstructOptions) -> Result<Loaded<'a>, String> {
+pub(crate) fn load_view<'a>(
+    scene: &'a Eth3dScene,
+    image: &'a Image,
+    opts: &ReconstructOptions,
+) -> Result<Loaded<'a>, String> {
     let camera = scene
         .model
         .camera_of(image)
@@ -447,7 +493,10 @@ pub(crate) fn load_view<'a>(scene: &'a Eth3dScene, image: &'a Image, opts: &Reco
     let (camera, rgb) = match opts.output_longer_side {
         Some(side) if side != camera.width.max(camera.height) => {
             let (w, h) = camera.size_with_longer_side(side);
-            (camera.rescaled(w, h), resize_rgb(&rgb, w as usize, h as usize))
+            (
+                camera.rescaled(w, h),
+                resize_rgb(&rgb, w as usize, h as usize),
+            )
         }
         _ => (camera.clone(), rgb),
     };
@@ -464,7 +513,13 @@ pub(crate) fn load_view<'a>(scene: &'a Eth3dScene, image: &'a Image, opts: &Reco
     })
 }
 
-pub(crate) fn backbone_input(i: usize, v: &Loaded<'_>, sources: &[usize], opts: &ReconstructOptions, full: bool) -> BackboneInput {
+pub(crate) fn backbone_input(
+    i: usize,
+    v: &Loaded<'_>,
+    sources: &[usize],
+    opts: &ReconstructOptions,
+    full: bool,
+) -> BackboneInput {
     let (w, h) = if full {
         (v.camera.width, v.camera.height)
     } else {
@@ -482,7 +537,12 @@ pub(crate) fn backbone_input(i: usize, v: &Loaded<'_>, sources: &[usize], opts: 
     }
 }
 
-type BackboneRun = (Vec<Result<BackboneView, String>>, String, Option<UncertaintySource>, Option<f64>);
+type BackboneRun = (
+    Vec<Result<BackboneView, String>>,
+    String,
+    Option<UncertaintySource>,
+    Option<f64>,
+);
 
 fn run_backbone(
     views: &[Loaded<'_>],
@@ -496,8 +556,19 @@ fn run_backbone(
             if opts.mode == Mode::Dense {
                 ps.num_depths = opts.dense_num_depths;
             }
-            let name = if opts.mode == Mode::Dense { "plane-sweep (dense, full resolution)" } else { "plane-sweep" };
-            progress.stage(if opts.mode == Mode::Dense { "dense sweep" } else { "backbone" }, inputs.len() as u64);
+            let name = if opts.mode == Mode::Dense {
+                "plane-sweep (dense, full resolution)"
+            } else {
+                "plane-sweep"
+            };
+            progress.stage(
+                if opts.mode == Mode::Dense {
+                    "dense sweep"
+                } else {
+                    "backbone"
+                },
+                inputs.len() as u64,
+            );
             // One reference view at a time (memory streams per view); the sweep itself is parallel.
             let preds = (0..inputs.len())
                 .map(|i| {
@@ -513,27 +584,49 @@ fn run_backbone(
                 })
                 .collect();
             progress.finish();
-            Ok((preds, name.to_string(), Some(UncertaintySource::LogitEntropy { channels: ps.num_depths }), None))
+            Ok((
+                preds,
+                name.to_string(),
+                Some(UncertaintySource::LogitEntropy {
+                    channels: ps.num_depths,
+                }),
+                None,
+            ))
         }
         BackboneKind::Onnx { model } => {
             if opts.mode == Mode::Dense {
                 return Err(PipelineError::InvalidOptions(
-                    "dense mode is the full-resolution plane sweep; use --backbone plane-sweep".into(),
+                    "dense mode is the full-resolution plane sweep; use --backbone plane-sweep"
+                        .into(),
                 ));
             }
             progress.stage("backbone (onnx)", 1);
             let mut bb = retrofit_onnx::OnnxBackbone::new(model, opts.onnx.clone())
                 .map_err(|e| PipelineError::Backbone(e.to_string()))?;
-            let preds = bb.predict(inputs).map_err(|e| PipelineError::Backbone(e.to_string()))?;
+            let preds = bb
+                .predict(inputs)
+                .map_err(|e| PipelineError::Backbone(e.to_string()))?;
             progress.advance(1);
             progress.finish();
             let uncertainty = preds.first().map(|p| p.uncertainty_source);
             // Up to scale, in the model's frame: align to the calibrated frame by Sim(3) on the
             // camera centres, then express every depth map in metres along the calibrated camera.
-            let pred_centres: Vec<[f64; 3]> = preds.iter().map(|p| p.cam_from_world.inverse_translation().into()).collect();
-            let calib_centres: Vec<[f64; 3]> = views.iter().map(|v| v.image.center_in_world().into()).collect();
-            let (world_from_model, report) = retrofit_onnx::align_to_calibration(&pred_centres, &calib_centres, None, None, &retrofit_onnx::CalibAlignOptions::default())
-                .map_err(|e| PipelineError::Align(e.to_string()))?;
+            let pred_centres: Vec<[f64; 3]> = preds
+                .iter()
+                .map(|p| p.cam_from_world.inverse_translation().into())
+                .collect();
+            let calib_centres: Vec<[f64; 3]> = views
+                .iter()
+                .map(|v| v.image.center_in_world().into())
+                .collect();
+            let (world_from_model, report) = retrofit_onnx::align_to_calibration(
+                &pred_centres,
+                &calib_centres,
+                None,
+                None,
+                &retrofit_onnx::CalibAlignOptions::default(),
+            )
+            .map_err(|e| PipelineError::Align(e.to_string()))?;
             let preds = preds
                 .into_iter()
                 .zip(views)
@@ -546,7 +639,12 @@ fn run_backbone(
                     Ok(p)
                 })
                 .collect();
-            Ok((preds, bb.name().to_string(), uncertainty, Some(report.rms_residual)))
+            Ok((
+                preds,
+                bb.name().to_string(),
+                uncertainty,
+                Some(report.rms_residual),
+            ))
         }
     }
 }

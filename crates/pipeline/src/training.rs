@@ -16,7 +16,8 @@ pub struct TrainingSamples {
 
 /// A deterministic hash in [0, 1) of `(seed, a, b)` (SplitMix64), for seeded subsampling.
 fn unit_hash(seed: u64, a: u64, b: u64) -> f64 {
-    let mut z = seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    let mut z =
+        seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xD1B5_4A32_D192_ED03);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^= z >> 31;
@@ -51,10 +52,15 @@ pub fn collect_training_samples(
         .iter()
         .map(|v| {
             let others: Vec<u32> = ids.iter().copied().filter(|&i| i != v.image.id).collect();
-            retrofit_stereo::select_source_views(&scene.model, v.image.id, &others, opts.num_sources)
-                .into_iter()
-                .filter_map(|id| ids.iter().position(|&i| i == id))
-                .collect()
+            retrofit_stereo::select_source_views(
+                &scene.model,
+                v.image.id,
+                &others,
+                opts.num_sources,
+            )
+            .into_iter()
+            .filter_map(|id| ids.iter().position(|&i| i == id))
+            .collect()
         })
         .collect();
     let inputs: Vec<_> = views
@@ -62,14 +68,17 @@ pub fn collect_training_samples(
         .enumerate()
         .map(|(i, v)| backbone_input(i, v, &sources[i], opts, false))
         .collect();
-    let selector = retrofit_select::Selector::new(opts.select.clone()).map_err(|e| PipelineError::Select(e.to_string()))?;
+    let selector = retrofit_select::Selector::new(opts.select.clone())
+        .map_err(|e| PipelineError::Select(e.to_string()))?;
     let mut out = TrainingSamples::default();
     for (i, v) in views.iter().enumerate() {
         let bv = retrofit_backbone::sweep_view(i, &inputs, &opts.plane_sweep)
             .map_err(|e| PipelineError::Backbone(format!("{}: {e}", v.image.name)))?;
         let (w, h) = (v.camera.width as usize, v.camera.height as usize);
         let gt_v = &gt[i];
-        gt_v.check_size(w, h).map_err(|e| PipelineError::InvalidOptions(format!("GT depth of {}: {e}", v.image.name)))?;
+        gt_v.check_size(w, h).map_err(|e| {
+            PipelineError::InvalidOptions(format!("GT depth of {}: {e}", v.image.name))
+        })?;
         let (wl, hl) = (bv.depth.width(), bv.depth.height());
         let gray_low = retrofit_stereo::resize_area(&v.gray, wl, hl);
         let features = retrofit_select::compute_features(&bv, &gray_low, None);
@@ -89,7 +98,11 @@ pub fn collect_training_samples(
                 }
                 let cl = (((c as f64 + 0.5) * wl as f64 / w as f64) as usize).min(wl - 1);
                 let d = *coarse_full.get(c, r);
-                let err = if d.is_finite() && d > 0.0 { (d - g).abs() / g } else { f32::INFINITY };
+                let err = if d.is_finite() && d > 0.0 {
+                    (d - g).abs() / g
+                } else {
+                    f32::INFINITY
+                };
                 out.selector.push(SelectorSample {
                     features: features.at(cl, rl),
                     coarse_rel_error: err.min(10.0),
@@ -123,16 +136,24 @@ pub fn collect_training_samples(
             num_coarse_planes: opts.plane_sweep.num_depths,
             selected: &selected,
         };
-        let refined = retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|e| PipelineError::Refine {
-            view: v.image.name.clone(),
-            message: e.to_string(),
+        let refined = retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|e| {
+            PipelineError::Refine {
+                view: v.image.name.clone(),
+                message: e.to_string(),
+            }
         })?;
         let entropy_full = bv.entropy.resize_nearest(w, h);
         for (k, &(c, r)) in selected.iter().enumerate() {
             let (c, r) = (c as usize, r as usize);
             let g = *gt_v.get(c, r);
             let (yc, yr) = (*coarse_full.get(c, r), refined.depth[k]);
-            if !(g.is_finite() && g > 0.0 && yc.is_finite() && yc > 0.0 && yr.is_finite() && yr > 0.0) {
+            if !(g.is_finite()
+                && g > 0.0
+                && yc.is_finite()
+                && yc > 0.0
+                && yr.is_finite()
+                && yr > 0.0)
+            {
                 continue;
             }
             out.gate.push(GateSample {

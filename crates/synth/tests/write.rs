@@ -128,7 +128,7 @@ fn jpeg_names_and_files() {
     assert!(!dir.path().join("dslr_scan_eval/scan2.ply").exists());
 }
 
-/// Writes a scene for looking at: `SYNTH_PREVIEW_DIR=/tmp/x cargo test -p retrofit-synth --test
+/// Writes a scene for looking at: `SYNTH_PREVIEW_DIR=out/preview cargo test -p retrofit-synth --test
 /// write -- --ignored preview`.
 #[test]
 #[ignore = "writes a preview scene into $SYNTH_PREVIEW_DIR"]
@@ -136,7 +136,10 @@ fn preview() {
     let Some(dir) = std::env::var_os("SYNTH_PREVIEW_DIR") else {
         return;
     };
-    let opts = SynthOptions { num_views: 3, ..SynthOptions::small(1024, 683) };
+    let opts = SynthOptions {
+        num_views: 3,
+        ..SynthOptions::small(1024, 683)
+    };
     let scene = generate(&opts).expect("generate");
     write_eth3d(&scene, Path::new(&dir)).expect("write");
 }

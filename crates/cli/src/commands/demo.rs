@@ -49,7 +49,13 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
         seed: args.seed,
     };
     let opts = super::synth::options(&synth_args)?;
-    tracing::info!("synthesising a {} scene: {} views at {}x{}", args.preset, opts.num_views, opts.width, opts.height);
+    tracing::info!(
+        "synthesising a {} scene: {} views at {}x{}",
+        args.preset,
+        opts.num_views,
+        opts.width,
+        opts.height
+    );
     let synth = retrofit_synth::generate(&opts)?;
     retrofit_synth::write_eth3d(&synth, &scene_dir)?;
     drop(synth);
@@ -77,7 +83,10 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
             "eth3d": super::eval::eth3d_json(&eth),
         }));
     }
-    out(format!("scene         {} ({t_synth:.1} s to synthesise)", scene_dir.display()));
+    out(format!(
+        "scene         {} ({t_synth:.1} s to synthesise)",
+        scene_dir.display()
+    ));
     print_summary(&rec);
     out(format!("wrote         {}", cloud_path.display()));
     super::eval::print_eth3d_table(&eth);

@@ -31,16 +31,30 @@ pub struct Args {
     #[arg(long = "voxel_size", alias = "voxel-size", default_value_t = 0.01)]
     pub voxel_size: f64,
     /// Laser beam radius at the scanner, in metres.
-    #[arg(long = "beam_start_radius_meters", alias = "beam-start-radius-meters", default_value_t = 0.001125)]
+    #[arg(
+        long = "beam_start_radius_meters",
+        alias = "beam-start-radius-meters",
+        default_value_t = 0.001125
+    )]
     pub beam_start_radius_meters: f64,
     /// Laser beam divergence half-angle, in degrees.
-    #[arg(long = "beam_divergence_halfangle_deg", alias = "beam-divergence-halfangle-deg", default_value_t = 0.011)]
+    #[arg(
+        long = "beam_divergence_halfangle_deg",
+        alias = "beam-divergence-halfangle-deg",
+        default_value_t = 0.011
+    )]
     pub beam_divergence_halfangle_deg: f64,
     /// Write one coloured GT cloud per tolerance: green complete, red incomplete.
-    #[arg(long = "completeness_cloud_output_path", alias = "completeness-cloud-output-path")]
+    #[arg(
+        long = "completeness_cloud_output_path",
+        alias = "completeness-cloud-output-path"
+    )]
     pub completeness_cloud_output_path: Option<PathBuf>,
     /// Write one coloured reconstruction per tolerance: green accurate, red inaccurate, blue unobserved.
-    #[arg(long = "accuracy_cloud_output_path", alias = "accuracy-cloud-output-path")]
+    #[arg(
+        long = "accuracy_cloud_output_path",
+        alias = "accuracy-cloud-output-path"
+    )]
     pub accuracy_cloud_output_path: Option<PathBuf>,
     /// nn mode: align the reconstruction to the GT first (none, sim3).
     #[arg(long, default_value = "none")]
@@ -83,7 +97,8 @@ pub fn parse_tolerances(s: &str) -> Result<Vec<f64>> {
 }
 
 fn read_gt_scans(mlp: &Path) -> Result<Vec<GtScan>> {
-    let scans = retrofit_io::mlp::read_scans(mlp).map_err(|e| anyhow::Error::new(e).context(WithCode(1)))?;
+    let scans = retrofit_io::mlp::read_scans(mlp)
+        .map_err(|e| anyhow::Error::new(e).context(WithCode(1)))?;
     Ok(scans
         .into_iter()
         .map(|(r, pts)| GtScan {
@@ -94,7 +109,11 @@ fn read_gt_scans(mlp: &Path) -> Result<Vec<GtScan>> {
 }
 
 /// ETH3D evaluation of in-memory points against a `.mlp`.
-pub fn eth3d_on_points(points: &[[f32; 3]], mlp: &Path, tolerances: Vec<f64>) -> Result<Eth3dResult> {
+pub fn eth3d_on_points(
+    points: &[[f32; 3]],
+    mlp: &Path,
+    tolerances: Vec<f64>,
+) -> Result<Eth3dResult> {
     let scans = read_gt_scans(mlp)?;
     let opts = Eth3dOptions {
         tolerances,
@@ -119,7 +138,10 @@ pub fn eth3d_json(r: &Eth3dResult) -> serde_json::Value {
 }
 
 pub fn print_eth3d_table(r: &Eth3dResult) {
-    out(format!("{:>10}  {:>12}  {:>12}  {:>8}", "tolerance", "completeness", "accuracy", "F1"));
+    out(format!(
+        "{:>10}  {:>12}  {:>12}  {:>8}",
+        "tolerance", "completeness", "accuracy", "F1"
+    ));
     for i in 0..r.tolerances.len() {
         out(format!(
             "{:>8.3} m  {:>12.4}  {:>12.4}  {:>8.4}",
@@ -144,7 +166,8 @@ fn need<'a>(p: &'a Option<PathBuf>, flag: &str) -> Result<&'a Path> {
 
 fn read_recon(path: &Path) -> Result<Vec<[f32; 3]>> {
     // The official evaluator exits 2 when it cannot read the reconstruction.
-    retrofit_io::ply::read_ply_positions(path).map_err(|e| anyhow::Error::new(e).context(WithCode(2)))
+    retrofit_io::ply::read_ply_positions(path)
+        .map_err(|e| anyhow::Error::new(e).context(WithCode(2)))
 }
 
 fn run_eth3d(ctx: &Context, args: &Args) -> Result<()> {
@@ -157,26 +180,43 @@ fn run_eth3d(ctx: &Context, args: &Args) -> Result<()> {
         beam_start_radius_meters: args.beam_start_radius_meters,
         beam_divergence_halfangle_deg: args.beam_divergence_halfangle_deg,
     };
-    opts.validate().map_err(|e| anyhow::Error::new(BadInput(e.to_string())).context(WithCode(1)))?;
+    opts.validate()
+        .map_err(|e| anyhow::Error::new(BadInput(e.to_string())).context(WithCode(1)))?;
     let scans = read_gt_scans(mlp)?;
     let recon = read_recon(recon_path)?;
-    let keep = args.completeness_cloud_output_path.is_some() || args.accuracy_cloud_output_path.is_some();
+    let keep =
+        args.completeness_cloud_output_path.is_some() || args.accuracy_cloud_output_path.is_some();
     let r = retrofit_eval::evaluate_eth3d(&recon, &scans, &opts, keep)?;
     write_eth3d_clouds(args, &recon, &scans, &r)?;
     if let Some(p) = &args.plot {
-        crate::plot::precision_recall(p, &r.tolerances, &r.accuracy, &r.completeness, &r.f1, "ETH3D")?;
+        crate::plot::precision_recall(
+            p,
+            &r.tolerances,
+            &r.accuracy,
+            &r.completeness,
+            &r.f1,
+            "ETH3D",
+        )?;
     }
     if ctx.json {
         return print_json(&eth3d_json(&r));
     }
-    out(format!("Reconstruction points: {} ({} observed for accuracy)", r.num_recon_points, r.num_observed_recon_points));
+    out(format!(
+        "Reconstruction points: {} ({} observed for accuracy)",
+        r.num_recon_points, r.num_observed_recon_points
+    ));
     out(format!("Ground truth points: {}", r.num_gt_points));
     print_eth3d_table(&r);
     out(retrofit_eval::eth3d_official_stdout_tail(&r).trim_end());
     Ok(())
 }
 
-fn write_eth3d_clouds(args: &Args, recon: &[[f32; 3]], scans: &[GtScan], r: &Eth3dResult) -> Result<()> {
+fn write_eth3d_clouds(
+    args: &Args,
+    recon: &[[f32; 3]],
+    scans: &[GtScan],
+    r: &Eth3dResult,
+) -> Result<()> {
     let with_suffix = |base: &Path, t: f64| {
         let mut s = base.as_os_str().to_owned();
         s.push(retrofit_eval::eth3d_cloud_file_suffix(t));
@@ -209,7 +249,8 @@ fn write_eth3d_clouds(args: &Args, recon: &[[f32; 3]], scans: &[GtScan], r: &Eth
 /// Correspondences for `--align sim3`: `xs ys zs xd yd zd [w]` per line (source = the
 /// reconstruction's frame, destination = the GT's), `#` comments.
 fn read_correspondences(path: &Path) -> Result<(Vec<[f64; 3]>, Vec<[f64; 3]>, Option<Vec<f64>>)> {
-    let text = std::fs::read_to_string(path).map_err(|e| BadInput(format!("{}: {e}", path.display())))?;
+    let text =
+        std::fs::read_to_string(path).map_err(|e| BadInput(format!("{}: {e}", path.display())))?;
     let (mut src, mut dst, mut w) = (Vec::new(), Vec::new(), Vec::new());
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -244,7 +285,10 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
         (Some(p), _) => retrofit_io::ply::read_ply_positions(p)?,
         (None, Some(mlp)) => retrofit_eval::eth3d_gt_points_global(&read_gt_scans(mlp)?),
         (None, None) => {
-            return Err(BadInput("nn mode needs --ground_truth_ply_path or --ground_truth_mlp_path".into()).into());
+            return Err(BadInput(
+                "nn mode needs --ground_truth_ply_path or --ground_truth_mlp_path".into(),
+            )
+            .into());
         }
     };
     let mut recon = retrofit_io::ply::read_ply_positions(recon_path)?;
@@ -261,7 +305,11 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
                         .filter(|&i| recon[i].iter().chain(&gt[i]).all(|x| x.is_finite()))
                         .collect();
                     let (a, b) = (f(&recon), f(&gt));
-                    (keep.iter().map(|&i| a[i]).collect(), keep.iter().map(|&i| b[i]).collect(), None)
+                    (
+                        keep.iter().map(|&i| a[i]).collect(),
+                        keep.iter().map(|&i| b[i]).collect(),
+                        None,
+                    )
                 }
                 None => {
                     return Err(BadInput(
@@ -274,13 +322,22 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
                 .map_err(|e| BadInput(format!("Sim(3) alignment: {e}")))?;
             let mut report = retrofit_align::residual_report(&src, &dst, &t, tolerances[0])?;
             if args.icp {
-                let (t2, r2) = retrofit_align::icp_point_to_point(&recon, &gt, t, &retrofit_align::IcpOptions::default())
-                    .map_err(|e| BadInput(format!("ICP: {e}")))?;
+                let (t2, r2) = retrofit_align::icp_point_to_point(
+                    &recon,
+                    &gt,
+                    t,
+                    &retrofit_align::IcpOptions::default(),
+                )
+                .map_err(|e| BadInput(format!("ICP: {e}")))?;
                 t = t2;
                 report = r2;
             }
             for p in &mut recon {
-                let q = t.transform_point(&retrofit_core::Vec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])));
+                let q = t.transform_point(&retrofit_core::Vec3::new(
+                    f64::from(p[0]),
+                    f64::from(p[1]),
+                    f64::from(p[2]),
+                ));
                 *p = [q.x as f32, q.y as f32, q.z as f32];
             }
             alignment = json!({
@@ -291,14 +348,25 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
                 "median_residual": report.median_residual,
                 "icp": args.icp,
             });
-            tracing::info!("aligned by Sim(3): scale {:.6}, RMS residual {:.4} m", t.scale, report.rms_residual);
+            tracing::info!(
+                "aligned by Sim(3): scale {:.6}, RMS residual {:.4} m",
+                t.scale,
+                report.rms_residual
+            );
         }
         other => return Err(BadInput(format!("unknown --align {other:?} (none, sim3)")).into()),
     }
     let opts = retrofit_eval::NnOptions { tolerances };
     let r = retrofit_eval::evaluate_nn(&recon, &gt, &opts)?;
     if let Some(p) = &args.plot {
-        crate::plot::precision_recall(p, &r.tolerances, &r.precision, &r.recall, &r.f1, "nearest neighbour")?;
+        crate::plot::precision_recall(
+            p,
+            &r.tolerances,
+            &r.precision,
+            &r.recall,
+            &r.f1,
+            "nearest neighbour",
+        )?;
     }
     if ctx.json {
         return print_json(&json!({
@@ -318,7 +386,10 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
             "alignment": alignment,
         }));
     }
-    out(format!("reconstruction points {} · GT points {}", r.num_recon_points, r.num_gt_points));
+    out(format!(
+        "reconstruction points {} · GT points {}",
+        r.num_recon_points, r.num_gt_points
+    ));
     out(format!(
         "accuracy     mean {:.5} m  median {:.5} m",
         r.accuracy_mean, r.accuracy_median
@@ -328,7 +399,10 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
         r.completeness_mean, r.completeness_median
     ));
     out(format!("overall      {:.5} m", r.overall));
-    out(format!("{:>10}  {:>10}  {:>10}  {:>8}", "tolerance", "precision", "recall", "F1"));
+    out(format!(
+        "{:>10}  {:>10}  {:>10}  {:>8}",
+        "tolerance", "precision", "recall", "F1"
+    ));
     for i in 0..r.tolerances.len() {
         out(format!(
             "{:>8.3} m  {:>10.4}  {:>10.4}  {:>8.4}",
@@ -364,19 +438,33 @@ fn run_depth(ctx: &Context, args: &Args) -> Result<()> {
             continue;
         };
         if !p.exists() {
-            tracing::warn!("{}: no predicted depth {}; skipped", image.name, p.display());
+            tracing::warn!(
+                "{}: no predicted depth {}; skipped",
+                image.name,
+                p.display()
+            );
             continue;
         }
-        let cam = scene
-            .model
-            .camera_of(image)
-            .ok_or_else(|| BadInput(format!("{}: camera {} missing", image.name, image.camera_id)))?;
+        let cam = scene.model.camera_of(image).ok_or_else(|| {
+            BadInput(format!(
+                "{}: camera {} missing",
+                image.name, image.camera_id
+            ))
+        })?;
         pred.push(retrofit_io::depth::read_pfm(&p)?);
-        gt.push(retrofit_io::depth::read_depth_raw(&g, cam.width as usize, cam.height as usize)?);
+        gt.push(retrofit_io::depth::read_depth_raw(
+            &g,
+            cam.width as usize,
+            cam.height as usize,
+        )?);
         names.push(image.name.clone());
     }
     if pred.is_empty() {
-        return Err(BadInput(format!("no view has both a GT depth map and {}/<stem>.depth.pfm", depth_dir.display())).into());
+        return Err(BadInput(format!(
+            "no view has both a GT depth map and {}/<stem>.depth.pfm",
+            depth_dir.display()
+        ))
+        .into());
     }
     let r = retrofit_eval::evaluate_depth(&pred, &gt, &opts)?;
     let m = |d: &retrofit_eval::DepthMetrics| json!({"abs_rel": d.abs_rel, "rmse": d.rmse, "delta": d.delta, "num_valid": d.num_valid});
@@ -389,7 +477,10 @@ fn run_depth(ctx: &Context, args: &Args) -> Result<()> {
         }));
     }
     let header: String = opts.taus.iter().map(|t| format!("  δ<{t:<6.4}")).collect();
-    out(format!("{:<40} {:>8} {:>9}{header}", "view", "AbsRel", "RMSE (m)"));
+    out(format!(
+        "{:<40} {:>8} {:>9}{header}",
+        "view", "AbsRel", "RMSE (m)"
+    ));
     let row = |name: &str, d: &retrofit_eval::DepthMetrics| {
         let ds: String = d.delta.iter().map(|x| format!("  {x:>8.4}")).collect();
         out(format!("{name:<40} {:>8.5} {:>9.5}{ds}", d.abs_rel, d.rmse));

@@ -67,7 +67,9 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     }
     out(format!("points3D     {}", model.points3d.len()));
     match range {
-        Some((a, b)) => out(format!("depth range  {a:.3} – {b:.3} m (2nd–98th percentile of sparse points)")),
+        Some((a, b)) => out(format!(
+            "depth range  {a:.3} – {b:.3} m (2nd–98th percentile of sparse points)"
+        )),
         None => out("depth range  unknown (no sparse points)"),
     }
     if let Some(p) = scene.scan_alignment_path() {

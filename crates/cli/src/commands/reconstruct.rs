@@ -93,7 +93,11 @@ impl PipelineArgs {
                     .clone()
                     .ok_or_else(|| bad("--backbone onnx needs --model FILE.onnx".into()))?,
             },
-            other => return Err(bad(format!("unknown backbone {other:?} (plane-sweep, onnx)"))),
+            other => {
+                return Err(bad(format!(
+                    "unknown backbone {other:?} (plane-sweep, onnx)"
+                )));
+            }
         };
         if let Some(s) = &self.selector {
             o.select.kind = s.parse().map_err(|e| bad(format!("--selector {s}: {e}")))?;
@@ -135,7 +139,8 @@ pub fn reconstruct_scene(
         opts.mode
     );
     let bars = Bars::default();
-    let rec = retrofit_pipeline::reconstruct(&scene, &opts, &bars).context("reconstruction failed")?;
+    let rec =
+        retrofit_pipeline::reconstruct(&scene, &opts, &bars).context("reconstruction failed")?;
     let cloud = retrofit_io::ply::PointCloud {
         positions: rec.cloud.positions.clone(),
         colors: Some(rec.cloud.colors.clone()),
@@ -154,9 +159,10 @@ fn dump(scene: &retrofit_io::eth3d::Eth3dScene, rec: &Reconstruction, dir: &Path
     use retrofit_io::depth::{write_depth_png, write_mask_png, write_pfm, write_scalar_png};
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     for m in &rec.maps {
-        let stem = Path::new(&m.name)
-            .file_stem()
-            .map_or_else(|| m.name.replace('/', "_"), |s| s.to_string_lossy().into_owned());
+        let stem = Path::new(&m.name).file_stem().map_or_else(
+            || m.name.replace('/', "_"),
+            |s| s.to_string_lossy().into_owned(),
+        );
         let p = |suffix: &str| dir.join(format!("{stem}.{suffix}"));
         // A common colour range for every depth map of the view.
         let range = valid_range(&m.depth);
@@ -175,13 +181,20 @@ fn dump(scene: &retrofit_io::eth3d::Eth3dScene, rec: &Reconstruction, dir: &Path
         write_depth_png(&p("depth.png"), &m.depth, range)?;
         write_pfm(&p("depth.pfm"), &m.depth)?;
         if let Some(gt_path) = scene.gt_depth_path(&m.image) {
-            let gt = retrofit_io::depth::read_depth_raw(&gt_path, m.camera.width as usize, m.camera.height as usize);
+            let gt = retrofit_io::depth::read_depth_raw(
+                &gt_path,
+                m.camera.width as usize,
+                m.camera.height as usize,
+            );
             match gt {
                 Ok(gt) if gt.width() == m.depth.width() => {
                     let err = retrofit_pipeline::stats::relative_error(&m.depth, &gt);
                     write_scalar_png(&p("error.png"), &err, (0.0, 0.05))?;
                 }
-                Ok(_) => tracing::warn!("{}: GT depth size differs from the output resolution; no error map", m.name),
+                Ok(_) => tracing::warn!(
+                    "{}: GT depth size differs from the output resolution; no error map",
+                    m.name
+                ),
                 Err(e) => tracing::warn!("{e}; no error map"),
             }
         }
@@ -218,7 +231,9 @@ pub fn print_summary(rec: &Reconstruction) {
     if let Some(u) = &rec.uncertainty {
         match u {
             retrofit_core::UncertaintySource::LogitEntropy { channels } => {
-                out(format!("uncertainty   softmax entropy over {channels} channels"));
+                out(format!(
+                    "uncertainty   softmax entropy over {channels} channels"
+                ));
             }
             retrofit_core::UncertaintySource::Confidence => {
                 out("uncertainty   derived from confidence (the model exposes no head features)");
@@ -226,11 +241,21 @@ pub fn print_summary(rec: &Reconstruction) {
         }
     }
     let used = rec.views.iter().filter(|v| v.skipped.is_none()).count();
-    out(format!("views         {used} used, {} skipped", rec.views.len() - used));
+    out(format!(
+        "views         {used} used, {} skipped",
+        rec.views.len() - used
+    ));
     for v in rec.views.iter().filter(|v| v.skipped.is_some()) {
-        out(format!("  skipped     {}: {}", v.name, v.skipped.as_deref().unwrap_or("")));
+        out(format!(
+            "  skipped     {}: {}",
+            v.name,
+            v.skipped.as_deref().unwrap_or("")
+        ));
     }
-    out(format!("selected      {:.1} % of pixels", 100.0 * rec.selected_fraction));
+    out(format!(
+        "selected      {:.1} % of pixels",
+        100.0 * rec.selected_fraction
+    ));
     out(format!("points        {}", rec.cloud.positions.len()));
     out(format!(
         "time          {:.1} s (load {:.1}, backbone {:.1}, select {:.1}, refine {:.1}, gate {:.2}, fuse {:.1})",
@@ -242,7 +267,12 @@ pub fn print_summary(rec: &Reconstruction) {
 }
 
 pub fn run(ctx: &Context, args: Args) -> Result<()> {
-    let (_, rec) = reconstruct_scene(&args.scene, args.calibration.as_deref(), &args.opts, &args.out)?;
+    let (_, rec) = reconstruct_scene(
+        &args.scene,
+        args.calibration.as_deref(),
+        &args.opts,
+        &args.out,
+    )?;
     if ctx.json {
         let mut v = summary_json(&rec);
         v["out"] = json!(args.out);

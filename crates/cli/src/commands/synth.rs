@@ -50,7 +50,12 @@ pub fn options(args: &Args) -> Result<SynthOptions> {
 pub fn run(ctx: &Context, args: Args) -> Result<()> {
     let opts = options(&args)?;
     let t0 = Instant::now();
-    tracing::info!("rendering {} views at {}x{}", opts.num_views, opts.width, opts.height);
+    tracing::info!(
+        "rendering {} views at {}x{}",
+        opts.num_views,
+        opts.width,
+        opts.height
+    );
     let scene = retrofit_synth::generate(&opts).context("generating the synthetic scene")?;
     retrofit_synth::write_eth3d(&scene, &args.out)?;
     let secs = t0.elapsed().as_secs_f64();

@@ -67,11 +67,25 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
             let p = scene
                 .gt_depth_path(image)
                 .ok_or_else(|| anyhow::anyhow!("{}: no GT depth map", image.name))?;
-            gt.push(retrofit_io::depth::read_depth_raw(&p, cam.width as usize, cam.height as usize)?);
+            gt.push(retrofit_io::depth::read_depth_raw(
+                &p,
+                cam.width as usize,
+                cam.height as usize,
+            )?);
         }
-        tracing::info!("training scene {}/{}: collecting samples", k + 1, args.scenes);
-        let s = collect_training_samples(&scene, &gt, &opts, args.samples_per_view, args.seed + k as u64)
-            .with_context(|| format!("collecting samples from {}", scene_dir.display()))?;
+        tracing::info!(
+            "training scene {}/{}: collecting samples",
+            k + 1,
+            args.scenes
+        );
+        let s = collect_training_samples(
+            &scene,
+            &gt,
+            &opts,
+            args.samples_per_view,
+            args.seed + k as u64,
+        )
+        .with_context(|| format!("collecting samples from {}", scene_dir.display()))?;
         samples.selector.extend(s.selector);
         samples.gate.extend(s.gate);
     }
@@ -96,7 +110,8 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     );
     model.note.clone_from(&provenance);
     gate.note = provenance;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     for (name, text) in [
         ("selector.json", retrofit_select::save_weights_json(&model)?),
         ("gate.json", retrofit_select::save_weights_json(&gate)?),

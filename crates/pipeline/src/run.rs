@@ -1,7 +1,7 @@
 use crate::{BackboneKind, Mode, PipelineError, Progress, ReconstructOptions};
 use rayon::prelude::*;
 use retrofit_core::{
-    Backbone, BackboneInput, BackboneView, Camera, Image, Map2, Rigid3, UncertaintySource,
+    Backbone, BackboneInput, BackboneView, Camera, Image, Map2, UncertaintySource,
 };
 use retrofit_fuse::{FuseView, FusedCloud};
 use retrofit_io::eth3d::Eth3dScene;
@@ -158,18 +158,7 @@ pub fn reconstruct(
     }
     times.load_s = t.elapsed().as_secs_f64();
 
-    // Source views (indices into `views`).
-    let ids: Vec<u32> = views.iter().map(|v| v.image.id).collect();
-    let sources: Vec<Vec<usize>> = views
-        .iter()
-        .map(|v| {
-            let others: Vec<u32> = ids.iter().copied().filter(|&i| i != v.image.id).collect();
-            retrofit_stereo::select_source_views(model, v.image.id, &others, opts.num_sources)
-                .into_iter()
-                .filter_map(|id| ids.iter().position(|&i| i == id))
-                .collect()
-        })
-        .collect();
+    let sources = source_indices(model, &views, opts.num_sources);
 
     // 2. Backbone (or the dense sweep) for every view.
     let t = Instant::now();
@@ -275,33 +264,7 @@ pub fn reconstruct(
                 let mut refined_map = opts.keep_maps.then(|| Map2::filled(w, h, f32::NAN));
                 let mut selected_map = opts.keep_maps.then(|| Map2::filled(w, h, false));
                 if !selected.is_empty() && !sources[i].is_empty() {
-                    let src_views: Vec<retrofit_refine::RefineView<'_>> = sources[i]
-                        .iter()
-                        .map(|&j| retrofit_refine::RefineView {
-                            gray: &views[j].gray,
-                            camera: &views[j].camera,
-                            cam_from_world: &views[j].image.cam_from_world,
-                        })
-                        .collect();
-                    let input = retrofit_refine::RefineInput {
-                        reference: retrofit_refine::RefineView {
-                            gray: &v.gray,
-                            camera: &v.camera,
-                            cam_from_world: &v.image.cam_from_world,
-                        },
-                        sources: src_views,
-                        coarse: bv,
-                        depth_range: v.depth_range.or(opts.depth_range).unwrap_or((0.1, 100.0)),
-                        num_coarse_planes: opts.plane_sweep.num_depths,
-                        selected: &selected,
-                    };
-                    let out =
-                        retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|e| {
-                            PipelineError::Refine {
-                                view: v.image.name.clone(),
-                                message: e.to_string(),
-                            }
-                        })?;
+                    let out = refine_view(&views, i, &sources[i], bv, &selected, opts)?;
                     times.refine_s += t.elapsed().as_secs_f64();
                     let t = Instant::now();
                     for (k, &(c, r)) in selected.iter().enumerate() {
@@ -432,6 +395,56 @@ pub fn reconstruct(
             0.0
         },
         sim3_residual_rms: sim3_rms,
+    })
+}
+
+/// Source views of every view, as indices into `views`, best first.
+pub(crate) fn source_indices(
+    model: &retrofit_core::SparseModel,
+    views: &[Loaded<'_>],
+    k: usize,
+) -> Vec<Vec<usize>> {
+    let ids: Vec<u32> = views.iter().map(|v| v.image.id).collect();
+    views
+        .iter()
+        .map(|v| {
+            let others: Vec<u32> = ids.iter().copied().filter(|&i| i != v.image.id).collect();
+            retrofit_stereo::select_source_views(model, v.image.id, &others, k)
+                .into_iter()
+                .filter_map(|id| ids.iter().position(|&i| i == id))
+                .collect()
+        })
+        .collect()
+}
+
+/// Refine the `selected` full-resolution pixels of view `i` against its sources.
+pub(crate) fn refine_view(
+    views: &[Loaded<'_>],
+    i: usize,
+    sources: &[usize],
+    coarse: &BackboneView,
+    selected: &[(u32, u32)],
+    opts: &ReconstructOptions,
+) -> Result<retrofit_refine::RefineOutput, PipelineError> {
+    fn view<'v>(v: &'v Loaded<'_>) -> retrofit_refine::RefineView<'v> {
+        retrofit_refine::RefineView {
+            gray: &v.gray,
+            camera: &v.camera,
+            cam_from_world: &v.image.cam_from_world,
+        }
+    }
+    let v = &views[i];
+    let input = retrofit_refine::RefineInput {
+        reference: view(v),
+        sources: sources.iter().map(|&j| view(&views[j])).collect(),
+        coarse,
+        depth_range: v.depth_range.or(opts.depth_range).unwrap_or((0.1, 100.0)),
+        num_coarse_planes: opts.plane_sweep.num_depths,
+        selected,
+    };
+    retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|e| PipelineError::Refine {
+        view: v.image.name.clone(),
+        message: e.to_string(),
     })
 }
 
@@ -648,6 +661,3 @@ fn run_backbone(
         }
     }
 }
-
-#[allow(dead_code)]
-fn _assert_send(_: &Rigid3) {}

@@ -1,7 +1,7 @@
 //! Training data for the learned selector and the fusion gate (`retrofit train-gate`): the
 //! pipeline's own features and refinements on scenes with GT depth, labelled with the GT.
 
-use crate::run::{backbone_input, load_view};
+use crate::run::{backbone_input, load_view, refine_view, source_indices};
 use crate::{PipelineError, ReconstructOptions};
 use retrofit_core::Map2;
 use retrofit_io::eth3d::Eth3dScene;
@@ -47,22 +47,7 @@ pub fn collect_training_samples(
     for image in &images {
         views.push(load_view(scene, image, opts).map_err(PipelineError::NoUsableView)?);
     }
-    let ids: Vec<u32> = views.iter().map(|v| v.image.id).collect();
-    let sources: Vec<Vec<usize>> = views
-        .iter()
-        .map(|v| {
-            let others: Vec<u32> = ids.iter().copied().filter(|&i| i != v.image.id).collect();
-            retrofit_stereo::select_source_views(
-                &scene.model,
-                v.image.id,
-                &others,
-                opts.num_sources,
-            )
-            .into_iter()
-            .filter_map(|id| ids.iter().position(|&i| i == id))
-            .collect()
-        })
-        .collect();
+    let sources = source_indices(&scene.model, &views, opts.num_sources);
     let inputs: Vec<_> = views
         .iter()
         .enumerate()
@@ -116,32 +101,7 @@ pub fn collect_training_samples(
         if selected.is_empty() || sources[i].is_empty() {
             continue;
         }
-        let src: Vec<retrofit_refine::RefineView<'_>> = sources[i]
-            .iter()
-            .map(|&j| retrofit_refine::RefineView {
-                gray: &views[j].gray,
-                camera: &views[j].camera,
-                cam_from_world: &views[j].image.cam_from_world,
-            })
-            .collect();
-        let input = retrofit_refine::RefineInput {
-            reference: retrofit_refine::RefineView {
-                gray: &v.gray,
-                camera: &v.camera,
-                cam_from_world: &v.image.cam_from_world,
-            },
-            sources: src,
-            coarse: &bv,
-            depth_range: v.depth_range.unwrap_or((0.1, 100.0)),
-            num_coarse_planes: opts.plane_sweep.num_depths,
-            selected: &selected,
-        };
-        let refined = retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|e| {
-            PipelineError::Refine {
-                view: v.image.name.clone(),
-                message: e.to_string(),
-            }
-        })?;
+        let refined = refine_view(&views, i, &sources[i], &bv, &selected, opts)?;
         let entropy_full = bv.entropy.resize_nearest(w, h);
         for (k, &(c, r)) in selected.iter().enumerate() {
             let (c, r) = (c as usize, r as usize);

@@ -33,10 +33,9 @@ impl std::error::Error for BadInput {}
 
 /// Classify an error chain: library errors about input data are bad input.
 fn code_of(err: &anyhow::Error) -> u8 {
-    for cause in err.chain() {
-        if let Some(WithCode(c)) = cause.downcast_ref::<WithCode>() {
-            return *c;
-        }
+    // A `WithCode` is attached with `.context(..)`, which anyhow downcasts to from the error.
+    if let Some(WithCode(c)) = err.downcast_ref::<WithCode>() {
+        return *c;
     }
     for cause in err.chain() {
         if cause.is::<BadInput>()
@@ -53,12 +52,11 @@ fn code_of(err: &anyhow::Error) -> u8 {
 /// Print the error chain to stderr once and return the exit code.
 pub fn report(err: &anyhow::Error) -> ExitCode {
     let code = code_of(err);
-    let mut msg = format!("error: {err}");
-    for cause in err.chain().skip(1) {
-        if cause.is::<WithCode>() {
-            continue;
-        }
-        let s = cause.to_string();
+    // The exit-code marker is no message for people: leave it out of the chain.
+    let marker = WithCode(code).to_string();
+    let mut lines = err.chain().map(|c| c.to_string()).filter(|s| *s != marker);
+    let mut msg = format!("error: {}", lines.next().unwrap_or_default());
+    for s in lines {
         if !msg.contains(&s) {
             msg.push_str(&format!("\n  caused by: {s}"));
         }

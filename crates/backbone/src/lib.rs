@@ -222,6 +222,9 @@ fn parabola_offset(cm: f32, c0: f32, cp: f32) -> f32 {
     (0.5 * (cm - cp) / den).clamp(-0.5, 0.5)
 }
 
+/// Minimum number of row bands of a sweep (parallelism without depending on the thread count).
+const MIN_BANDS: usize = 16;
+
 /// Sweeps `reference` against `sources` over the depth `hypotheses` (any order; the
 /// parabola assumes neighbouring indices are neighbouring planes, so give them monotone and
 /// uniform in inverse depth, e.g. from [`depth_hypotheses`]). `opts.num_sources` and
@@ -250,10 +253,11 @@ pub fn sweep_gray(
         .collect();
     let rhos: Vec<f64> = hypotheses.iter().map(|z| 1.0 / z).collect();
     let halo = usize::from(opts.mixture_entropy);
-    let threads = rayon::current_num_threads().max(1);
+    // The band height depends on the image only, never on the thread count: results are
+    // bit-identical whatever RAYON_NUM_THREADS is (at least 16 bands keep 16 threads busy).
     let rows = (BAND_BYTES / (w.max(1) * d.max(1) * 4))
         .clamp(4, 32)
-        .min(h.div_ceil(2 * threads).max(4));
+        .min(h.div_ceil(MIN_BANDS).max(4));
     let bands: Vec<(usize, usize)> = (0..h.div_ceil(rows))
         .map(|b| (b * rows, ((b + 1) * rows).min(h)))
         .collect();

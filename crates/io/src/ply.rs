@@ -569,6 +569,18 @@ fn read_binary_body(
     Ok(cloud.unwrap_or_default())
 }
 
+/// A failed read: the file ending early is a truncation inside `what`, anything else an I/O error.
+fn read_error(path: &Path, e: std::io::Error, what: &str, offset: u64) -> IoError {
+    if e.kind() == std::io::ErrorKind::UnexpectedEof {
+        IoError::truncated(
+            path,
+            None,
+            format!("the file ends inside {what} (after byte {offset})"),
+        )
+    } else {
+        IoError::io(path, e)
+    }
+}
 fn read_exact_at(
     path: &Path,
     r: &mut impl Read,
@@ -576,17 +588,8 @@ fn read_exact_at(
     offset: &mut u64,
     what: &str,
 ) -> Result<()> {
-    r.read_exact(buf).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::UnexpectedEof {
-            IoError::truncated(
-                path,
-                None,
-                format!("the file ends inside {what} (after byte {offset})"),
-            )
-        } else {
-            IoError::io(path, e)
-        }
-    })?;
+    r.read_exact(buf)
+        .map_err(|e| read_error(path, e, what, *offset))?;
     *offset += buf.len() as u64;
     Ok(())
 }
@@ -700,17 +703,7 @@ fn read_into_parallel(
         buf.par_chunks_mut(BLOCK)
             .enumerate()
             .try_for_each(|(i, c)| file.read_exact_at(c, base + (i * BLOCK) as u64))
-            .map_err(|e| {
-                if e.kind() == std::io::ErrorKind::UnexpectedEof {
-                    IoError::truncated(
-                        path,
-                        None,
-                        format!("the file ends inside the vertex data (after byte {base})"),
-                    )
-                } else {
-                    IoError::io(path, e)
-                }
-            })?;
+            .map_err(|e| read_error(path, e, "the vertex data", base))?;
         *offset += buf.len() as u64;
         r.seek(SeekFrom::Start(*offset))
             .map_err(|e| IoError::io(path, e))?;

@@ -329,48 +329,38 @@ pub fn reconstruct(
     // 5. Fuse.
     let t = Instant::now();
     progress.stage("fuse", 1);
-    let fuse_views: Vec<FuseView<'_>> = works
+    // Views that produced a depth map; `sources` index the loaded views, so re-map them to
+    // this subset.
+    let kept: Vec<(usize, &Work)> = works
         .iter()
         .enumerate()
-        .filter_map(|(i, w)| {
-            let w = w.as_ref()?;
-            Some(FuseView {
-                name: &views[i].image.name,
-                camera: &w.camera,
-                cam_from_world: &views[i].image.cam_from_world,
-                depth: &w.depth,
-                confidence: Some(&w.confidence),
-                colors: Some(w.colors_low.as_ref().unwrap_or(&views[i].rgb)),
-                neighbours: &sources[i],
-            })
-        })
+        .filter_map(|(i, w)| w.as_ref().map(|w| (i, w)))
         .collect();
-    if fuse_views.is_empty() {
+    if kept.is_empty() {
         return Err(PipelineError::NoUsableView(
             "no view produced a depth map".into(),
         ));
     }
-    // `neighbours` index the loaded views; re-map them to the fused subset.
-    let kept: Vec<usize> = works
+    let neighbours: Vec<Vec<usize>> = kept
         .iter()
-        .enumerate()
-        .filter_map(|(i, w)| w.as_ref().map(|_| i))
-        .collect();
-    let remapped: Vec<Vec<usize>> = kept
-        .iter()
-        .map(|&i| {
+        .map(|&(i, _)| {
             sources[i]
                 .iter()
-                .filter_map(|j| kept.iter().position(|k| k == j))
+                .filter_map(|j| kept.iter().position(|(k, _)| k == j))
                 .collect()
         })
         .collect();
-    let fuse_views: Vec<FuseView<'_>> = fuse_views
-        .into_iter()
-        .zip(&remapped)
-        .map(|(mut fv, n)| {
-            fv.neighbours = n;
-            fv
+    let fuse_views: Vec<FuseView<'_>> = kept
+        .iter()
+        .zip(&neighbours)
+        .map(|(&(i, w), n)| FuseView {
+            name: &views[i].image.name,
+            camera: &w.camera,
+            cam_from_world: &views[i].image.cam_from_world,
+            depth: &w.depth,
+            confidence: Some(&w.confidence),
+            colors: Some(w.colors_low.as_ref().unwrap_or(&views[i].rgb)),
+            neighbours: n,
         })
         .collect();
     let cloud = retrofit_fuse::fuse(&fuse_views, &opts.fuse)

@@ -1,5 +1,9 @@
 //! COLMAP sparse models: text (read and write) and binary (read; a writer is provided for tests
 //! and tools). Only SIMPLE_PINHOLE and PINHOLE cameras are accepted.
+//!
+//! The `parse_*` functions parse one file held in memory (`cameras`, `images`, `points3D`, text or
+//! binary); the `read_model*` functions read the files and call them, so both give the same
+//! errors, naming the path they are given. The fuzz targets use them.
 
 use crate::atomic::write_atomic;
 use crate::{IoError, Result};
@@ -37,9 +41,10 @@ pub fn read_model_text(dir: &Path) -> Result<SparseModel> {
 pub(crate) fn read_model_text_with_lines(
     dir: &Path,
 ) -> Result<(SparseModel, BTreeMap<u32, usize>)> {
-    let cameras = read_cameras_text(&dir.join("cameras.txt"))?;
+    let cameras_path = dir.join("cameras.txt");
+    let cameras = parse_cameras_text(&read_file(&cameras_path)?, &cameras_path)?;
     let images_path = dir.join("images.txt");
-    let (images, lines) = read_images_text(&images_path)?;
+    let (images, lines) = parse_images_text_with_lines(&read_file(&images_path)?, &images_path)?;
     for img in images.values() {
         if !cameras.contains_key(&img.camera_id) {
             return Err(IoError::invalid(
@@ -52,7 +57,8 @@ pub(crate) fn read_model_text_with_lines(
             ));
         }
     }
-    let points3d = read_points3d_text(&dir.join("points3D.txt"))?;
+    let points_path = dir.join("points3D.txt");
+    let points3d = parse_points3d_text(&read_file(&points_path)?, &points_path)?;
     Ok((
         SparseModel {
             cameras,
@@ -65,10 +71,9 @@ pub(crate) fn read_model_text_with_lines(
 
 /// The file's lines as (1-based number, text without the line ending). Non-UTF-8 lines are an
 /// error naming the line.
-fn text_lines(path: &Path) -> Result<Vec<(usize, String)>> {
-    let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
+fn text_lines(bytes: &[u8], path: &Path) -> Result<Vec<(usize, String)>> {
     let mut out = Vec::new();
-    let mut body: &[u8] = &bytes;
+    let mut body: &[u8] = bytes;
     if body.last() == Some(&b'\n') {
         body = &body[..body.len() - 1];
     }
@@ -100,9 +105,10 @@ fn num<T: std::str::FromStr>(path: &Path, line: usize, tok: Option<&str>, what: 
     })
 }
 
-fn read_cameras_text(path: &Path) -> Result<BTreeMap<u32, Camera>> {
+/// Parse the contents of a `cameras.txt`; `path` names the file in errors.
+pub fn parse_cameras_text(bytes: &[u8], path: &Path) -> Result<BTreeMap<u32, Camera>> {
     let mut cameras = BTreeMap::new();
-    for (no, line) in text_lines(path)? {
+    for (no, line) in text_lines(bytes, path)? {
         if is_skippable(&line) {
             continue;
         }
@@ -148,10 +154,16 @@ fn pose(q: [f64; 4], t: [f64; 3]) -> std::result::Result<Rigid3, retrofit_core::
 
 type ImagesWithLines = (BTreeMap<u32, Image>, BTreeMap<u32, usize>);
 
-fn read_images_text(path: &Path) -> Result<ImagesWithLines> {
+/// Parse the contents of an `images.txt` (without checking the camera ids, which
+/// [`read_model_text`] checks against `cameras.txt`); `path` names the file in errors.
+pub fn parse_images_text(bytes: &[u8], path: &Path) -> Result<BTreeMap<u32, Image>> {
+    Ok(parse_images_text_with_lines(bytes, path)?.0)
+}
+
+fn parse_images_text_with_lines(bytes: &[u8], path: &Path) -> Result<ImagesWithLines> {
     let mut images = BTreeMap::new();
     let mut lines_of = BTreeMap::new();
-    let mut lines = text_lines(path)?.into_iter();
+    let mut lines = text_lines(bytes, path)?.into_iter();
     while let Some((no, line)) = lines.next() {
         if is_skippable(&line) {
             continue;
@@ -276,9 +288,10 @@ fn parse_points2d(path: &Path, no: usize, line: &str) -> Result<Vec<Point2D>> {
         .collect()
 }
 
-fn read_points3d_text(path: &Path) -> Result<BTreeMap<u64, Point3D>> {
+/// Parse the contents of a `points3D.txt`; `path` names the file in errors.
+pub fn parse_points3d_text(bytes: &[u8], path: &Path) -> Result<BTreeMap<u64, Point3D>> {
     let mut points = BTreeMap::new();
-    for (no, line) in text_lines(path)? {
+    for (no, line) in text_lines(bytes, path)? {
         if is_skippable(&line) {
             continue;
         }
@@ -531,21 +544,32 @@ fn read_file(path: &Path) -> Result<Vec<u8>> {
 
 /// Read `cameras.bin`, `images.bin` and `points3D.bin` from `dir` (COLMAP's little-endian layout).
 pub fn read_model_binary(dir: &Path) -> Result<SparseModel> {
-    let mut model = SparseModel::default();
-
     let path = dir.join("cameras.bin");
-    let bytes = read_file(&path)?;
+    let cameras = parse_cameras_binary(&read_file(&path)?, &path)?;
+    let path = dir.join("images.bin");
+    let images = parse_images_binary(&read_file(&path)?, &path, &cameras)?;
+    let path = dir.join("points3D.bin");
+    let points3d = parse_points3d_binary(&read_file(&path)?, &path)?;
+    Ok(SparseModel {
+        cameras,
+        images,
+        points3d,
+    })
+}
+
+/// Parse the contents of a `cameras.bin`; `path` names the file in errors.
+pub fn parse_cameras_binary(bytes: &[u8], path: &Path) -> Result<BTreeMap<u32, Camera>> {
+    let mut cameras = BTreeMap::new();
     let mut c = Cursor {
-        path: &path,
-        bytes: &bytes,
+        path,
+        bytes,
         pos: 0,
     };
     let n = c.count(24, "number of cameras")?;
     for _ in 0..n {
         let id = c.u32("camera_id")?;
         let model_id = c.i32("model_id")?;
-        let cm =
-            CameraModel::from_colmap_id(model_id).map_err(|e| IoError::core(&path, None, e))?;
+        let cm = CameraModel::from_colmap_id(model_id).map_err(|e| IoError::core(path, None, e))?;
         let width = c.u64("width")?;
         let height = c.u64("height")?;
         let mut params = Vec::with_capacity(cm.num_params());
@@ -554,28 +578,36 @@ pub fn read_model_binary(dir: &Path) -> Result<SparseModel> {
         }
         let (Ok(w), Ok(h)) = (u32::try_from(width), u32::try_from(height)) else {
             return Err(IoError::invalid(
-                &path,
+                path,
                 None,
                 format!("camera {id}: size {width}x{height} is too large"),
             ));
         };
-        let cam = Camera::from_params(id, cm, w, h, &params)
-            .map_err(|e| IoError::core(&path, None, e))?;
-        if model.cameras.insert(id, cam).is_some() {
+        let cam =
+            Camera::from_params(id, cm, w, h, &params).map_err(|e| IoError::core(path, None, e))?;
+        if cameras.insert(id, cam).is_some() {
             return Err(IoError::invalid(
-                &path,
+                path,
                 None,
                 format!("duplicate camera_id {id}"),
             ));
         }
     }
     c.finish()?;
+    Ok(cameras)
+}
 
-    let path = dir.join("images.bin");
-    let bytes = read_file(&path)?;
+/// Parse the contents of an `images.bin`; every image's camera must be in `cameras` (from
+/// `cameras.bin`). `path` names the file in errors.
+pub fn parse_images_binary(
+    bytes: &[u8],
+    path: &Path,
+    cameras: &BTreeMap<u32, Camera>,
+) -> Result<BTreeMap<u32, Image>> {
+    let mut images = BTreeMap::new();
     let mut c = Cursor {
-        path: &path,
-        bytes: &bytes,
+        path,
+        bytes,
         pos: 0,
     };
     let n = c.count(4 + 56 + 4 + 1 + 8, "number of images")?;
@@ -589,7 +621,7 @@ pub fn read_model_binary(dir: &Path) -> Result<SparseModel> {
         let rest = &c.bytes[c.pos..];
         let len = rest.iter().position(|&b| b == 0).ok_or_else(|| {
             IoError::truncated(
-                &path,
+                path,
                 None,
                 format!("image {id}: the name is not NUL-terminated"),
             )
@@ -597,7 +629,7 @@ pub fn read_model_binary(dir: &Path) -> Result<SparseModel> {
         let name = std::str::from_utf8(&rest[..len])
             .map_err(|_| {
                 IoError::parse(
-                    &path,
+                    path,
                     None,
                     format!("image {id}: the name is not valid UTF-8"),
                 )
@@ -616,10 +648,10 @@ pub fn read_model_binary(dir: &Path) -> Result<SparseModel> {
             });
         }
         let cam_from_world = pose([v[0], v[1], v[2], v[3]], [v[4], v[5], v[6]])
-            .map_err(|e| IoError::invalid(&path, None, format!("image {id}: {e}")))?;
-        if !model.cameras.contains_key(&camera_id) {
+            .map_err(|e| IoError::invalid(path, None, format!("image {id}: {e}")))?;
+        if !cameras.contains_key(&camera_id) {
             return Err(IoError::invalid(
-                &path,
+                path,
                 None,
                 format!(
                     "image {id} refers to camera {camera_id}, which cameras.bin does not define"
@@ -633,21 +665,24 @@ pub fn read_model_binary(dir: &Path) -> Result<SparseModel> {
             cam_from_world,
             points2d,
         };
-        if model.images.insert(id, img).is_some() {
+        if images.insert(id, img).is_some() {
             return Err(IoError::invalid(
-                &path,
+                path,
                 None,
                 format!("duplicate image_id {id}"),
             ));
         }
     }
     c.finish()?;
+    Ok(images)
+}
 
-    let path = dir.join("points3D.bin");
-    let bytes = read_file(&path)?;
+/// Parse the contents of a `points3D.bin`; `path` names the file in errors.
+pub fn parse_points3d_binary(bytes: &[u8], path: &Path) -> Result<BTreeMap<u64, Point3D>> {
+    let mut points = BTreeMap::new();
     let mut c = Cursor {
-        path: &path,
-        bytes: &bytes,
+        path,
+        bytes,
         pos: 0,
     };
     let n = c.count(8 + 24 + 3 + 8 + 8, "number of points")?;
@@ -670,16 +705,16 @@ pub fn read_model_binary(dir: &Path) -> Result<SparseModel> {
             error,
             track,
         };
-        if model.points3d.insert(id, p).is_some() {
+        if points.insert(id, p).is_some() {
             return Err(IoError::invalid(
-                &path,
+                path,
                 None,
                 format!("duplicate point3D_id {id}"),
             ));
         }
     }
     c.finish()?;
-    Ok(model)
+    Ok(points)
 }
 
 /// Write `cameras.bin`, `images.bin` and `points3D.bin` into `dir` in COLMAP's layout, each

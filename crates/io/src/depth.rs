@@ -35,6 +35,27 @@ pub fn read_depth_raw(path: &Path, width: usize, height: usize) -> Result<Map2<f
             ),
         });
     }
+    parse_depth_raw(&bytes, width, height, path)
+}
+
+/// [`read_depth_raw`] on the contents of a raw depth map held in memory: `bytes` must hold exactly
+/// `width × height` little-endian f32, else a [`IoError::SizeMismatch`] naming `path`. For fuzzing.
+pub fn parse_depth_raw(
+    bytes: &[u8],
+    width: usize,
+    height: usize,
+    path: &Path,
+) -> Result<Map2<f32>> {
+    let expected = (width as u128) * (height as u128) * 4;
+    if bytes.len() as u128 != expected {
+        return Err(IoError::SizeMismatch {
+            path: path.to_path_buf(),
+            message: format!(
+                "raw depth map has {} bytes, expected {width}×{height}×4 = {expected} bytes (size from the calibration)",
+                bytes.len()
+            ),
+        });
+    }
     let data: Vec<f32> = bytes
         .chunks_exact(4)
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
@@ -70,6 +91,12 @@ pub fn write_pfm(path: &Path, map: &Map2<f32>) -> Result<()> {
 /// Read a greyscale PFM (`Pf`; either byte order; rows bottom to top) into a top-to-bottom map.
 pub fn read_pfm(path: &Path) -> Result<Map2<f32>> {
     let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
+    parse_pfm(&bytes, path)
+}
+
+/// [`read_pfm`] on the contents of a PFM held in memory (same checks and errors, naming `path`).
+/// For fuzzing.
+pub fn parse_pfm(bytes: &[u8], path: &Path) -> Result<Map2<f32>> {
     // "Pf", width, height, scale: whitespace-separated tokens, then exactly one whitespace byte
     let mut pos = 0usize;
     let mut line = 1usize;

@@ -85,12 +85,27 @@ fn attribute(tag: &str, name: &str) -> Option<String> {
 /// scan whose PLY does not exist is a [`IoError::MissingFile`] naming it.
 pub fn read_mlp(path: &Path) -> Result<Vec<ScanRef>> {
     let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
-    let text = String::from_utf8(bytes).map_err(|e| {
-        let pos = e.utf8_error().valid_up_to();
-        let line = e.as_bytes()[..pos].iter().filter(|&&b| b == b'\n').count() + 1;
+    parse_mlp_with(&bytes, path, |p| p.is_file())
+}
+
+/// [`read_mlp`] on the contents of a `.mlp` held in memory, without touching the filesystem:
+/// the scans' paths are resolved against `path`'s folder but not checked to exist. Otherwise the
+/// same checks and errors, naming `path`. For fuzzing.
+pub fn parse_mlp(bytes: &[u8], path: &Path) -> Result<Vec<ScanRef>> {
+    parse_mlp_with(bytes, path, |_| true)
+}
+
+/// The parser; `exists` says whether a scan's resolved path is a file.
+fn parse_mlp_with(
+    bytes: &[u8],
+    path: &Path,
+    exists: impl Fn(&Path) -> bool,
+) -> Result<Vec<ScanRef>> {
+    let text = std::str::from_utf8(bytes).map_err(|e| {
+        let pos = e.valid_up_to();
+        let line = bytes[..pos].iter().filter(|&&b| b == b'\n').count() + 1;
         IoError::parse(path, Some(line), "not valid UTF-8")
     })?;
-    let text = text.as_str();
     let dir = path.parent().unwrap_or(Path::new(""));
     let group = find_tag(text, "MeshGroup", 0)
         .ok_or_else(|| IoError::parse(path, None, "no <MeshGroup> element"))?;
@@ -184,7 +199,7 @@ pub fn read_mlp(path: &Path) -> Result<Vec<ScanRef>> {
         } else {
             dir.join(&filename)
         };
-        if !scan_path.is_file() {
+        if !exists(&scan_path) {
             return Err(IoError::MissingFile {
                 path: path.to_path_buf(),
                 line: Some(line),

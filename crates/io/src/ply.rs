@@ -7,6 +7,9 @@
 //! (faces with list properties included). The body's size is checked against the header before
 //! anything is allocated. Binary float32 x/y/z files have a direct fast path.
 //!
+//! [`parse_ply`] and [`parse_ply_positions`] read a file already in memory through the same code
+//! (same checks, same errors naming the given path); the fuzz targets use them.
+//!
 //! Writing produces binary little-endian `float x y z`, then `uchar red green blue`, `float
 //! confidence`, `float nx ny nz` for the attributes present, atomically.
 
@@ -221,12 +224,18 @@ struct Header {
 
 const MAX_HEADER: u64 = 1 << 20;
 
-fn read_header(path: &Path, file: &mut File) -> Result<Header> {
+/// The first bytes of the file that may hold the header (at most [`MAX_HEADER`]).
+fn read_head(path: &Path, file: &mut File) -> Result<Vec<u8>> {
     let mut head = Vec::new();
     Read::by_ref(file)
         .take(MAX_HEADER)
         .read_to_end(&mut head)
         .map_err(|e| IoError::io(path, e))?;
+    Ok(head)
+}
+
+/// Parse the header from `head`, the file's first bytes (at most [`MAX_HEADER`] of them).
+fn parse_header(path: &Path, head: &[u8]) -> Result<Header> {
     let mut pos = 0usize;
     let mut line_no = 0usize;
     let mut format = None;
@@ -463,10 +472,26 @@ pub fn read_ply_positions(path: &Path) -> Result<Vec<[f32; 3]>> {
     read_impl(path, false).map(|c| c.positions)
 }
 
-fn read_impl(path: &Path, want_attrs: bool) -> Result<PointCloud> {
-    let mut file = File::open(path).map_err(|e| IoError::io(path, e))?;
-    let file_len = file.metadata().map_err(|e| IoError::io(path, e))?.len();
-    let header = read_header(path, &mut file)?;
+/// Parse a whole PLY file held in memory, exactly as [`read_ply`] reads it from disk (same
+/// checks, same errors); `path` only names the file in errors. For fuzzing and for callers that
+/// already hold the bytes.
+pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointCloud> {
+    parse_impl(bytes, path, true)
+}
+
+/// [`read_ply_positions`] on a file held in memory (see [`parse_ply`]).
+pub fn parse_ply_positions(bytes: &[u8], path: &Path) -> Result<Vec<[f32; 3]>> {
+    parse_impl(bytes, path, false).map(|c| c.positions)
+}
+
+/// The vertex element's index and attribute targets, after checking the body size against the
+/// header (before anything is allocated).
+fn prepare(
+    path: &Path,
+    header: &Header,
+    file_len: u64,
+    want_attrs: bool,
+) -> Result<(usize, Targets)> {
     let vertex_idx = header
         .elements
         .iter()
@@ -476,19 +501,47 @@ fn read_impl(path: &Path, want_attrs: bool) -> Result<PointCloud> {
         })?;
     let targets = find_targets(path, &header.elements[vertex_idx], want_attrs)?;
     let body_len = file_len.saturating_sub(header.len as u64);
-    check_body_size(path, &header, body_len)?;
+    check_body_size(path, header, body_len)?;
+    Ok((vertex_idx, targets))
+}
+
+fn read_impl(path: &Path, want_attrs: bool) -> Result<PointCloud> {
+    let mut file = File::open(path).map_err(|e| IoError::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| IoError::io(path, e))?.len();
+    let header = parse_header(path, &read_head(path, &mut file)?)?;
+    let (vertex_idx, targets) = prepare(path, &header, file_len, want_attrs)?;
     file.seek(SeekFrom::Start(header.len as u64))
         .map_err(|e| IoError::io(path, e))?;
     let cloud = match header.format {
-        PlyFormat::Ascii => read_ascii_body(path, file, &header, vertex_idx, targets)?,
-        PlyFormat::BinaryLittleEndian => {
-            read_binary_body(path, file, &header, vertex_idx, targets, false)?
+        PlyFormat::Ascii => {
+            let mut body = Vec::new();
+            file.read_to_end(&mut body)
+                .map_err(|e| IoError::io(path, e))?;
+            read_ascii_body(path, &body, &header, vertex_idx, targets)?
         }
-        PlyFormat::BinaryBigEndian => {
-            read_binary_body(path, file, &header, vertex_idx, targets, true)?
+        PlyFormat::BinaryLittleEndian | PlyFormat::BinaryBigEndian => {
+            let big = header.format == PlyFormat::BinaryBigEndian;
+            let r = BufReader::with_capacity(1 << 20, file);
+            read_binary_body(path, r, &header, vertex_idx, targets, big)?
         }
     };
     tracing::debug!(path = %path.display(), vertices = cloud.positions.len(), "read PLY");
+    Ok(cloud)
+}
+
+fn parse_impl(bytes: &[u8], path: &Path, want_attrs: bool) -> Result<PointCloud> {
+    let head = &bytes[..bytes.len().min(MAX_HEADER as usize)];
+    let header = parse_header(path, head)?;
+    let (vertex_idx, targets) = prepare(path, &header, bytes.len() as u64, want_attrs)?;
+    let body = &bytes[header.len..];
+    let cloud = match header.format {
+        PlyFormat::Ascii => read_ascii_body(path, body, &header, vertex_idx, targets)?,
+        PlyFormat::BinaryLittleEndian | PlyFormat::BinaryBigEndian => {
+            let big = header.format == PlyFormat::BinaryBigEndian;
+            read_binary_body(path, body, &header, vertex_idx, targets, big)?
+        }
+    };
+    tracing::debug!(path = %path.display(), vertices = cloud.positions.len(), "parsed PLY");
     Ok(cloud)
 }
 
@@ -538,15 +591,33 @@ fn check_body_size(path: &Path, header: &Header, body_len: u64) -> Result<()> {
 /// Records per chunk when decoding binary vertices.
 const CHUNK_RECORDS: usize = 1 << 16;
 
-fn read_binary_body(
+/// Where a binary body is read from: a buffered file, or the bytes in memory.
+trait BinarySource: Read {
+    /// Fill `buf` from absolute offset `*offset` (the source's current position) and advance
+    /// past it.
+    fn read_block(&mut self, path: &Path, buf: &mut [u8], offset: &mut u64) -> Result<()>;
+}
+
+impl BinarySource for BufReader<File> {
+    fn read_block(&mut self, path: &Path, buf: &mut [u8], offset: &mut u64) -> Result<()> {
+        read_into_parallel(path, self, buf, offset)
+    }
+}
+
+impl BinarySource for &[u8] {
+    fn read_block(&mut self, path: &Path, buf: &mut [u8], offset: &mut u64) -> Result<()> {
+        read_exact_at(path, self, buf, offset, "the vertex data")
+    }
+}
+
+fn read_binary_body<R: BinarySource>(
     path: &Path,
-    file: File,
+    mut r: R,
     header: &Header,
     vertex_idx: usize,
     t: Targets,
     big: bool,
 ) -> Result<PointCloud> {
-    let mut r = BufReader::with_capacity(1 << 20, file);
     let mut offset = header.len as u64;
     let mut cloud = None;
     for (i, el) in header.elements.iter().enumerate() {
@@ -594,9 +665,9 @@ fn read_exact_at(
     Ok(())
 }
 
-fn read_binary_vertices(
+fn read_binary_vertices<R: BinarySource>(
     path: &Path,
-    r: &mut BufReader<File>,
+    r: &mut R,
     offset: &mut u64,
     el: &Element,
     t: Targets,
@@ -638,7 +709,7 @@ fn read_binary_vertices(
     if only_positions && plain_xyz {
         // fast path: the body is exactly the in-memory layout of Vec<[f32; 3]>
         let mut positions = vec![[0f32; 3]; n];
-        read_into_parallel(path, r, bytemuck::cast_slice_mut(&mut positions), offset)?;
+        r.read_block(path, bytemuck::cast_slice_mut(&mut positions), offset)?;
         return Ok(PointCloud::from_positions(positions));
     }
     let at = |i: usize| (offsets[i], types[i]);
@@ -751,13 +822,7 @@ fn read_list_count(
     Ok(c as u64)
 }
 
-fn skip_bytes(
-    path: &Path,
-    r: &mut BufReader<File>,
-    n: u64,
-    offset: &mut u64,
-    what: &str,
-) -> Result<()> {
+fn skip_bytes(path: &Path, r: &mut impl Read, n: u64, offset: &mut u64, what: &str) -> Result<()> {
     let copied = std::io::copy(&mut r.by_ref().take(n), &mut std::io::sink())
         .map_err(|e| IoError::io(path, e))?;
     *offset += copied;
@@ -773,7 +838,7 @@ fn skip_bytes(
 
 fn skip_binary_element(
     path: &Path,
-    r: &mut BufReader<File>,
+    r: &mut impl Read,
     offset: &mut u64,
     el: &Element,
     big: bool,
@@ -816,7 +881,7 @@ fn skip_binary_element(
 #[allow(clippy::too_many_arguments)]
 fn read_binary_vertices_with_lists(
     path: &Path,
-    r: &mut BufReader<File>,
+    r: &mut impl Read,
     offset: &mut u64,
     el: &Element,
     t: Targets,
@@ -858,14 +923,11 @@ fn read_binary_vertices_with_lists(
 
 fn read_ascii_body(
     path: &Path,
-    mut file: File,
+    body: &[u8],
     header: &Header,
     vertex_idx: usize,
     t: Targets,
 ) -> Result<PointCloud> {
-    let mut body = Vec::new();
-    file.read_to_end(&mut body)
-        .map_err(|e| IoError::io(path, e))?;
     let mut lines = body
         .split(|&b| b == b'\n')
         .enumerate()

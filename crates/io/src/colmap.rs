@@ -639,9 +639,17 @@ pub fn parse_images_binary(
         let np = c.count(24, "num_points2D")?;
         let mut points2d = Vec::with_capacity(np);
         for _ in 0..np {
+            let at = c.pos;
             let x = c.f64("points2D")?;
             let y = c.f64("points2D")?;
             let pid = c.i64("points2D")?;
+            if !x.is_finite() || !y.is_finite() {
+                return Err(IoError::invalid(
+                    path,
+                    None,
+                    format!("image {id}: non-finite points2D coordinate (at byte {at})"),
+                ));
+            }
             points2d.push(Point2D {
                 xy: Vec2::new(x, y),
                 point3d_id: (pid >= 0).then_some(pid as u64),
@@ -688,9 +696,17 @@ pub fn parse_points3d_binary(bytes: &[u8], path: &Path) -> Result<BTreeMap<u64, 
     let n = c.count(8 + 24 + 3 + 8 + 8, "number of points")?;
     for _ in 0..n {
         let id = c.u64("point3D_id")?;
+        let at = c.pos;
         let x = c.f64("xyz")?;
         let y = c.f64("xyz")?;
         let z = c.f64("xyz")?;
+        if ![x, y, z].iter().all(|v| v.is_finite()) {
+            return Err(IoError::invalid(
+                path,
+                None,
+                format!("point {id} has a non-finite position (at byte {at})"),
+            ));
+        }
         let rgb = [c.u8("rgb")?, c.u8("rgb")?, c.u8("rgb")?];
         let error = c.f64("error")?;
         let nt = c.count(8, "track_length")?;

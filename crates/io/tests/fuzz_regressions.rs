@@ -1,0 +1,101 @@
+//! Every input saved in `tests/data/fuzz-regressions/<target>/` (see its README): each once made
+//! a fuzz target fail; now each gives the exact error kind, named after the file (and line, for
+//! text formats), and never a panic or a hang.
+
+use retrofit_core::Camera;
+use retrofit_io::{IoError, IoErrorKind, colmap};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+fn input(rel: &str) -> (PathBuf, Vec<u8>) {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/fuzz-regressions")
+        .join(rel);
+    let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    (p, bytes)
+}
+
+/// Asserts the kind, the path, the line, and that the message starts with `path[:line]: `.
+#[track_caller]
+fn check(err: IoError, kind: IoErrorKind, file: &Path, line: Option<usize>) -> String {
+    let msg = err.to_string();
+    assert_eq!(err.kind(), kind, "{msg}");
+    assert_eq!(err.path(), file, "{msg}");
+    assert_eq!(err.line(), line, "{msg}");
+    let prefix = match line {
+        Some(l) => format!("{}:{l}: ", file.display()),
+        None => format!("{}: ", file.display()),
+    };
+    assert!(
+        msg.starts_with(&prefix),
+        "{msg:?} should start with {prefix:?}"
+    );
+    msg
+}
+
+/// The cameras the `colmap_binary` target gives `images.bin`: ids 0..64.
+fn cameras() -> BTreeMap<u32, Camera> {
+    (0..64)
+        .map(|id| {
+            (
+                id,
+                Camera::pinhole(id, 640, 480, 500.0, 500.0, 320.0, 240.0),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn colmap_binary_points3d_with_a_nan_position_is_refused() {
+    // was accepted (the text reader refused it): a NaN point reached the model
+    let (p, bytes) = input("colmap_binary/points3d_nan_position");
+    assert_eq!(bytes[0], 2, "a points3D.bin input");
+    let e = colmap::parse_points3d_binary(&bytes[1..], &p).expect_err("NaN x");
+    let m = check(e, IoErrorKind::InvalidValue, &p, None);
+    assert!(
+        m.contains("point 7 has a non-finite position (at byte 16)"),
+        "{m}"
+    );
+}
+
+#[test]
+fn colmap_binary_image_with_a_nan_point2d_is_refused() {
+    let (p, bytes) = input("colmap_binary/images_nan_point2d");
+    assert_eq!(bytes[0], 1, "an images.bin input");
+    let e = colmap::parse_images_binary(&bytes[1..], &p, &cameras()).expect_err("NaN x");
+    let m = check(e, IoErrorKind::InvalidValue, &p, None);
+    // 8 (count) + 4 + 56 + 4 (id, pose, camera) + 6 ("a.jpg\0") + 8 (num_points2D)
+    assert!(
+        m.contains("image 1: non-finite points2D coordinate (at byte 86)"),
+        "{m}"
+    );
+}
+
+#[test]
+fn every_saved_input_is_covered() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fuzz-regressions");
+    let mut seen = Vec::new();
+    for target in std::fs::read_dir(&root).expect("the regression folder") {
+        let target = target.expect("entry").path();
+        if !target.is_dir() {
+            continue;
+        }
+        for f in std::fs::read_dir(&target).expect("a target folder") {
+            let f = f.expect("entry").path();
+            seen.push(format!(
+                "{}/{}",
+                target.file_name().expect("name").to_string_lossy(),
+                f.file_name().expect("name").to_string_lossy()
+            ));
+        }
+    }
+    seen.sort();
+    assert_eq!(
+        seen,
+        [
+            "colmap_binary/images_nan_point2d",
+            "colmap_binary/points3d_nan_position",
+        ],
+        "a new input in tests/data/fuzz-regressions needs a test here"
+    );
+}

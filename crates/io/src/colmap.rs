@@ -139,10 +139,14 @@ pub fn parse_cameras_text(bytes: &[u8], path: &Path) -> Result<BTreeMap<u32, Cam
 
 /// A rigid pose from COLMAP's quaternion and translation: validated by [`Rigid3::from_colmap`];
 /// a quaternion that is already unit to rounding is kept bit for bit, so text round trips are
-/// exact.
+/// exact. A quaternion whose norm overflows (components near `f64::MAX`) is refused: normalising
+/// it would give zero, not a rotation.
 fn pose(q: [f64; 4], t: [f64; 3]) -> std::result::Result<Rigid3, retrofit_core::CoreError> {
-    let r = Rigid3::from_colmap(q, t)?;
     let quat = Quaternion::new(q[0], q[1], q[2], q[3]);
+    if q.iter().all(|v| v.is_finite()) && !quat.norm().is_finite() {
+        return Err(retrofit_core::CoreError::NonFinite("the quaternion's norm"));
+    }
+    let r = Rigid3::from_colmap(q, t)?;
     if (quat.norm() - 1.0).abs() <= 8.0 * f64::EPSILON {
         return Ok(Rigid3::new(
             UnitQuaternion::new_unchecked(quat),

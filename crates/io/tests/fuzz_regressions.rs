@@ -72,6 +72,31 @@ fn colmap_binary_image_with_a_nan_point2d_is_refused() {
 }
 
 #[test]
+fn colmap_quaternion_whose_norm_overflows_is_refused() {
+    // QW = QX = 1e300: the norm is +inf, and normalising gave the zero quaternion, accepted as a
+    // "rotation"
+    let (p, bytes) = input("colmap_binary/images_quaternion_norm_overflow");
+    assert_eq!(bytes[0], 1, "an images.bin input");
+    let e = colmap::parse_images_binary(&bytes[1..], &p, &cameras()).expect_err("1e300");
+    let m = check(e, IoErrorKind::InvalidValue, &p, None);
+    assert!(
+        m.contains("image 1:") && m.contains("quaternion's norm"),
+        "{m}"
+    );
+
+    let (p, bytes) = input("colmap_text/images_quaternion_norm_overflow");
+    assert_eq!(bytes[0], 1, "an images.txt input");
+    let e = colmap::parse_images_text(&bytes[1..], &p).expect_err("1e300");
+    let msg = e.to_string();
+    assert!(
+        matches!(e.core_error(), Some(retrofit_core::CoreError::NonFinite(_))),
+        "{msg}"
+    );
+    let m = check(e, IoErrorKind::InvalidValue, &p, Some(1));
+    assert!(m.contains("quaternion's norm"), "{m}");
+}
+
+#[test]
 fn every_saved_input_is_covered() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fuzz-regressions");
     let mut seen = Vec::new();
@@ -94,7 +119,9 @@ fn every_saved_input_is_covered() {
         seen,
         [
             "colmap_binary/images_nan_point2d",
+            "colmap_binary/images_quaternion_norm_overflow",
             "colmap_binary/points3d_nan_position",
+            "colmap_text/images_quaternion_norm_overflow",
         ],
         "a new input in tests/data/fuzz-regressions needs a test here"
     );

@@ -166,6 +166,14 @@ pub fn parse_pfm(bytes: &[u8], path: &Path) -> Result<Map2<f32>> {
                 format!("PFM scale {scale:?} is not a non-zero number"),
             )
         })?;
+    if width == 0 || height == 0 {
+        // refused rather than read: a 0×N map would make every row loop run N times for nothing
+        return Err(IoError::invalid(
+            path,
+            Some(line),
+            format!("PFM size {width}×{height} has no pixels"),
+        ));
+    }
     let big = scale > 0.0;
     let data_start = pos + 1;
     let expected = (width as u128) * (height as u128) * 4;

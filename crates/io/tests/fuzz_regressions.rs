@@ -3,7 +3,7 @@
 //! text formats), and never a panic or a hang.
 
 use retrofit_core::Camera;
-use retrofit_io::{IoError, IoErrorKind, colmap};
+use retrofit_io::{IoError, IoErrorKind, colmap, depth};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -97,6 +97,20 @@ fn colmap_quaternion_whose_norm_overflows_is_refused() {
 }
 
 #[test]
+fn pfm_of_zero_width_and_huge_height_is_refused_at_once() {
+    // was accepted after looping over 2^64 - 1 empty rows (a hang)
+    let (p, _) = input("pfm/zero_width_huge_height");
+    let e = depth::read_pfm(&p).expect_err("no pixels");
+    // the header's last line, as the other PFM header errors
+    let m = check(e, IoErrorKind::InvalidValue, &p, Some(3));
+    assert!(
+        m.contains("PFM size 0×18446744073709551615 has no pixels"),
+        "{m}"
+    );
+}
+
+/// Every saved input has a test above, and none reads as a success.
+#[test]
 fn every_saved_input_is_covered() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/fuzz-regressions");
     let mut seen = Vec::new();
@@ -122,6 +136,7 @@ fn every_saved_input_is_covered() {
             "colmap_binary/images_quaternion_norm_overflow",
             "colmap_binary/points3d_nan_position",
             "colmap_text/images_quaternion_norm_overflow",
+            "pfm/zero_width_huge_height",
         ],
         "a new input in tests/data/fuzz-regressions needs a test here"
     );

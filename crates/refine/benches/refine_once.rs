@@ -22,13 +22,20 @@ fn main() {
     );
     let opts = RefineOptions::default();
     let mut times = vec![];
-    for (kind, f) in [
-        ("scattered", 0.01),
-        ("scattered", 0.05),
-        ("scattered", 0.15),
-        ("clustered", 0.15),
-        ("all", 1.0),
-    ] {
+    // RETROFIT_REFINE_CASES=scattered:0.01,clustered:0.15 picks the cases
+    let cases: Vec<(String, f64)> = std::env::var("RETROFIT_REFINE_CASES")
+        .unwrap_or_else(|_| {
+            "scattered:0.01,scattered:0.05,scattered:0.15,clustered:0.05,clustered:0.15,all:1"
+                .into()
+        })
+        .split(',')
+        .filter_map(|c| {
+            let (k, f) = c.split_once(':')?;
+            Some((k.to_string(), f.parse().ok()?))
+        })
+        .collect();
+    for (kind, f) in cases {
+        let kind = kind.as_str();
         let sel = if kind == "clustered" {
             support::clustered(f)
         } else {
@@ -37,13 +44,16 @@ fn main() {
         let t0 = Instant::now();
         let out = refine_sparse(&support::input(&s, &sel), &opts).expect("refine");
         let dt = t0.elapsed().as_secs_f64();
-        times.push((kind, f, sel.len(), dt));
+        times.push((kind.to_string(), f, sel.len(), dt));
         println!(
-            "refine {kind} {:.0}% ({} px): {dt:.2} s = {:.2} us/px; {} valid",
+            "refine {kind} {:.0}% ({} px, {} cells): {dt:.2} s = {:.2} us/px; {} valid; wide search {} px, re-centred {}",
             f * 100.0,
             sel.len(),
+            out.cells,
             dt * 1e6 / sel.len() as f64,
-            out.depth.iter().filter(|d| d.is_finite()).count()
+            out.depth.iter().filter(|d| d.is_finite()).count(),
+            out.wide_searched,
+            out.recentred
         );
     }
     if std::env::var("RETROFIT_SKIP_DENSE").is_err() {

@@ -12,10 +12,12 @@
 //!   the coarse depth of its low-resolution cell **and** of the cell's neighbours within
 //!   `neighbourhood` cells (so a pixel whose cell was fattened across a depth edge still sees
 //!   the other side's depth);
-//! - if the best local cost is still above `wide_search_threshold`, the best candidate is at
-//!   the end of its window (the cost still falls outside it), or there is no valid candidate,
-//!   the pixel is searched again over all coarse planes and then locally around the
-//!   best of those, and the better of the two results is kept (fixes gross mismatches).
+//! - a well-matched best candidate at the end of its window (the cost may still fall outside
+//!   it) gets its window re-centred on it, at most `max_recentre` times;
+//! - if the best local cost is still above `wide_search_threshold` (a genuinely poor local
+//!   best), or there is no valid candidate, the pixel is searched again over all coarse planes
+//!   and then locally around its best of those, and the better of the two results is kept
+//!   (fixes gross mismatches).
 //!
 //! Per pixel: depth from the best candidate with a parabolic fit (when both lattice neighbours
 //! are candidates), confidence = peak probability and entropy = normalised entropy of the
@@ -25,6 +27,9 @@
 //! so per candidate plane and source view the cell's selected pixels share one warped patch (the
 //! bounding box of those pixels grown by half a window) and separable box sums over it. The cost
 //! grows with the number of selected pixels (and cells touched), not with the image area.
+//! The warp is evaluated at absolute reference coordinates and window sums are added in a fixed
+//! order, so a pixel's result does not depend on which other pixels are selected: refining a
+//! subset gives exactly the results of refining every pixel, restricted to the subset.
 
 use rayon::prelude::*;
 use retrofit_core::prob::{normalized_entropy, softmax_in_place};
@@ -64,10 +69,12 @@ pub struct RefineOptions {
     pub window: usize,
     /// Aggregate as the mean of the best `best_k` source costs, ≥ 1.
     pub best_k: usize,
-    /// Pixels whose best local cost (1 − ZNCC) is above this, or whose best candidate is at the
-    /// end of its candidate window, are searched over all coarse planes too; ≥ 2 disables the
-    /// wide search.
+    /// Pixels whose best local cost (1 − ZNCC) is above this (a genuinely poor local best) are
+    /// searched over all coarse planes too; ≥ 2 disables the wide search.
     pub wide_search_threshold: f32,
+    /// A well-matched best candidate at the end of its window gets its window re-centred on
+    /// it at most this many times (the minimum may lie just outside), 0..=8.
+    pub max_recentre: usize,
     /// Softmax temperature over `−cost`, > 0.
     pub temperature: f32,
 }
@@ -81,6 +88,7 @@ impl Default for RefineOptions {
             window: 7,
             best_k: 2,
             wide_search_threshold: 0.3,
+            max_recentre: 2,
             temperature: 0.05,
         }
     }
@@ -100,6 +108,9 @@ impl RefineOptions {
         }
         if self.window.is_multiple_of(2) || !(3..=31).contains(&self.window) {
             return bad(format!("window = {} must be odd in 3..=31", self.window));
+        }
+        if self.max_recentre > 8 {
+            return bad(format!("max_recentre = {} > 8", self.max_recentre));
         }
         if self.best_k == 0 {
             return bad("best_k must be at least 1".into());
@@ -156,6 +167,12 @@ pub struct RefineOutput {
     pub confidence: Vec<f32>,
     /// Aggregated cost (1 − ZNCC) at the best candidate (NaN where none).
     pub best_cost: Vec<f32>,
+    /// Pixels that got the wide search (their local best cost was above the threshold).
+    pub wide_searched: usize,
+    /// Pixel-passes whose window was re-centred on a minimum at its end.
+    pub recentred: usize,
+    /// Low-resolution cells (tiles) touched.
+    pub cells: usize,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -167,6 +184,8 @@ struct PixelResult {
     /// The best candidate lies at the end of a candidate window (the cost may still fall
     /// outside it).
     at_window_end: bool,
+    /// Lattice index of the best candidate.
+    k: u32,
 }
 
 impl PixelResult {
@@ -176,6 +195,7 @@ impl PixelResult {
         confidence: 0.0,
         cost: f32::NAN,
         at_window_end: false,
+        k: 0,
     };
 
     /// Whether `self` has a lower (valid) cost than `other`.
@@ -227,6 +247,9 @@ type Cell = (usize, usize);
 /// A selected pixel: its index in `selected` and its full-resolution `(col, row)`.
 type Member = (usize, (usize, usize));
 
+/// Most source views the kernel aggregates per pixel without allocating.
+const MAX_STACK_SOURCES: usize = 16;
+
 struct Refiner<'a> {
     input: &'a RefineInput<'a>,
     opts: &'a RefineOptions,
@@ -243,6 +266,31 @@ struct RefStats {
     n: f32,
     sum: f32,
     sum_sq: f32,
+}
+
+/// Per-thread working memory of the kernel, reused across cells (no per-pixel allocation).
+#[derive(Default)]
+struct Scratch {
+    /// Reference patch (0 outside the image).
+    a: Vec<f32>,
+    /// Warped source patch and its validity (0 / 1); 0 outside the reference image.
+    val: Vec<f32>,
+    valid: Vec<f32>,
+    /// Horizontal window sums (b, b², a·b, valid).
+    hs: Vec<[f32; 4]>,
+    /// Per-pixel source costs of the current candidate, `[pixel][source]`.
+    src: Vec<f32>,
+    /// Aggregated costs `[pixel][candidate]`.
+    costs: Vec<f32>,
+    /// Softmax buffer.
+    q: Vec<f32>,
+}
+
+/// Counters of one refinement.
+#[derive(Debug, Clone, Copy, Default)]
+struct Counts {
+    wide: usize,
+    recentred: usize,
 }
 
 impl Refiner<'_> {
@@ -270,15 +318,32 @@ impl Refiner<'_> {
         }
     }
 
-    /// Aggregated costs `[pixel][candidate]` of `pixels` (full-res (col, row)) over the lattice
-    /// indices `cands`, sharing one warped patch per candidate and source.
+    /// Aggregated costs `sc.costs[pixel · |cands| + candidate]` of `pixels` (full-res
+    /// (col, row)) over the lattice indices `cands`, sharing one warped patch (the pixels'
+    /// bounding box grown by half a window) per candidate and source.
+    ///
+    /// A pixel's cost depends only on the pixel, the candidate and the sources, not on the other
+    /// pixels of the tile: the warp is evaluated at absolute coordinates and the window sums
+    /// are added in the same order whatever the tile, so refining a subset gives bit-identical
+    /// results to refining everything.
     #[allow(clippy::needless_range_loop)]
-    fn costs(&self, pixels: &[(usize, usize)], stats: &[RefStats], cands: &[u32]) -> Vec<f32> {
+    fn costs(
+        &self,
+        sc: &mut Scratch,
+        pixels: &[(usize, usize)],
+        stats: &[RefStats],
+        cands: &[u32],
+    ) {
         let half = self.half;
         let win = 2 * half + 1;
         let ns = self.warps.len();
         let np = pixels.len();
         let nc = cands.len();
+        sc.costs.clear();
+        sc.costs.resize(np * nc, f32::NAN);
+        if np == 0 || nc == 0 {
+            return;
+        }
         let cmin = pixels.iter().map(|p| p.0).min().unwrap_or(0);
         let cmax = pixels.iter().map(|p| p.0).max().unwrap_or(0);
         let rmin = pixels.iter().map(|p| p.1).min().unwrap_or(0);
@@ -288,74 +353,92 @@ impl Refiner<'_> {
         let ph = rmax - rmin + 1 + 2 * half;
         let c0 = cmin as isize - half as isize;
         let r0 = rmin as isize - half as isize;
-        // reference patch, 0 outside the image; mask of in-image patch pixels
+        // the part of the patch inside the reference image, in patch coordinates
+        let j0 = (-c0).max(0) as usize;
+        let j1 = ((self.w as isize - c0).min(pw as isize)).max(0) as usize;
+        let i0 = (-r0).max(0) as usize;
+        let i1 = ((self.h as isize - r0).min(ph as isize)).max(0) as usize;
         let g = self.input.reference.gray;
-        let mut a = vec![0.0f32; pw * ph];
-        let mut inside = vec![0.0f32; pw * ph];
-        for i in 0..ph {
-            let r = r0 + i as isize;
-            if r < 0 || r as usize >= self.h {
-                continue;
-            }
-            for j in 0..pw {
-                let c = c0 + j as isize;
-                if c >= 0 && (c as usize) < self.w {
-                    a[i * pw + j] = *g.get(c as usize, r as usize);
-                    inside[i * pw + j] = 1.0;
-                }
+        sc.a.clear();
+        sc.a.resize(pw * ph, 0.0);
+        for i in i0..i1 {
+            let r = (r0 + i as isize) as usize;
+            let grow = g.row(r);
+            for j in j0..j1 {
+                sc.a[i * pw + j] = grow[(c0 + j as isize) as usize];
             }
         }
-        let mut val = vec![0.0f32; pw * ph];
-        let mut valid = vec![0.0f32; pw * ph];
-        let mut hs = vec![[0.0f32; 4]; bw * ph];
-        let mut per_src = vec![0.0f32; ns];
-        let mut out = vec![f32::NAN; np * nc];
+        // outside the reference image val / valid stay 0 for every candidate
+        sc.val.clear();
+        sc.val.resize(pw * ph, 0.0);
+        sc.valid.clear();
+        sc.valid.resize(pw * ph, 0.0);
+        // a full grid of horizontal sums pays off when the tile is dense; otherwise each pixel
+        // sums its own rows (the same additions in the same order)
+        let grid = ph * bw <= np * win;
+        if grid {
+            sc.hs.clear();
+            sc.hs.resize(bw * ph, [0.0; 4]);
+        }
+        sc.src.clear();
+        sc.src.resize(np * ns, f32::NAN);
+        let mut per_src = [0.0f32; MAX_STACK_SOURCES];
+        let mut per_src_heap = if ns > MAX_STACK_SOURCES {
+            vec![0.0f32; ns]
+        } else {
+            Vec::new()
+        };
         for (ci, &k) in cands.iter().enumerate() {
             let rho = self.lattice.rho(f64::from(k));
-            let mut src_costs = vec![f32::NAN; ns * np];
             for (si, warp) in self.warps.iter().enumerate() {
-                warp.warp_block(
+                let all_valid = warp_patch(
+                    warp,
                     self.input.sources[si].gray,
                     rho,
-                    c0,
-                    r0,
+                    (c0, r0),
                     pw,
-                    ph,
-                    pw,
-                    &mut val,
-                    &mut valid,
+                    (i0, i1),
+                    (j0, j1),
+                    &mut sc.val,
+                    &mut sc.valid,
                 );
-                for i in 0..pw * ph {
-                    val[i] *= inside[i];
-                    valid[i] *= inside[i];
-                }
-                // horizontal sums of b, b², a·b, valid for the bbox columns
-                for i in 0..ph {
-                    let row = i * pw;
-                    for j in 0..bw {
-                        let mut acc = [0.0f32; 4];
-                        for t in 0..win {
-                            let x = row + j + t;
-                            let b = val[x];
-                            acc[0] += b;
-                            acc[1] += b * b;
-                            acc[2] += a[x] * b;
-                            acc[3] += valid[x];
+                let (a, val, valid) = (&sc.a, &sc.val, &sc.valid);
+                // horizontal window sum of row `i` at output column `j` (patch column j .. j+win)
+                let hsum = |i: usize, j: usize| {
+                    let mut acc = [0.0f32; 4];
+                    let x0 = i * pw + j;
+                    for t in 0..win {
+                        let x = x0 + t;
+                        let b = val[x];
+                        acc[0] += b;
+                        acc[1] += b * b;
+                        acc[2] += a[x] * b;
+                        acc[3] += valid[x];
+                    }
+                    acc
+                };
+                if grid {
+                    for i in 0..ph {
+                        for j in 0..bw {
+                            sc.hs[i * bw + j] = hsum(i, j);
                         }
-                        hs[i * bw + j] = acc;
                     }
                 }
                 for (pi, (&(col, row), st)) in pixels.iter().zip(stats).enumerate() {
-                    let (j, i0) = (col - cmin, row - rmin);
+                    let (j, iy) = (col - cmin, row - rmin);
                     let mut acc = [0.0f32; 4];
                     for t in 0..win {
-                        let s = hs[(i0 + t) * bw + j];
+                        let s = if grid {
+                            sc.hs[(iy + t) * bw + j]
+                        } else {
+                            hsum(iy + t, j)
+                        };
                         acc[0] += s[0];
                         acc[1] += s[1];
                         acc[2] += s[2];
                         acc[3] += s[3];
                     }
-                    src_costs[si * np + pi] = if acc[3] + 0.5 >= st.n {
+                    sc.src[pi * ns + si] = if all_valid || acc[3] + 0.5 >= st.n {
                         1.0 - zncc_from_sums(st.n, st.sum, st.sum_sq, acc[0], acc[1], acc[2])
                     } else {
                         f32::NAN
@@ -363,17 +446,19 @@ impl Refiner<'_> {
                 }
             }
             for pi in 0..np {
-                for si in 0..ns {
-                    per_src[si] = src_costs[si * np + pi];
-                }
-                out[pi * nc + ci] = mean_best_k(&mut per_src, self.opts.best_k);
+                let buf: &mut [f32] = if ns > MAX_STACK_SOURCES {
+                    &mut per_src_heap
+                } else {
+                    &mut per_src[..ns]
+                };
+                buf.copy_from_slice(&sc.src[pi * ns..(pi + 1) * ns]);
+                sc.costs[pi * nc + ci] = mean_best_k(buf, self.opts.best_k);
             }
         }
-        out
     }
 
-    /// The per-pixel result from its costs over `cands`.
-    fn decide(&self, costs: &[f32], cands: &[u32]) -> PixelResult {
+    /// The per-pixel result from its costs over `cands` (sorted lattice indices).
+    fn decide(&self, q: &mut Vec<f32>, costs: &[f32], cands: &[u32]) -> PixelResult {
         let mut best = usize::MAX;
         let mut best_c = f32::INFINITY;
         for (i, &c) in costs.iter().enumerate() {
@@ -394,28 +479,72 @@ impl Refiner<'_> {
         {
             off = parabola_offset(costs[best - 1], best_c, costs[best + 1]);
         }
-        let mut q: Vec<f32> = costs.iter().map(|c| -c).collect();
-        softmax_in_place(&mut q, self.opts.temperature);
+        q.clear();
+        q.extend(costs.iter().map(|c| -c));
+        softmax_in_place(q, self.opts.temperature);
         let rho = self.lattice.rho(f64::from(k) + f64::from(off));
         let has = |x: u32| cands.binary_search(&x).is_ok();
         let at_window_end =
             (k > 0 && !has(k - 1)) || ((k as usize) + 1 < self.lattice.len && !has(k + 1));
         PixelResult {
             depth: (1.0 / rho) as f32,
-            entropy: normalized_entropy(&q),
+            entropy: normalized_entropy(q),
             confidence: q[best],
             cost: best_c,
             at_window_end,
+            k,
         }
+    }
+
+    /// Searches each pixel `pixels[i]` over its own window `windows[i] = [lo, hi]` of lattice
+    /// indices, evaluating the union of the windows once for all of them, and returns the
+    /// per-pixel results (each as if the pixel had been searched alone).
+    fn search_windows(
+        &self,
+        sc: &mut Scratch,
+        pixels: &[(usize, usize)],
+        stats: &[RefStats],
+        windows: &[(u32, u32)],
+    ) -> Vec<PixelResult> {
+        let mut union: Vec<u32> = windows.iter().flat_map(|&(lo, hi)| lo..=hi).collect();
+        union.sort_unstable();
+        union.dedup();
+        self.costs(sc, pixels, stats, &union);
+        let nc = union.len();
+        let costs = std::mem::take(&mut sc.costs);
+        let mut q = std::mem::take(&mut sc.q);
+        let out = windows
+            .iter()
+            .enumerate()
+            .map(|(pi, &(lo, hi))| {
+                // every index of [lo, hi] is in the sorted union: a contiguous range
+                let s = union.partition_point(|&x| x < lo);
+                let e = union.partition_point(|&x| x <= hi);
+                let row = &costs[pi * nc..(pi + 1) * nc];
+                self.decide(&mut q, &row[s..e], &union[s..e])
+            })
+            .collect();
+        sc.costs = costs;
+        sc.q = q;
+        out
+    }
+
+    /// The window `k ± r`, clipped to the lattice.
+    fn window_around(&self, k: u32, r: usize) -> (u32, u32) {
+        let lo = (k as usize).saturating_sub(r);
+        let hi = (k as usize + r).min(self.lattice.len - 1);
+        (lo as u32, hi as u32)
     }
 
     /// Refines the pixels of one low-res cell: `(original index, (col, row))`.
     fn cell(
         &self,
+        sc: &mut Scratch,
         cell: (usize, usize),
         members: &[(usize, (usize, usize))],
-    ) -> Vec<(usize, PixelResult)> {
+    ) -> (Vec<(usize, PixelResult)>, Counts) {
         let opts = self.opts;
+        let mut counts = Counts::default();
         let coarse = &self.input.coarse.depth;
         let (lw, lh) = (coarse.width(), coarse.height());
         let nb = opts.neighbourhood;
@@ -433,70 +562,206 @@ impl Refiner<'_> {
         let mut results = vec![PixelResult::INVALID; pixels.len()];
         if !centres.is_empty() {
             let cands = self.lattice.windows(&centres, radius);
-            let costs = self.costs(&pixels, &stats, &cands);
+            self.costs(sc, &pixels, &stats, &cands);
+            let costs = std::mem::take(&mut sc.costs);
+            let mut q = std::mem::take(&mut sc.q);
+            let nc = cands.len();
             for (pi, res) in results.iter_mut().enumerate() {
-                *res = self.decide(&costs[pi * cands.len()..(pi + 1) * cands.len()], &cands);
+                *res = self.decide(&mut q, &costs[pi * nc..(pi + 1) * nc], &cands);
             }
+            sc.costs = costs;
+            sc.q = q;
         }
-        // wide search for the pixels that are still poorly matched, or whose best candidate is
-        // at the end of its window (the minimum may lie outside)
-        let poor: Vec<usize> = (0..pixels.len())
-            .filter(|&i| {
-                results[i].cost.is_nan()
-                    || results[i].cost > opts.wide_search_threshold
-                    || results[i].at_window_end
-            })
-            .collect();
-        if !poor.is_empty() && (opts.wide_search_threshold < 2.0 || centres.is_empty()) {
-            let px: Vec<(usize, usize)> = poor.iter().map(|&i| pixels[i]).collect();
-            let st: Vec<RefStats> = poor.iter().map(|&i| stats[i]).collect();
-            let coarse_set = self.lattice.coarse();
-            let costs = self.costs(&px, &st, &coarse_set);
-            let nc = coarse_set.len();
-            // the best coarse plane of each poor pixel, then a local search around all of them
-            let mut best_ks = Vec::new();
-            for pi in 0..px.len() {
-                let c = &costs[pi * nc..(pi + 1) * nc];
-                if let Some((bi, _)) = c
-                    .iter()
-                    .enumerate()
-                    .filter(|x| x.1.is_finite())
-                    .min_by(|x, y| x.1.total_cmp(y.1))
-                {
-                    best_ks.push(coarse_set[bi] as usize);
+        // a well-matched minimum at the end of its window: re-centre the window on it (the
+        // minimum may lie just outside), at most `max_recentre` times
+        for _ in 0..opts.max_recentre {
+            let idx: Vec<usize> = (0..pixels.len())
+                .filter(|&i| {
+                    let r = &results[i];
+                    r.at_window_end && r.cost.is_finite() && r.cost <= opts.wide_search_threshold
+                })
+                .collect();
+            if idx.is_empty() {
+                break;
+            }
+            counts.recentred += idx.len();
+            let px: Vec<(usize, usize)> = idx.iter().map(|&i| pixels[i]).collect();
+            let st: Vec<RefStats> = idx.iter().map(|&i| stats[i]).collect();
+            let wins: Vec<(u32, u32)> = idx
+                .iter()
+                .map(|&i| self.window_around(results[i].k, radius))
+                .collect();
+            let rs = self.search_windows(sc, &px, &st, &wins);
+            for (&i, r) in idx.iter().zip(rs) {
+                if r.better_than(&results[i]) {
+                    results[i] = r;
+                } else {
+                    // the window end is a genuine (boundary) minimum: stop walking
+                    results[i].at_window_end = false;
                 }
             }
-            if !best_ks.is_empty() {
-                best_ks.sort_unstable();
-                best_ks.dedup();
-                let cands = self.lattice.windows(&best_ks, opts.sub_steps.max(radius));
-                let costs = self.costs(&px, &st, &cands);
+        }
+        // wide search for the pixels whose local best is genuinely poor (or that have none)
+        if opts.wide_search_threshold < 2.0 || centres.is_empty() {
+            let poor: Vec<usize> = (0..pixels.len())
+                .filter(|&i| {
+                    results[i].cost.is_nan() || results[i].cost > opts.wide_search_threshold
+                })
+                .collect();
+            if !poor.is_empty() {
+                counts.wide += poor.len();
+                let px: Vec<(usize, usize)> = poor.iter().map(|&i| pixels[i]).collect();
+                let st: Vec<RefStats> = poor.iter().map(|&i| stats[i]).collect();
+                let coarse_set = self.lattice.coarse();
+                self.costs(sc, &px, &st, &coarse_set);
+                let nc = coarse_set.len();
+                // each poor pixel's best coarse plane, then a local search around it
+                let mut wins = Vec::with_capacity(px.len());
+                let mut which = Vec::with_capacity(px.len());
                 for (pi, &i) in poor.iter().enumerate() {
-                    let r = self.decide(&costs[pi * cands.len()..(pi + 1) * cands.len()], &cands);
-                    if r.better_than(&results[i]) {
-                        results[i] = r;
+                    let c = &sc.costs[pi * nc..(pi + 1) * nc];
+                    if let Some((bi, _)) = c
+                        .iter()
+                        .enumerate()
+                        .filter(|x| x.1.is_finite())
+                        .min_by(|x, y| x.1.total_cmp(y.1))
+                    {
+                        wins.push(self.window_around(coarse_set[bi], opts.sub_steps.max(radius)));
+                        which.push((pi, i));
+                    }
+                }
+                if !wins.is_empty() {
+                    let px2: Vec<(usize, usize)> = which.iter().map(|&(pi, _)| px[pi]).collect();
+                    let st2: Vec<RefStats> = which.iter().map(|&(pi, _)| st[pi]).collect();
+                    let rs = self.search_windows(sc, &px2, &st2, &wins);
+                    for (&(_, i), r) in which.iter().zip(rs) {
+                        if r.better_than(&results[i]) {
+                            results[i] = r;
+                        }
                     }
                 }
             }
         }
-        members.iter().map(|m| m.0).zip(results).collect()
+        (members.iter().map(|m| m.0).zip(results).collect(), counts)
     }
 }
 
-/// Mean of the `k` smallest finite values of `v` (fewer if fewer are finite); NaN if none.
+/// Warps the inside part (`rows` × `cols`, patch coordinates) of the patch whose top-left
+/// pixel is `origin` (reference pixel indices) at inverse depth `rho` into `val` / `valid`
+/// (row stride `pw`). The map is evaluated at absolute reference coordinates, so a pixel's
+/// sample does not depend on the patch. Returns true when every warped pixel is valid (the
+/// corners map well inside the source, so by convexity every pixel does).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn warp_patch(
+    warp: &FrontoParallelWarp,
+    src: &Map2<f32>,
+    rho: f64,
+    origin: (isize, isize),
+    pw: usize,
+    rows: (usize, usize),
+    cols: (usize, usize),
+    val: &mut [f32],
+    valid: &mut [f32],
+) -> bool {
+    let (sw, sh) = (src.width(), src.height());
+    let (i0, i1) = rows;
+    let (j0, j1) = cols;
+    if i0 >= i1 || j0 >= j1 {
+        return true;
+    }
+    if sw < 2 || sh < 2 {
+        for i in i0..i1 {
+            val[i * pw + j0..i * pw + j1].fill(0.0);
+            valid[i * pw + j0..i * pw + j1].fill(0.0);
+        }
+        return false;
+    }
+    let data = src.as_slice();
+    let a = &warp.a;
+    let (wf, hf) = (sw as f32, sh as f32);
+    let (xmax, ymax) = ((sw - 1) as f32, (sh - 1) as f32);
+    let (s0, s1, s2) = (a[0][0] as f32, a[1][0] as f32, a[2][0] as f32);
+    // per row: the map at absolute column 0 (continuous x = 0.5), in f64, then f32 steps
+    let row_base = |r: isize| {
+        let y = r as f64 + 0.5;
+        let b = |k: usize| (a[k][0] * 0.5 + a[k][1] * y + a[k][2] + rho * warp.b[k]) as f32;
+        (b(0), b(1), b(2))
+    };
+    let at = |base: (f32, f32, f32), c: f32| {
+        let h2 = base.2 + c * s2;
+        let inv = 1.0 / h2;
+        (h2, (base.0 + c * s0) * inv, (base.1 + c * s1) * inv)
+    };
+    // corner test with a one-pixel margin (f32 rounding cannot cross it)
+    let (cl, cr) = (
+        (origin.0 + j0 as isize) as f32,
+        (origin.0 + j1 as isize - 1) as f32,
+    );
+    let mut all = true;
+    for r in [origin.1 + i0 as isize, origin.1 + i1 as isize - 1] {
+        let base = row_base(r);
+        for c in [cl, cr] {
+            let (h2, u, w) = at(base, c);
+            all &= h2 > 1e-6 && u >= 1.0 && w >= 1.0 && u <= wf - 1.0 && w <= hf - 1.0;
+        }
+    }
+    for i in i0..i1 {
+        let base = row_base(origin.1 + i as isize);
+        let vrow = &mut val[i * pw + j0..i * pw + j1];
+        let mrow = &mut valid[i * pw + j0..i * pw + j1];
+        let cstart = (origin.0 + j0 as isize) as f32;
+        for (j, (v, m)) in vrow.iter_mut().zip(mrow.iter_mut()).enumerate() {
+            let (h2, u, w) = at(base, cstart + j as f32);
+            let inside = all || (h2 > 0.0 && u >= 0.0 && w >= 0.0 && u <= wf && w <= hf);
+            if inside {
+                let sx = (u - 0.5).clamp(0.0, xmax);
+                let sy = (w - 0.5).clamp(0.0, ymax);
+                *v = bilinear(data, sw, sh, sx, sy);
+                *m = 1.0;
+            } else {
+                *v = 0.0;
+                *m = 0.0;
+            }
+        }
+    }
+    all
+}
+
+/// Bilinear interpolation at array coordinates clamped to `[0, w − 1] × [0, h − 1]`, w, h ≥ 2.
+#[inline]
+fn bilinear(data: &[f32], w: usize, h: usize, sx: f32, sy: f32) -> f32 {
+    let x0 = (sx as usize).min(w - 2);
+    let y0 = (sy as usize).min(h - 2);
+    let fx = (sx - x0 as f32).clamp(0.0, 1.0);
+    let fy = (sy - y0 as f32).clamp(0.0, 1.0);
+    let r0 = y0 * w + x0;
+    let r1 = r0 + w;
+    let top = data[r0] + fx * (data[r0 + 1] - data[r0]);
+    let bot = data[r1] + fx * (data[r1 + 1] - data[r1]);
+    top + fy * (bot - top)
+}
+
+/// Mean of the `k` smallest finite values of `v` (fewer if fewer are finite), summed in
+/// ascending order; NaN if none. Reorders `v`.
 fn mean_best_k(v: &mut [f32], k: usize) -> f32 {
     let mut n = 0;
     for i in 0..v.len() {
-        if v[i].is_finite() {
-            v[n] = v[i];
+        let x = v[i];
+        if x.is_finite() {
+            // insertion into the sorted prefix v[..n]
+            let mut j = n;
+            while j > 0 && v[j - 1] > x {
+                v[j] = v[j - 1];
+                j -= 1;
+            }
+            v[j] = x;
             n += 1;
         }
     }
     if n == 0 {
         return f32::NAN;
     }
-    let v = &mut v[..n];
-    v.sort_unstable_by(f32::total_cmp);
     let k = k.min(n);
     v[..k].iter().sum::<f32>() / k as f32
 }
@@ -627,9 +892,9 @@ pub fn refine_sparse(
             _ => groups.push((key, vec![(i, (c as usize, r as usize))])),
         }
     }
-    let results: Vec<Vec<(usize, PixelResult)>> = groups
+    let results: Vec<(Vec<(usize, PixelResult)>, Counts)> = groups
         .par_iter()
-        .map(|(cell, m)| refiner.cell(*cell, m))
+        .map_init(Scratch::default, |sc, (cell, m)| refiner.cell(sc, *cell, m))
         .collect();
     let n = input.selected.len();
     let mut out = RefineOutput {
@@ -637,8 +902,11 @@ pub fn refine_sparse(
         entropy: vec![1.0; n],
         confidence: vec![0.0; n],
         best_cost: vec![f32::NAN; n],
+        wide_searched: results.iter().map(|r| r.1.wide).sum(),
+        recentred: results.iter().map(|r| r.1.recentred).sum(),
+        cells: groups.len(),
     };
-    for (i, r) in results.into_iter().flatten() {
+    for (i, r) in results.into_iter().flat_map(|r| r.0) {
         out.depth[i] = r.depth;
         out.entropy[i] = r.entropy;
         out.confidence[i] = r.confidence;

@@ -252,26 +252,41 @@ fn wide_search_fixes_gross_mismatches_and_tiles_match_single_pixels() {
     let wide = run(&s, &coarse, &selected, &RefineOptions::default()).expect("refine");
     assert!(off(&wide) < 0.25, "wide search error {} steps", off(&wide));
     assert!(wide.best_cost.iter().all(|&c| c < 0.1));
-    // the tiled result equals refining each pixel alone (same candidate set without the wide
-    // search, whose local pass covers the union of the cell's wide minima)
+    assert_eq!(
+        wide.wide_searched,
+        selected.len(),
+        "every pixel was poorly matched"
+    );
+    // the tiled result is bit-identical to refining each pixel alone, with or without the
+    // wide search (a pixel's result does not depend on the rest of the selection)
     let good = coarse_view(&s, Map2::filled(LW, LH, quantize(4.1)));
     let tiled = run(&s, &good, &selected, &RefineOptions::default()).expect("refine");
     assert!(off(&tiled) < 0.25);
+    assert_eq!(
+        tiled.wide_searched, 0,
+        "a good coarse map on a textured plane needs no wide search"
+    );
     for &i in &[0usize, 17, 100, 255] {
         let one = run(&s, &good, &selected[i..=i], &RefineOptions::default()).expect("refine");
-        assert!(
-            (one.depth[0] - tiled.depth[i]).abs() < 1e-4 * tiled.depth[i],
-            "{i}"
-        );
-        assert!((one.entropy[0] - tiled.entropy[i]).abs() < 1e-3, "{i}");
-        assert!(
-            (one.confidence[0] - tiled.confidence[i]).abs() < 1e-3,
+        assert_eq!(one.depth[0].to_bits(), tiled.depth[i].to_bits(), "{i}");
+        assert_eq!(one.entropy[0].to_bits(), tiled.entropy[i].to_bits(), "{i}");
+        assert_eq!(
+            one.confidence[0].to_bits(),
+            tiled.confidence[i].to_bits(),
             "{i}"
         );
         let one_wide =
             run(&s, &coarse, &selected[i..=i], &RefineOptions::default()).expect("refine");
-        assert!(
-            (one_wide.depth[0] - wide.depth[i]).abs() < 1e-4 * wide.depth[i],
+        assert_eq!(one_wide.depth[0].to_bits(), wide.depth[i].to_bits(), "{i}");
+    }
+    // a scattered subset (several pixels per cell, different tile boxes) gives the same bits
+    let subset: Vec<(u32, u32)> = selected.iter().copied().step_by(3).collect();
+    let part = run(&s, &good, &subset, &RefineOptions::default()).expect("refine");
+    for (k, i) in (0..selected.len()).step_by(3).enumerate() {
+        assert_eq!(part.depth[k].to_bits(), tiled.depth[i].to_bits(), "{i}");
+        assert_eq!(
+            part.best_cost[k].to_bits(),
+            tiled.best_cost[i].to_bits(),
             "{i}"
         );
     }

@@ -35,9 +35,18 @@ pub struct KdTree {
     indices: Option<Vec<u32>>,
     lo: Vec<[f32; 3]>,
     hi: Vec<[f32; 3]>,
-    start: Vec<u32>,
-    end: Vec<u32>,
+    /// Leaf `j` (node `first_leaf + j`) holds `points[leaf_start[j]..leaf_start[j + 1]]`.
+    leaf_start: Vec<u32>,
+    /// Per internal node: a plane `x[dim] = val` with every point of the left child on or
+    /// below it and every point of the right child on or above it.
+    split: Vec<Split>,
     first_leaf: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Split {
+    val: f32,
+    dim: u8,
 }
 
 trait HasPoint: Send + Sync + Copy {
@@ -74,11 +83,13 @@ fn bbox<T: HasPoint>(items: &[T]) -> ([f32; 3], [f32; 3]) {
     (lo, hi)
 }
 
-fn split_rec<T: HasPoint>(items: &mut [T], levels_left: usize) {
+/// Splits `items` at the median of the widest axis of `(lo, hi)`, recursively. The box is the
+/// parent's with the split coordinate moved to the median: looser than the tight box, but it
+/// saves a pass over the points per level (the tight boxes are computed afterwards).
+fn split_rec<T: HasPoint>(items: &mut [T], levels_left: usize, lo: [f32; 3], hi: [f32; 3]) {
     if levels_left == 0 || items.len() < 2 {
         return;
     }
-    let (lo, hi) = bbox(items);
     let mut dim = 0;
     for k in 1..3 {
         if hi[k] - lo[k] > hi[dim] - lo[dim] {
@@ -87,30 +98,56 @@ fn split_rec<T: HasPoint>(items: &mut [T], levels_left: usize) {
     }
     let mid = items.len() / 2;
     items.select_nth_unstable_by(mid, |a, b| a.p()[dim].total_cmp(&b.p()[dim]));
+    let m = items[mid].p()[dim];
+    let (mut lo_r, mut hi_l) = (lo, hi);
+    hi_l[dim] = m;
+    lo_r[dim] = m;
     let (l, r) = items.split_at_mut(mid);
     if l.len() + r.len() > PAR_BUILD {
         rayon::join(
-            || split_rec(l, levels_left - 1),
-            || split_rec(r, levels_left - 1),
+            || split_rec(l, levels_left - 1, lo, hi_l),
+            || split_rec(r, levels_left - 1, lo_r, hi),
         );
     } else {
-        split_rec(l, levels_left - 1);
-        split_rec(r, levels_left - 1);
+        split_rec(l, levels_left - 1, lo, hi_l);
+        split_rec(r, levels_left - 1, lo_r, hi);
     }
 }
 
 impl KdTree {
     /// Build from finite points (without per-point indices; [`NnHit::index`] is `None`).
     pub fn new(points: &[[f32; 3]]) -> Result<Self, AlignError> {
-        Self::build(points, false)
+        Self::from_points(points.to_vec())
+    }
+
+    /// Build from finite points, taking ownership: the points are reordered in place, so the
+    /// tree costs no second copy of them.
+    pub fn from_points(mut points: Vec<[f32; 3]>) -> Result<Self, AlignError> {
+        let depth = Self::check(&points)?;
+        let (lo, hi) = bbox(&points);
+        split_rec(&mut points, depth, lo, hi);
+        Ok(Self::finish(points, None, depth))
     }
 
     /// Build and keep, for every point, its index in `points` (4 more bytes per point).
     pub fn new_with_indices(points: &[[f32; 3]]) -> Result<Self, AlignError> {
-        Self::build(points, true)
+        let depth = Self::check(points)?;
+        let mut items: Vec<Item> = points
+            .par_iter()
+            .enumerate()
+            .map(|(i, &p)| Item { p, i: i as u32 })
+            .collect();
+        let (lo, hi) = bbox(&items);
+        split_rec(&mut items, depth, lo, hi);
+        let mut pts: Vec<[f32; 3]> = items.par_iter().map(|it| it.p).collect();
+        let mut idx: Vec<u32> = items.par_iter().map(|it| it.i).collect();
+        pts.shrink_to_fit();
+        idx.shrink_to_fit();
+        Ok(Self::finish(pts, Some(idx), depth))
     }
 
-    fn build(points: &[[f32; 3]], keep_indices: bool) -> Result<Self, AlignError> {
+    /// Validates the input; returns the tree depth.
+    fn check(points: &[[f32; 3]]) -> Result<usize, AlignError> {
         let n = points.len();
         if n == 0 {
             return Err(AlignError::TooFewPoints { n: 0, min: 1 });
@@ -133,40 +170,33 @@ impl KdTree {
         while n.div_ceil(1 << depth) > LEAF_SIZE {
             depth += 1;
         }
-        let (pts, indices) = if keep_indices {
-            let mut items: Vec<Item> = points
-                .par_iter()
-                .enumerate()
-                .map(|(i, &p)| Item { p, i: i as u32 })
-                .collect();
-            split_rec(&mut items, depth);
-            let pts = items.par_iter().map(|it| it.p).collect();
-            let idx = items.par_iter().map(|it| it.i).collect();
-            (pts, Some(idx))
-        } else {
-            let mut pts = points.to_vec();
-            split_rec(&mut pts, depth);
-            (pts, None)
-        };
+        Ok(depth)
+    }
+
+    /// Node boxes and split planes over points already in tree order.
+    fn finish(pts: Vec<[f32; 3]>, indices: Option<Vec<u32>>, depth: usize) -> Self {
+        let n = pts.len();
         let num_nodes = (1usize << (depth + 1)) - 1;
         let first_leaf = (1usize << depth) - 1;
-        let mut start = vec![0u32; num_nodes];
-        let mut end = vec![0u32; num_nodes];
-        end[0] = n as u32;
-        for k in 0..first_leaf {
-            let (s, e) = (start[k], end[k]);
+        // The ranges split_rec produced: each node's range halves at `s + (e - s) / 2`.
+        let mut leaf_start = Vec::with_capacity(first_leaf + 2);
+        fn ranges(s: u32, e: u32, levels: usize, out: &mut Vec<u32>) {
+            if levels == 0 {
+                out.push(s);
+                return;
+            }
             let m = s + (e - s) / 2;
-            start[2 * k + 1] = s;
-            end[2 * k + 1] = m;
-            start[2 * k + 2] = m;
-            end[2 * k + 2] = e;
+            ranges(s, m, levels - 1, out);
+            ranges(m, e, levels - 1, out);
         }
+        ranges(0, n as u32, depth, &mut leaf_start);
+        leaf_start.push(n as u32);
         let mut lo = vec![[f32::INFINITY; 3]; num_nodes];
         let mut hi = vec![[f32::NEG_INFINITY; 3]; num_nodes];
         {
-            let leaf_boxes: Vec<([f32; 3], [f32; 3])> = (first_leaf..num_nodes)
-                .into_par_iter()
-                .map(|k| bbox(&pts[start[k] as usize..end[k] as usize]))
+            let leaf_boxes: Vec<([f32; 3], [f32; 3])> = leaf_start
+                .par_windows(2)
+                .map(|w| bbox(&pts[w[0] as usize..w[1] as usize]))
                 .collect();
             for (j, (l, h)) in leaf_boxes.into_iter().enumerate() {
                 lo[first_leaf + j] = l;
@@ -180,15 +210,42 @@ impl KdTree {
                 hi[k][d] = hi[a][d].max(hi[b][d]);
             }
         }
-        Ok(Self {
+        let split = (0..first_leaf)
+            .map(|k| separating_plane(&hi[2 * k + 1], &lo[2 * k + 2]))
+            .collect();
+        Self {
             points: pts,
             indices,
             lo,
             hi,
-            start,
-            end,
+            leaf_start,
+            split,
             first_leaf,
-        })
+        }
+    }
+
+    /// Heap bytes held by a tree over `n` points (`with_indices`: built with indices): what
+    /// a caller needs to budget memory before building one.
+    pub fn memory_bytes(n: usize, with_indices: bool) -> usize {
+        let mut depth = 0usize;
+        while n.div_ceil(1 << depth) > LEAF_SIZE {
+            depth += 1;
+        }
+        let leaves = 1usize << depth;
+        let nodes = 2 * leaves - 1;
+        n * (12 + if with_indices { 4 } else { 0 })
+            + nodes * 24
+            + (leaves - 1) * std::mem::size_of::<Split>()
+            + (leaves + 1) * 4
+    }
+
+    /// Heap bytes this tree holds (its vectors' capacities).
+    pub fn heap_bytes(&self) -> usize {
+        self.points.capacity() * 12
+            + self.indices.as_ref().map_or(0, |v| v.capacity() * 4)
+            + (self.lo.capacity() + self.hi.capacity()) * 12
+            + self.split.capacity() * std::mem::size_of::<Split>()
+            + self.leaf_start.capacity() * 4
     }
 
     pub fn len(&self) -> usize {
@@ -199,9 +256,16 @@ impl KdTree {
         self.points.is_empty()
     }
 
-    /// The points in tree order.
+    /// The points in tree order: leaves left to right, so neighbours in this order are close
+    /// in space.
     pub fn points(&self) -> &[[f32; 3]] {
         &self.points
+    }
+
+    /// For every point in tree order, its index in the input slice (trees built with
+    /// [`KdTree::new_with_indices`] only).
+    pub fn indices(&self) -> Option<&[u32]> {
+        self.indices.as_deref()
     }
 
     #[inline(always)]
@@ -251,34 +315,55 @@ impl KdTree {
 
     fn search(&self, k: usize, q: &[f64; 3], best: &mut Best) {
         if k >= self.first_leaf {
-            let s = self.start[k] as usize;
-            let e = self.end[k] as usize;
+            let j = k - self.first_leaf;
+            let s = self.leaf_start[j] as usize;
+            let e = self.leaf_start[j + 1] as usize;
             for (j, p) in self.points[s..e].iter().enumerate() {
                 let dx = q[0] - p[0] as f64;
                 let dy = q[1] - p[1] as f64;
                 let dz = q[2] - p[2] as f64;
                 let d2 = dx * dx + dy * dy + dz * dz;
-                if d2 < best.d2 || (d2 == best.d2 && best.pos == usize::MAX) {
+                // Ties go to the smallest position, so the answer does not depend on the
+                // order in which leaves are visited.
+                if d2 < best.d2 || (d2 == best.d2 && s + j < best.pos) {
                     best.d2 = d2;
                     best.pos = s + j;
                 }
             }
             return;
         }
-        let (a, b) = (2 * k + 1, 2 * k + 2);
-        let da = self.box_d2(a, q);
-        let db = self.box_d2(b, q);
-        let (n1, d1, n2, d2) = if da <= db {
-            (a, da, b, db)
+        // Near side first by the split plane; the far side only if both the plane and its
+        // tight box are within the current best distance.
+        let sp = self.split[k];
+        let diff = q[sp.dim as usize] - sp.val as f64;
+        let (near, far) = if diff <= 0.0 {
+            (2 * k + 1, 2 * k + 2)
         } else {
-            (b, db, a, da)
+            (2 * k + 2, 2 * k + 1)
         };
-        if d1 <= best.d2 {
-            self.search(n1, q, best);
+        self.search(near, q, best);
+        if diff * diff <= best.d2 && self.box_d2(far, q) <= best.d2 {
+            self.search(far, q, best);
         }
-        if d2 <= best.d2 {
-            self.search(n2, q, best);
+    }
+}
+
+/// A plane between two sibling boxes: the axis with the widest gap between the left box's
+/// top and the right box's bottom (one exists, the axis the points were split on), and a
+/// value inside that gap.
+fn separating_plane(left_hi: &[f32; 3], right_lo: &[f32; 3]) -> Split {
+    let mut dim = 0;
+    for d in 1..3 {
+        if right_lo[d] - left_hi[d] > right_lo[dim] - left_hi[dim] {
+            dim = d;
         }
+    }
+    let (a, b) = (left_hi[dim], right_lo[dim]);
+    debug_assert!(a <= b, "siblings overlap on every axis");
+    let mid = (0.5 * (a as f64 + b as f64)) as f32;
+    Split {
+        val: if a <= b { mid.clamp(a, b) } else { a },
+        dim: dim as u8,
     }
 }
 
@@ -350,9 +435,15 @@ pub fn morton_codes(points: &[[f32; 3]]) -> Vec<u64> {
 /// points last). Querying in this order keeps consecutive queries close in space.
 pub fn morton_order(points: &[[f32; 3]]) -> Vec<u32> {
     let codes = morton_codes(points);
-    let mut order: Vec<u32> = (0..points.len() as u32).collect();
-    order.par_sort_unstable_by_key(|&i| codes[i as usize]);
-    order
+    // Sorting (code, index) pairs directly avoids a random access per comparison; the index
+    // breaks ties, so the order is unique.
+    let mut keyed: Vec<(u64, u32)> = codes
+        .into_par_iter()
+        .enumerate()
+        .map(|(i, c)| (c, i as u32))
+        .collect();
+    keyed.par_sort_unstable();
+    keyed.into_par_iter().map(|(_, i)| i).collect()
 }
 
 #[cfg(test)]
@@ -413,6 +504,35 @@ mod tests {
 
     fn pts_d2(p: &[f32; 3], q: &[f32; 3]) -> f64 {
         (0..3).map(|k| (q[k] as f64 - p[k] as f64).powi(2)).sum()
+    }
+
+    #[test]
+    fn owned_build_matches_and_memory_estimate_is_exact() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for &n in &[1usize, 7, 16, 17, 33, 1000, 4097] {
+            let pts: Vec<[f32; 3]> = (0..n)
+                .map(|_| {
+                    [
+                        rng.random_range(-1.0f32..1.0),
+                        rng.random_range(-1.0f32..1.0),
+                        rng.random_range(-1.0f32..1.0),
+                    ]
+                })
+                .collect();
+            let a = KdTree::new(&pts).expect("tree");
+            let b = KdTree::from_points(pts.clone()).expect("tree");
+            let c = KdTree::new_with_indices(&pts).expect("tree");
+            assert_eq!(a.points(), b.points());
+            assert_eq!(a.points(), c.points());
+            assert_eq!(a.heap_bytes(), KdTree::memory_bytes(n, false), "n = {n}");
+            assert_eq!(c.heap_bytes(), KdTree::memory_bytes(n, true), "n = {n}");
+            // every point is found at distance 0, through its index
+            for (i, p) in pts.iter().enumerate() {
+                let hit = c.nearest(p, f64::INFINITY).expect("hit");
+                assert_eq!(hit.d2, 0.0);
+                assert_eq!(pts[hit.index.expect("index") as usize], *p, "point {i}");
+            }
+        }
     }
 
     #[test]

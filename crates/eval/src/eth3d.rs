@@ -250,103 +250,169 @@ fn cell_coord(v: f32, inv: f32, shift: f32) -> i64 {
     (v * inv + shift).floor() as i64
 }
 
-/// Calls `visit(values_of_one_cell)` for every occupied cell of grid `shift`, over the points
-/// `pts` with per-point values `vals`.
-fn for_each_cell(
+/// Points per chunk of the parallel cell reduction. Fixed (not derived from the thread count),
+/// so that the summation order, and so the result, is the same on any number of threads.
+const CELL_CHUNK: usize = 1 << 16;
+
+/// Folds `visit(acc, values_of_one_cell)` over every occupied cell of grid `shift`, for the
+/// points `pts` with per-point values `vals`: the points are sorted by cell, the sorted run is
+/// cut into fixed chunks at cell boundaries, chunks are folded in parallel from `init()` and the
+/// chunk results merged in chunk order.
+fn fold_cells<A: Send>(
     pts: &[[f32; 3]],
     vals: &[u8],
     inv: f32,
     shift: f32,
-    mut visit: impl FnMut(&[u8]),
-) {
-    let cells: Vec<[i64; 3]> = pts
+    init: impl Fn() -> A + Sync + Send,
+    visit: impl Fn(&mut A, &[u8]) + Sync + Send,
+    merge: impl Fn(&mut A, A),
+) -> A {
+    // The cell coordinate is monotone in each coordinate, so the cell range follows from the
+    // coordinate range.
+    let (lo_p, hi_p) = pts
         .par_iter()
-        .map(|p| {
-            [
-                cell_coord(p[0], inv, shift),
-                cell_coord(p[1], inv, shift),
-                cell_coord(p[2], inv, shift),
-            ]
-        })
-        .collect();
-    let mut lo = [i64::MAX; 3];
-    let mut hi = [i64::MIN; 3];
-    for c in &cells {
-        for k in 0..3 {
-            lo[k] = lo[k].min(c[k]);
-            hi[k] = hi[k].max(c[k]);
-        }
-    }
+        .fold(
+            || ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
+            |(mut lo, mut hi), p| {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(p[k]);
+                    hi[k] = hi[k].max(p[k]);
+                }
+                (lo, hi)
+            },
+        )
+        .reduce(
+            || ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
+            |(mut lo, mut hi), (l, h)| {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(l[k]);
+                    hi[k] = hi[k].max(h[k]);
+                }
+                (lo, hi)
+            },
+        );
+    let lo: [i64; 3] = std::array::from_fn(|k| cell_coord(lo_p[k], inv, shift));
+    let hi: [i64; 3] = std::array::from_fn(|k| cell_coord(hi_p[k], inv, shift));
     const BITS: u32 = 18;
-    let fits = (0..3).all(|k| hi[k] - lo[k] < (1i64 << BITS));
-    let mut buf: Vec<u8> = Vec::new();
-    if fits {
+    if (0..3).all(|k| hi[k] - lo[k] < (1i64 << BITS)) {
         // key = cell (3 × 18 bits) << 8 | value
-        let mut keys: Vec<u64> = cells
+        let mut keys: Vec<u64> = pts
             .par_iter()
             .zip(vals.par_iter())
-            .map(|(c, &v)| {
-                let x = (c[0] - lo[0]) as u64;
-                let y = (c[1] - lo[1]) as u64;
-                let z = (c[2] - lo[2]) as u64;
-                (((x << (2 * BITS)) | (y << BITS) | z) << 8) | v as u64
+            .map(|(p, &v)| {
+                let c: [u64; 3] =
+                    std::array::from_fn(|k| (cell_coord(p[k], inv, shift) - lo[k]) as u64);
+                (((c[0] << (2 * BITS)) | (c[1] << BITS) | c[2]) << 8) | v as u64
             })
             .collect();
-        drop(cells);
         keys.par_sort_unstable();
-        let mut i = 0;
-        while i < keys.len() {
-            let cell = keys[i] >> 8;
-            buf.clear();
-            while i < keys.len() && keys[i] >> 8 == cell {
-                buf.push((keys[i] & 0xff) as u8);
-                i += 1;
-            }
-            visit(&buf);
-        }
+        fold_sorted(&keys, |k| k >> 8, |k| (k & 0xff) as u8, init, visit, merge)
     } else {
-        let mut keyed: Vec<([i64; 3], u8)> = cells.into_iter().zip(vals.iter().copied()).collect();
+        let mut keyed: Vec<([i64; 3], u8)> = pts
+            .par_iter()
+            .zip(vals.par_iter())
+            .map(|(p, &v)| (std::array::from_fn(|k| cell_coord(p[k], inv, shift)), v))
+            .collect();
         keyed.par_sort_unstable();
-        let mut i = 0;
-        while i < keyed.len() {
-            let cell = keyed[i].0;
-            buf.clear();
-            while i < keyed.len() && keyed[i].0 == cell {
-                buf.push(keyed[i].1);
+        fold_sorted(&keyed, |k| k.0, |k| k.1, init, visit, merge)
+    }
+}
+
+/// The chunked fold of [`fold_cells`] over keys sorted by cell.
+fn fold_sorted<K: Sync, C: PartialEq, A: Send>(
+    keys: &[K],
+    cell: impl Fn(&K) -> C + Sync,
+    val: impl Fn(&K) -> u8 + Sync,
+    init: impl Fn() -> A + Sync + Send,
+    visit: impl Fn(&mut A, &[u8]) + Sync + Send,
+    merge: impl Fn(&mut A, A),
+) -> A {
+    let n = keys.len();
+    // Chunk c starts at the first cell start at or after c·CELL_CHUNK.
+    let starts: Vec<usize> = (0..n.div_ceil(CELL_CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            let mut i = c * CELL_CHUNK;
+            while i > 0 && i < n && cell(&keys[i]) == cell(&keys[i - 1]) {
                 i += 1;
             }
-            visit(&buf);
-        }
+            i
+        })
+        .chain(rayon::iter::once(n))
+        .collect();
+    let parts: Vec<A> = starts
+        .par_windows(2)
+        .map(|w| {
+            let mut acc = init();
+            let mut buf = Vec::new();
+            let mut i = w[0];
+            while i < w[1] {
+                let c = cell(&keys[i]);
+                buf.clear();
+                while i < n && cell(&keys[i]) == c {
+                    buf.push(val(&keys[i]));
+                    i += 1;
+                }
+                visit(&mut acc, &buf);
+            }
+            acc
+        })
+        .collect();
+    let mut total = init();
+    for p in parts {
+        merge(&mut total, p);
     }
+    total
 }
 
 /// `first[i]` = index of the smallest tolerance for which GT point `i` is complete (`nt` if
 /// none). Returns the official completeness per tolerance.
 fn completeness_from_first(pts: &[[f32; 3]], first: &[u8], nt: usize, inv: f32) -> Vec<f32> {
-    let mut sum = vec![0.0f64; nt];
-    let mut cells = 0usize;
-    let mut counts = vec![0usize; nt];
-    for shift in GRID_SHIFTS {
-        for_each_cell(pts, first, inv, shift, |vals| {
-            cells += 1;
-            counts.iter_mut().for_each(|c| *c = 0);
-            for &k in vals {
-                for c in counts.iter_mut().skip(k as usize) {
-                    *c += 1;
-                }
-            }
-            let n = vals.len() as f64;
-            for t in 0..nt {
-                sum[t] += counts[t] as f64 / (1.0 * n);
-            }
-        });
+    struct Acc {
+        sum: Vec<f64>,
+        cells: usize,
+        hist: Vec<usize>,
     }
-    sum.iter()
+    let init = || Acc {
+        sum: vec![0.0; nt],
+        cells: 0,
+        hist: vec![0; nt + 1],
+    };
+    let visit = |a: &mut Acc, vals: &[u8]| {
+        a.cells += 1;
+        a.hist.iter_mut().for_each(|c| *c = 0);
+        for &k in vals {
+            a.hist[k as usize] += 1;
+        }
+        // complete for t iff first <= t: a running sum over the first-tolerance histogram
+        let n = vals.len() as f64;
+        let mut c = 0usize;
+        for t in 0..nt {
+            c += a.hist[t];
+            a.sum[t] += c as f64 / (1.0 * n);
+        }
+    };
+    let merge = |a: &mut Acc, b: Acc| {
+        a.cells += b.cells;
+        for (x, y) in a.sum.iter_mut().zip(b.sum) {
+            *x += y;
+        }
+    };
+    let mut total = init();
+    for shift in GRID_SHIFTS {
+        merge(
+            &mut total,
+            fold_cells(pts, first, inv, shift, init, visit, merge),
+        );
+    }
+    total
+        .sum
+        .iter()
         .map(|s| {
-            if cells == 0 {
+            if total.cells == 0 {
                 0.0
             } else {
-                (s / cells as f64) as f32
+                (s / total.cells as f64) as f32
             }
         })
         .collect()
@@ -357,40 +423,64 @@ const FLAG_INACCURATE: u8 = 0x80;
 /// `packed[i]` = first accurate tolerance index (`nt` if none) | `FLAG_INACCURATE` if
 /// inaccurate classifications exist. Returns the official accuracy per tolerance.
 fn accuracy_from_packed(pts: &[[f32; 3]], packed: &[u8], nt: usize, inv: f32) -> Vec<f32> {
-    let mut sum = vec![0.0f64; nt];
-    let mut valid = vec![0usize; nt];
-    let mut acc = vec![0usize; nt];
-    let mut inacc = vec![0usize; nt];
+    struct Acc {
+        sum: Vec<f64>,
+        valid: Vec<usize>,
+        /// Per cell: points by first accurate tolerance, and the flagged ones among them.
+        first_hist: Vec<usize>,
+        flagged_hist: Vec<usize>,
+    }
+    let init = || Acc {
+        sum: vec![0.0; nt],
+        valid: vec![0; nt],
+        first_hist: vec![0; nt + 1],
+        flagged_hist: vec![0; nt + 1],
+    };
+    let visit = |a: &mut Acc, vals: &[u8]| {
+        // accurate for t iff first <= t; inaccurate for t iff flagged and t < first
+        a.first_hist.iter_mut().for_each(|c| *c = 0);
+        a.flagged_hist.iter_mut().for_each(|c| *c = 0);
+        let mut flagged_above = 0usize;
+        for &v in vals {
+            let k = (v & !FLAG_INACCURATE) as usize;
+            a.first_hist[k] += 1;
+            if v & FLAG_INACCURATE != 0 {
+                a.flagged_hist[k] += 1;
+                flagged_above += 1;
+            }
+        }
+        let mut acc = 0usize;
+        for t in 0..nt {
+            acc += a.first_hist[t];
+            flagged_above -= a.flagged_hist[t];
+            let n = acc + flagged_above;
+            if n > 0 {
+                a.sum[t] += (acc as f32 / (1.0f32 * n as f32)) as f64;
+                a.valid[t] += 1;
+            }
+        }
+    };
+    let merge = |a: &mut Acc, b: Acc| {
+        for (x, y) in a.sum.iter_mut().zip(b.sum) {
+            *x += y;
+        }
+        for (x, y) in a.valid.iter_mut().zip(b.valid) {
+            *x += y;
+        }
+    };
+    let mut total = init();
     for shift in GRID_SHIFTS {
-        for_each_cell(pts, packed, inv, shift, |vals| {
-            acc.iter_mut().for_each(|c| *c = 0);
-            inacc.iter_mut().for_each(|c| *c = 0);
-            for &v in vals {
-                let k = (v & !FLAG_INACCURATE) as usize;
-                for c in acc.iter_mut().skip(k) {
-                    *c += 1;
-                }
-                if v & FLAG_INACCURATE != 0 {
-                    for c in inacc.iter_mut().take(k) {
-                        *c += 1;
-                    }
-                }
-            }
-            for t in 0..nt {
-                let n = acc[t] + inacc[t];
-                if n > 0 {
-                    sum[t] += (acc[t] as f32 / (1.0f32 * n as f32)) as f64;
-                    valid[t] += 1;
-                }
-            }
-        });
+        merge(
+            &mut total,
+            fold_cells(pts, packed, inv, shift, init, visit, merge),
+        );
     }
     (0..nt)
         .map(|t| {
-            if valid[t] == 0 {
+            if total.valid[t] == 0 {
                 0.0
             } else {
-                (sum[t] / valid[t] as f64) as f32
+                (total.sum[t] / total.valid[t] as f64) as f32
             }
         })
         .collect()
@@ -399,8 +489,21 @@ fn accuracy_from_packed(pts: &[[f32; 3]], packed: &[u8], nt: usize, inv: f32) ->
 // ---------------------------------------------------------------------------------------------
 // Completeness: NN classification.
 
-/// For every query (in `order`), the smallest tolerance index with `d² <= t²` (float32 d² as
-/// nanoflann computes it), or `nt`. Results are in query order.
+/// nanoflann's float32 squared distance, `(d0² + d1²) + d2²`.
+#[inline(always)]
+fn d2_f32(q: &[f32; 3], p: &[f32; 3]) -> f32 {
+    let (d0, d1, d2) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
+    (d0 * d0 + d1 * d1) + d2 * d2
+}
+
+/// For every query, the smallest tolerance index `t` for which some reconstruction point has
+/// float32 `d² <= t²` (the official test on nanoflann's nearest neighbour), or `nt`. Results
+/// are in query order.
+///
+/// Queries run in Morton order. Most GT points lie within the smallest tolerance of the
+/// neighbour found for the previous query; that anchor settles them (index 0) without a
+/// search. The others search the tree, bounded by the largest tolerance and by the previous
+/// anchor's distance.
 fn nn_first_tolerance(tree: &KdTree, queries: &[[f32; 3]], tol_sq: &[f32]) -> Vec<u8> {
     let nt = tol_sq.len();
     let tmax_sq = tol_sq[nt - 1];
@@ -412,26 +515,28 @@ fn nn_first_tolerance(tree: &KdTree, queries: &[[f32; 3]], tol_sq: &[f32]) -> Ve
         .par_chunks_mut(CHUNK)
         .zip(order.par_chunks(CHUNK))
         .for_each(|(out, idx)| {
-            let mut prev: Option<([f32; 3], f64)> = None;
+            // The neighbour found for the last searched query.
+            let mut anchor: Option<[f32; 3]> = None;
             for (o, &i) in out.iter_mut().zip(idx) {
                 let q = &queries[i as usize];
                 let mut b = bound;
-                if let Some((pq, pd)) = prev {
-                    let dq = dist(&pq, q);
-                    let ub = (dq + pd) * (1.0 + 1e-9) + 1e-12;
+                if let Some(a) = anchor {
+                    if d2_f32(q, &a) <= tol_sq[0] {
+                        *o = 0;
+                        continue;
+                    }
+                    let ub = dist(&a, q) * (1.0 + 1e-9) + 1e-12;
                     b = b.min(ub * ub);
                 }
                 match tree.nearest(q, b) {
                     Some(hit) => {
-                        let p = hit.point;
-                        let (d0, d1, d2) = (q[0] - p[0], q[1] - p[1], q[2] - p[2]);
-                        let d2f = (d0 * d0 + d1 * d1) + d2 * d2;
+                        let d2f = d2_f32(q, &hit.point);
                         *o = tol_sq.iter().position(|&t| d2f <= t).unwrap_or(nt) as u8;
-                        prev = Some((*q, hit.d2.sqrt()));
+                        anchor = Some(hit.point);
                     }
                     None => {
                         *o = nt as u8;
-                        prev = None;
+                        anchor = None;
                     }
                 }
             }
@@ -631,17 +736,16 @@ fn classify(p: &[f32; 3], grid: &SphericalGrid, par: &Params) -> (usize, bool) {
     (first, inaccurate)
 }
 
-/// Packed accuracy classification of every point (see `accuracy_from_packed`).
+/// Packed accuracy classification of every point (see `accuracy_from_packed`), in the order
+/// of `pts` (callers pass a spatially coherent order, which keeps the scan grids in cache).
 fn classify_all(pts: &[[f32; 3]], scans: &[(Affine32, SphericalGrid)], par: &Params) -> Vec<u8> {
     let nt = par.tol_sq.len();
-    let order = morton_order(pts);
-    let mut sorted = vec![0u8; pts.len()];
-    sorted
+    let mut packed = vec![0u8; pts.len()];
+    packed
         .par_chunks_mut(CHUNK)
-        .zip(order.par_chunks(CHUNK))
-        .for_each(|(out, idx)| {
-            for (o, &i) in out.iter_mut().zip(idx) {
-                let p = &pts[i as usize];
+        .zip(pts.par_chunks(CHUNK))
+        .for_each(|(out, pts)| {
+            for (o, p) in out.iter_mut().zip(pts) {
                 let mut first = nt;
                 let mut inacc = false;
                 for (scan_from_global, grid) in scans {
@@ -658,10 +762,6 @@ fn classify_all(pts: &[[f32; 3]], scans: &[(Affine32, SphericalGrid)], par: &Par
                 *o = first as u8 | if inacc { FLAG_INACCURATE } else { 0 };
             }
         });
-    let mut packed = vec![0u8; pts.len()];
-    for (j, &i) in order.iter().enumerate() {
-        packed[i as usize] = sorted[j];
-    }
     packed
 }
 
@@ -686,6 +786,7 @@ pub fn evaluate_eth3d(
         return Err(EvalError::TooManyPoints(recon.len()));
     }
 
+    let tstart = std::time::Instant::now();
     // GT in the global frame, finite points only.
     let gt_all = eth3d_gt_points_global(scans);
     let gt_finite_mask: Vec<bool> = scans
@@ -711,6 +812,10 @@ pub fn evaluate_eth3d(
         return Err(EvalError::TooManyPoints(gt.len()));
     }
 
+    tracing::debug!(
+        "ETH3D evaluation: ground truth in the global frame at {:?}",
+        tstart.elapsed()
+    );
     // Reconstruction, finite points only.
     let any_bad = recon.par_iter().any(|p| !finite3(p));
     let (rec, rec_index): (std::borrow::Cow<[[f32; 3]]>, Option<Vec<u32>>) = if any_bad {
@@ -746,10 +851,22 @@ pub fn evaluate_eth3d(
     }
 
     // Completeness.
-    let tree = KdTree::new(&rec)?;
+    // The tree keeps the reconstruction in a spatial order, which accuracy reuses.
+    let tree = KdTree::new_with_indices(&rec)?;
+    tracing::debug!(
+        "ETH3D evaluation: reconstruction tree built at {:?}",
+        tstart.elapsed()
+    );
     let first_complete = nn_first_tolerance(&tree, &gt, &par.tol_sq);
-    drop(tree);
+    tracing::debug!(
+        "ETH3D evaluation: completeness NN at {:?}",
+        tstart.elapsed()
+    );
     let completeness = completeness_from_first(&gt, &first_complete, nt, par.voxel_inv);
+    tracing::debug!(
+        "ETH3D evaluation: completeness cells at {:?}",
+        tstart.elapsed()
+    );
 
     // Accuracy.
     let grids: Vec<(Affine32, SphericalGrid)> = scans
@@ -759,9 +876,16 @@ pub fn evaluate_eth3d(
             (g.inverse(), SphericalGrid::new(&s.points_in_scan))
         })
         .collect();
-    let packed = classify_all(&rec, &grids, &par);
+    tracing::debug!("ETH3D evaluation: scan grids at {:?}", tstart.elapsed());
+    // In tree order: `packed[j]` belongs to `rec[tree_index[j]]`.
+    let packed = classify_all(tree.points(), &grids, &par);
+    tracing::debug!(
+        "ETH3D evaluation: accuracy classified at {:?}",
+        tstart.elapsed()
+    );
     drop(grids);
-    let accuracy = accuracy_from_packed(&rec, &packed, nt, par.voxel_inv);
+    let accuracy = accuracy_from_packed(tree.points(), &packed, nt, par.voxel_inv);
+    tracing::debug!("ETH3D evaluation: accuracy cells at {:?}", tstart.elapsed());
     let num_observed = packed
         .iter()
         .filter(|&&v| ((v & !FLAG_INACCURATE) as usize) < nt || v & FLAG_INACCURATE != 0)
@@ -780,12 +904,14 @@ pub fn evaluate_eth3d(
         })
         .collect();
 
+    let tree_index = tree.indices().unwrap_or(&[]);
     let recon_classes = keep_per_point.then(|| {
         (0..nt)
             .map(|t| {
                 let mut v = vec![AccuracyClass::Unobserved; recon.len()];
-                for (j, &pk) in packed.iter().enumerate() {
-                    let i = rec_index.as_ref().map_or(j, |ix| ix[j] as usize);
+                for (&pk, &r) in packed.iter().zip(tree_index) {
+                    let r = r as usize;
+                    let i = rec_index.as_ref().map_or(r, |ix| ix[r] as usize);
                     let k = (pk & !FLAG_INACCURATE) as usize;
                     v[i] = if t >= k {
                         AccuracyClass::Accurate

@@ -2,8 +2,8 @@
 //! mean and median NN distances both ways (DTU-style "accuracy", "completeness", "overall").
 //!
 //! Distances are exact (f64 from the f32 coordinates). Queries run in Morton order, each one
-//! starting from the upper bound `|q − q_prev| + d_prev` given by the previous query's
-//! neighbour, on the tight-box tree of [`crate::kdtree`].
+//! bounded by its distance to the previous query's neighbour, on the tree of
+//! [`crate::kdtree`].
 
 use crate::EvalError;
 use crate::kdtree::{KdTree, morton_order};
@@ -93,23 +93,23 @@ pub(crate) fn nn_distances(tree: &KdTree, queries: &[[f32; 3]]) -> Vec<f64> {
     out.par_chunks_mut(CHUNK)
         .zip(order.par_chunks(CHUNK))
         .for_each(|(out, idx)| {
-            let mut prev: Option<([f32; 3], f64)> = None;
+            // The neighbour of the previous query bounds this one's distance.
+            let mut anchor: Option<[f32; 3]> = None;
             for (o, &i) in out.iter_mut().zip(idx) {
                 let q = &queries[i as usize];
                 let mut bound = f64::INFINITY;
-                if let Some((pq, pd)) = prev {
-                    let dx = q[0] as f64 - pq[0] as f64;
-                    let dy = q[1] as f64 - pq[1] as f64;
-                    let dz = q[2] as f64 - pq[2] as f64;
-                    let ub = ((dx * dx + dy * dy + dz * dz).sqrt() + pd) * (1.0 + 1e-9) + 1e-12;
-                    bound = ub * ub;
+                if let Some(a) = anchor {
+                    let dx = q[0] as f64 - a[0] as f64;
+                    let dy = q[1] as f64 - a[1] as f64;
+                    let dz = q[2] as f64 - a[2] as f64;
+                    // exact up to one rounding: the margin keeps the anchor itself inside
+                    bound = (dx * dx + dy * dy + dz * dz) * (1.0 + 1e-12) + 1e-300;
                 }
                 let hit = tree
                     .nearest(q, bound)
                     .or_else(|| tree.nearest(q, f64::INFINITY));
-                let d = hit.map_or(f64::INFINITY, |h| h.d2.sqrt());
-                *o = d;
-                prev = Some((*q, d));
+                *o = hit.map_or(f64::INFINITY, |h| h.d2.sqrt());
+                anchor = hit.map(|h| h.point);
             }
         });
     out

@@ -15,6 +15,7 @@
 
 use crate::atomic::write_atomic;
 use crate::{IoError, Result};
+use std::collections::HashSet;
 use std::fs::File;
 use std::io::{BufReader, Read, Seek, SeekFrom, Write};
 use std::path::Path;
@@ -240,6 +241,9 @@ fn parse_header(path: &Path, head: &[u8]) -> Result<Header> {
     let mut line_no = 0usize;
     let mut format = None;
     let mut elements: Vec<Element> = Vec::new();
+    // the property names of the last element, for the duplicate check in O(1) (a 1 MiB header
+    // holds some 50 000 properties: comparing each with all before it took minutes)
+    let mut names: HashSet<String> = HashSet::new();
     loop {
         let Some(nl) = head[pos..].iter().position(|&b| b == b'\n') else {
             return Err(if head.len() as u64 >= MAX_HEADER {
@@ -300,6 +304,7 @@ fn parse_header(path: &Path, head: &[u8]) -> Result<Header> {
                         "element {name}: count {count:?} is not a non-negative integer"
                     ))
                 })?;
+                names.clear();
                 elements.push(Element {
                     name: name.to_string(),
                     count,
@@ -327,7 +332,7 @@ fn parse_header(path: &Path, head: &[u8]) -> Result<Header> {
                     [t, name] if *t != "list" => (PropKind::Scalar(ty(t)?), *name),
                     _ => return Err(err("expected \"property <type> <name>\" or \"property list <count type> <item type> <name>\"".into())),
                 };
-                if el.props.iter().any(|p| p.name == name) {
+                if !names.insert(name.to_string()) {
                     return Err(err(format!(
                         "duplicate property {name:?} in element {}",
                         el.name

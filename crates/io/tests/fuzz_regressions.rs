@@ -3,7 +3,7 @@
 //! text formats), and never a panic or a hang.
 
 use retrofit_core::Camera;
-use retrofit_io::{IoError, IoErrorKind, colmap, depth};
+use retrofit_io::{IoError, IoErrorKind, colmap, depth, ply};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -107,6 +107,33 @@ fn pfm_of_zero_width_and_huge_height_is_refused_at_once() {
         m.contains("PFM size 0×18446744073709551615 has no pixels"),
         "{m}"
     );
+}
+
+#[test]
+fn ply_header_with_50_000_properties_is_checked_for_duplicates_in_linear_time() {
+    // found by review and confirmed with the ply target: the duplicate-name check compared each
+    // property with all before it, over a minute of CPU for a 1 MiB header (generated here rather
+    // than saved: it is 1 MiB). Now a set; the duplicate at the end is still found, on its line.
+    let mut h = String::from(
+        "ply\nformat binary_little_endian 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\n",
+    );
+    let n = 50_000;
+    for i in 0..n {
+        h.push_str(&format!("property char p{i}\n"));
+    }
+    h.push_str("property char p17\nend_header\n");
+    assert!(h.len() < 1 << 20);
+    let p = Path::new("generated/many_properties.ply");
+    let e = ply::parse_ply(h.as_bytes(), p).expect_err("duplicate p17");
+    let m = check(e, IoErrorKind::Parse, p, Some(6 + n + 1));
+    assert!(
+        m.contains("duplicate property \"p17\" in element vertex"),
+        "{m}"
+    );
+    // the same names in two elements are no duplicates
+    let ok = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nelement extra 1\nproperty float x\nend_header\n1 2 3\n4\n";
+    let cloud = ply::parse_ply(ok.as_bytes(), p).expect("two elements");
+    assert_eq!(cloud.positions, [[1.0, 2.0, 3.0]]);
 }
 
 /// Every saved input has a test above, and none reads as a success.

@@ -31,6 +31,29 @@ fn line_at(text: &str, pos: usize) -> usize {
         + 1
 }
 
+/// [`line_at`] for increasing offsets, counting each byte once (a project of many meshes would
+/// otherwise be scanned from the start for every mesh: quadratic).
+struct Lines<'a> {
+    text: &'a str,
+    pos: usize,
+    line: usize,
+}
+
+impl Lines<'_> {
+    fn at(&mut self, pos: usize) -> usize {
+        let pos = pos.min(self.text.len());
+        if pos < self.pos {
+            return line_at(self.text, pos);
+        }
+        self.line += self.text.as_bytes()[self.pos..pos]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count();
+        self.pos = pos;
+        self.line
+    }
+}
+
 /// Find the next tag named `name` (`<name` followed by whitespace, `>` or `/`) from `from`.
 fn find_tag(text: &str, name: &str, from: usize) -> Option<usize> {
     let pat = format!("<{name}");
@@ -134,9 +157,14 @@ fn parse_mlp_with(
             )
         })?;
     let mut scans = Vec::new();
+    let mut lines = Lines {
+        text,
+        pos: 0,
+        line: 1,
+    };
     let mut at = group_open_end;
     while let Some(mesh) = find_tag(text, "MLMesh", at).filter(|&m| m < group_end) {
-        let line = line_at(text, mesh);
+        let line = lines.at(mesh);
         let err = |m: String| IoError::parse(path, Some(line), m);
         let tag_end = text[mesh..]
             .find('>')
@@ -163,7 +191,7 @@ fn parse_mlp_with(
                     "<MLMesh filename={filename:?}> has no <MLMatrix44>"
                 ))
             })?;
-        let m_line = line_at(text, m_open);
+        let m_line = lines.at(m_open);
         let m_start = text[m_open..]
             .find('>')
             .map(|i| m_open + i + 1)

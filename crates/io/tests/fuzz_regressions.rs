@@ -3,7 +3,7 @@
 //! text formats), and never a panic or a hang.
 
 use retrofit_core::Camera;
-use retrofit_io::{IoError, IoErrorKind, colmap, depth, ply};
+use retrofit_io::{IoError, IoErrorKind, colmap, depth, mlp, ply};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -134,6 +134,30 @@ fn ply_header_with_50_000_properties_is_checked_for_duplicates_in_linear_time() 
     let ok = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nelement extra 1\nproperty float x\nend_header\n1 2 3\n4\n";
     let cloud = ply::parse_ply(ok.as_bytes(), p).expect("two elements");
     assert_eq!(cloud.positions, [[1.0, 2.0, 3.0]]);
+}
+
+#[test]
+fn mlp_of_20_000_meshes_reads_in_linear_time_with_the_right_lines() {
+    // found by review: the line of every <MLMesh> was counted from the start of the file
+    // (quadratic in the number of meshes). Each mesh takes 8 lines; the last one is not rigid.
+    let n = 20_000;
+    let mut t = String::from("<!DOCTYPE MeshLabDocument>\n<MeshLabProject>\n <MeshGroup>\n");
+    for i in 0..n {
+        let last = if i == n - 1 { "2" } else { "1" };
+        t.push_str(&format!(
+            "  <MLMesh label=\"s{i}\" filename=\"s{i}.ply\">\n   <MLMatrix44>\n1 0 0 0 \n0 1 0 0 \n0 0 1 0 \n0 0 0 {last} \n</MLMatrix44>\n  </MLMesh>\n"
+        ));
+    }
+    t.push_str(" </MeshGroup>\n</MeshLabProject>\n");
+    let p = Path::new("generated/many.mlp");
+    let e = mlp::parse_mlp(t.as_bytes(), p).expect_err("the last matrix");
+    // the <MLMatrix44> of mesh n-1 is on line 3 + 8 (n - 1) + 2
+    let m = check(e, IoErrorKind::InvalidValue, p, Some(3 + 8 * (n - 1) + 2));
+    assert!(m.contains("last row"), "{m}");
+    let ok = t.replacen("0 0 0 2 ", "0 0 0 1 ", 1);
+    let scans = mlp::parse_mlp(ok.as_bytes(), p).expect("all rigid");
+    assert_eq!(scans.len(), n);
+    assert_eq!(scans[n - 1].path, Path::new("generated/s19999.ply"));
 }
 
 /// Every saved input has a test above, and none reads as a success.

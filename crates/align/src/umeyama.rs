@@ -6,12 +6,17 @@ use rayon::prelude::*;
 use retrofit_core::Sim3;
 use retrofit_core::nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
-/// Inputs longer than this are accumulated in parallel chunks.
-const PAR_THRESHOLD: usize = 131_072;
+/// Pairs per accumulation chunk. The chunks are fixed by the input length alone and their
+/// partial sums are merged in index order, so the result is bit-identical whatever the number
+/// of threads (and whether the chunks ran in parallel or not).
 const CHUNK: usize = 65_536;
+/// Inputs with more chunks than this are accumulated in parallel.
+const PAR_MIN_CHUNKS: usize = 2;
+/// Residuals of inputs longer than this are computed in parallel.
+const PAR_THRESHOLD: usize = 131_072;
 
-/// One-pass weighted accumulators, relative to reference points `x0`, `y0` (the first pair) to
-/// limit cancellation: `a = x - x0`, `b = y - y0`.
+/// One-pass weighted accumulators, relative to reference points `x0`, `y0` (the first pair with
+/// a positive weight) to limit cancellation: `a = x - x0`, `b = y - y0`.
 #[derive(Debug, Clone, Copy, Default)]
 struct Acc {
     w: f64,
@@ -25,23 +30,25 @@ struct Acc {
 }
 
 impl Acc {
+    /// Add one pair with weight `w` (`w = 1` for unweighted input: the multiplications by 1
+    /// fold away and the inner loop has no weight load).
     #[inline(always)]
     fn add(&mut self, a: [f64; 3], b: [f64; 3], w: f64) {
         self.w += w;
+        let wa = [w * a[0], w * a[1], w * a[2]];
         for k in 0..3 {
-            self.sa[k] += w * a[k];
+            self.sa[k] += wa[k];
             self.sb[k] += w * b[k];
         }
-        self.saa += w * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+        self.saa += wa[0] * a[0] + wa[1] * a[1] + wa[2] * a[2];
         for r in 0..3 {
-            let wb = w * b[r];
             for c in 0..3 {
-                self.sba[3 * r + c] += wb * a[c];
+                self.sba[3 * r + c] += b[r] * wa[c];
             }
         }
     }
 
-    fn merge(mut self, o: Acc) -> Acc {
+    fn merge(mut self, o: &Acc) -> Acc {
         self.w += o.w;
         for k in 0..3 {
             self.sa[k] += o.sa[k];
@@ -72,36 +79,93 @@ fn sub(p: [f64; 3], o: [f64; 3]) -> [f64; 3] {
     [p[0] - o[0], p[1] - o[1], p[2] - o[2]]
 }
 
-fn accumulate_range<P: Point3>(
+/// Pairs accumulated into independent accumulators in turn (breaks the add-latency chains).
+const LANES: usize = 4;
+
+/// The sums of one chunk. `w` is the chunk's slice of the weights.
+fn accumulate_chunk<P: Point3>(
+    src: &[P],
+    dst: &[P],
+    w: Option<&[f64]>,
+    x0: [f64; 3],
+    y0: [f64; 3],
+) -> Acc {
+    let mut lanes = [Acc::default(); LANES];
+    let n = src.len().min(dst.len());
+    let (src, dst) = (&src[..n], &dst[..n]);
+    match w {
+        None => {
+            let mut s4 = src.chunks_exact(LANES);
+            let mut d4 = dst.chunks_exact(LANES);
+            for (s, d) in (&mut s4).zip(&mut d4) {
+                for (l, acc) in lanes.iter_mut().enumerate() {
+                    acc.add(sub(s[l].xyz(), x0), sub(d[l].xyz(), y0), 1.0);
+                }
+            }
+            for (s, d) in s4.remainder().iter().zip(d4.remainder()) {
+                lanes[0].add(sub(s.xyz(), x0), sub(d.xyz(), y0), 1.0);
+            }
+        }
+        Some(w) => {
+            let w = &w[..n];
+            // branch-free: an invalid weight is counted and used as 0; a pair with weight 0
+            // is added as zeros (so its coordinates may be anything, even NaN)
+            let one = |acc: &mut Acc, s: &P, d: &P, wi: f64| {
+                let ok = wi >= 0.0 && wi.is_finite();
+                acc.bad_w += usize::from(!ok);
+                let keep = ok && wi != 0.0;
+                let wi = if keep { wi } else { 0.0 };
+                let z = [0.0; 3];
+                let a = if keep { sub(s.xyz(), x0) } else { z };
+                let b = if keep { sub(d.xyz(), y0) } else { z };
+                acc.add(a, b, wi);
+            };
+            let mut s4 = src.chunks_exact(LANES);
+            let mut d4 = dst.chunks_exact(LANES);
+            let mut w4 = w.chunks_exact(LANES);
+            for ((s, d), ww) in (&mut s4).zip(&mut d4).zip(&mut w4) {
+                for (l, acc) in lanes.iter_mut().enumerate() {
+                    one(acc, &s[l], &d[l], ww[l]);
+                }
+            }
+            for ((s, d), &wi) in s4
+                .remainder()
+                .iter()
+                .zip(d4.remainder())
+                .zip(w4.remainder())
+            {
+                one(&mut lanes[0], s, d, wi);
+            }
+        }
+    }
+    let [l0, l1, l2, l3] = lanes;
+    l0.merge(&l1).merge(&l2.merge(&l3))
+}
+
+/// All sums, chunk by chunk (in parallel when there are several chunks), merged in chunk
+/// order: the same bits whatever the thread count.
+fn accumulate<P: Point3>(
     src: &[P],
     dst: &[P],
     weights: Option<&[f64]>,
     x0: [f64; 3],
     y0: [f64; 3],
-    start: usize,
 ) -> Acc {
-    let mut acc = Acc::default();
-    match weights {
-        None => {
-            for (s, d) in src.iter().zip(dst) {
-                acc.add(sub(s.xyz(), x0), sub(d.xyz(), y0), 1.0);
-            }
-        }
-        Some(w) => {
-            let w = &w[start..start + src.len()];
-            for ((s, d), &wi) in src.iter().zip(dst).zip(w) {
-                if !(wi >= 0.0 && wi.is_finite()) {
-                    acc.bad_w += 1;
-                    continue;
-                }
-                if wi == 0.0 {
-                    continue;
-                }
-                acc.add(sub(s.xyz(), x0), sub(d.xyz(), y0), wi);
-            }
-        }
-    }
-    acc
+    let chunk_w = |ci: usize| weights.map(|w| &w[ci * CHUNK..(ci * CHUNK + CHUNK).min(w.len())]);
+    let parts: Vec<Acc> = if src.len() >= PAR_MIN_CHUNKS * CHUNK {
+        src.par_chunks(CHUNK)
+            .zip(dst.par_chunks(CHUNK))
+            .enumerate()
+            .map(|(ci, (s, d))| accumulate_chunk(s, d, chunk_w(ci), x0, y0))
+            .collect()
+    } else {
+        src.chunks(CHUNK)
+            .zip(dst.chunks(CHUNK))
+            .enumerate()
+            .map(|(ci, (s, d))| accumulate_chunk(s, d, chunk_w(ci), x0, y0))
+            .collect()
+    };
+    parts.iter().fold(Acc::default(), |a, b| a.merge(b))
 }
 
 fn check_lengths<P>(src: &[P], dst: &[P], weights: Option<&[f64]>) -> Result<(), AlignError> {
@@ -141,6 +205,9 @@ fn find_bad_input<P: Point3>(src: &[P], dst: &[P], weights: Option<&[f64]>) -> A
         return AlignError::InvalidWeight { index: i, value: v };
     }
     for (i, (s, d)) in src.iter().zip(dst).enumerate() {
+        if weights.is_some_and(|w| w[i] == 0.0) {
+            continue; // a pair with weight 0 is not used
+        }
         if s.xyz().iter().any(|v| !v.is_finite()) {
             return AlignError::NonFinite {
                 what: "src",
@@ -164,8 +231,10 @@ fn find_bad_input<P: Point3>(src: &[P], dst: &[P], weights: Option<&[f64]>) -> A
 /// - The rotation is always proper (det +1): when `det(U)·det(V) < 0` the smallest singular
 ///   direction is flipped (`S = diag(1, 1, −1)`), and the scale is Umeyama's `tr(DS)/σx²`.
 ///
-/// Accumulation is one pass in f64 (parallel above 131k pairs), relative to the first pair to
-/// limit cancellation. Errors: fewer than 3 pairs, length mismatch, NaN/Inf coordinates or
+/// Accumulation is one pass in f64 over the pairs (means and cross-covariance together), in
+/// sums relative to the first pair to limit cancellation; chunks of 65 536 pairs run in
+/// parallel and are merged in a fixed order, so the result does not depend on the number of
+/// threads. Errors: fewer than 3 pairs, length mismatch, NaN/Inf coordinates or
 /// weights, zero total weight, zero variance, collinear (rank < 2) configurations.
 pub fn umeyama<P: Point3>(
     src: &[P],
@@ -174,21 +243,16 @@ pub fn umeyama<P: Point3>(
     with_scale: bool,
 ) -> Result<Sim3, AlignError> {
     check_lengths(src, dst, weights)?;
-    let n = src.len();
-    let x0 = src[0].xyz();
-    let y0 = dst[0].xyz();
+    // the reference point: the first pair that counts (a zero-weight pair may be far away)
+    let i0 = weights
+        .and_then(|w| w.iter().position(|&v| v > 0.0 && v.is_finite()))
+        .unwrap_or(0);
+    let x0 = src[i0].xyz();
+    let y0 = dst[i0].xyz();
     if x0.iter().chain(y0.iter()).any(|v| !v.is_finite()) {
         return Err(find_bad_input(src, dst, weights));
     }
-    let acc = if n >= PAR_THRESHOLD {
-        src.par_chunks(CHUNK)
-            .zip(dst.par_chunks(CHUNK))
-            .enumerate()
-            .map(|(ci, (s, d))| accumulate_range(s, d, weights, x0, y0, ci * CHUNK))
-            .reduce(Acc::default, Acc::merge)
-    } else {
-        accumulate_range(src, dst, weights, x0, y0, 0)
-    };
+    let acc = accumulate(src, dst, weights, x0, y0);
     if acc.bad_w > 0 || !acc.is_finite() {
         return Err(find_bad_input(src, dst, weights));
     }
@@ -426,4 +490,104 @@ pub(crate) fn transform_change(a: &Sim3, b: &Sim3) -> f64 {
     let dt = (a.translation - b.translation).norm() / (1.0 + a.translation.norm());
     let ds = ((a.scale - b.scale) / a.scale).abs();
     ang + dt + ds
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use retrofit_core::Vec3;
+
+    fn cloud(n: usize, offset: f64, seed: u64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, Sim3) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let gt = Sim3::new(
+            1.3,
+            UnitQuaternion::from_scaled_axis(Vec3::new(0.2, -0.5, 0.9)),
+            Vec3::new(offset, -2.0 * offset, 0.5 * offset),
+        );
+        let src: Vec<[f64; 3]> = (0..n)
+            .map(|_| {
+                [
+                    offset + rng.random_range(-3.0..3.0),
+                    offset + rng.random_range(-2.0..2.0),
+                    offset + rng.random_range(0.0..4.0),
+                ]
+            })
+            .collect();
+        let dst = src
+            .iter()
+            .map(|p| gt.transform_point(&Vec3::new(p[0], p[1], p[2])).into())
+            .collect();
+        (src, dst, gt)
+    }
+
+    fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool")
+            .install(f)
+    }
+
+    fn bits(t: &Sim3) -> Vec<u64> {
+        std::iter::once(t.scale)
+            .chain(t.rotation.coords.iter().copied())
+            .chain(t.translation.iter().copied())
+            .map(f64::to_bits)
+            .collect()
+    }
+
+    #[test]
+    fn bit_identical_whatever_the_thread_count() {
+        // 5.5 chunks, so the parallel path runs and the last chunk is partial
+        let n = 5 * CHUNK + CHUNK / 2 + 3;
+        let (src, dst, gt) = cloud(n, 0.0, 11);
+        let w: Vec<f64> = (0..n).map(|i| 0.25 + (i % 13) as f64 * 0.37).collect();
+        for weights in [None, Some(&w[..])] {
+            let one = in_pool(1, || umeyama(&src, &dst, weights, true)).expect("fit");
+            for threads in [2, 3, 7] {
+                let k = in_pool(threads, || umeyama(&src, &dst, weights, true)).expect("fit");
+                assert_eq!(bits(&one), bits(&k), "{threads} threads");
+            }
+            assert!((one.scale - gt.scale).abs() < 1e-9);
+            assert!(one.rotation.angle_to(&gt.rotation) < 1e-9);
+        }
+    }
+
+    #[test]
+    fn far_from_the_origin_stays_accurate() {
+        // points 1e6 from the origin with a spread of a few units: naive raw sums would lose
+        // about 12 digits; the shifted sums keep the fit exact to ~1e-9
+        let (src, dst, gt) = cloud(300_000, 1e6, 12);
+        let est = umeyama(&src, &dst, None, true).expect("fit");
+        assert!((est.scale - gt.scale).abs() < 1e-9, "{}", est.scale);
+        assert!(est.rotation.angle_to(&gt.rotation) < 1e-9);
+        assert!((est.translation - gt.translation).norm() < 1e-6 * gt.translation.norm());
+    }
+
+    #[test]
+    fn zero_weight_pairs_are_ignored_even_when_not_finite() {
+        let (mut src, mut dst, gt) = cloud(1000, 5.0, 13);
+        let mut w = vec![1.0; 1000];
+        // the first pair is a far, non-finite outlier with weight 0: neither the reference
+        // point nor the sums may use it
+        src[0] = [f64::NAN, 1e300, 0.0];
+        dst[0] = [f64::INFINITY; 3];
+        w[0] = 0.0;
+        src[500] = [1e9; 3];
+        w[500] = 0.0;
+        let est = umeyama(&src, &dst, Some(&w), true).expect("fit");
+        assert!((est.scale - gt.scale).abs() < 1e-9);
+        assert!(est.rotation.angle_to(&gt.rotation) < 1e-9);
+        // with a positive weight the NaN is reported at its index
+        w[0] = 1.0;
+        assert!(matches!(
+            umeyama(&src, &dst, Some(&w), true),
+            Err(AlignError::NonFinite {
+                what: "src",
+                index: 0
+            })
+        ));
+    }
 }

@@ -32,7 +32,7 @@ use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
 use rayon::prelude::*;
 use retrofit_core::{
-    Backbone, BackboneInput, BackboneView, Camera, Map2, Rigid3, Sim3, UncertaintySource, Vec3,
+    Backbone, BackboneInput, BackboneView, Camera, Map2, Rigid3, Sim3, UncertaintySource,
 };
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -182,6 +182,13 @@ struct WindowOut {
     channels: Option<usize>,
 }
 
+/// One view's decoded output.
+struct ViewOut {
+    points: Vec<[f32; 3]>,
+    confidence: Vec<f32>,
+    raw: ViewRaw,
+}
+
 /// One view's points, confidence and other maps, waiting to be assembled.
 type Slot = Option<(Vec<[f32; 3]>, Vec<f32>, ViewRaw)>;
 
@@ -194,6 +201,10 @@ pub struct OnnxBackbone {
     name: String,
     timings: Timings,
     alignment: Vec<WindowAlignment>,
+    /// The input tensor's buffer, kept between calls (a fresh one page-faults every call).
+    input: Vec<f32>,
+    /// One resizer (with its buffers) per view slot of a window, kept between calls.
+    pre: Vec<Preprocessor>,
 }
 
 fn decl(name: &str, t: &ValueType) -> TensorDecl {
@@ -272,6 +283,8 @@ impl OnnxBackbone {
             name: format!("onnx:{stem}"),
             timings: Timings::default(),
             alignment: Vec::new(),
+            input: Vec::new(),
+            pre: Vec::new(),
         })
     }
 
@@ -322,14 +335,16 @@ impl OnnxBackbone {
         let t0 = Instant::now();
         let (w, h) = (plan.model_w, plan.model_h);
         let (s, hw) = (views.len(), plan.model_w * plan.model_h);
-        let mut input = vec![0.0f32; s * 3 * hw];
-        input
+        self.input.resize(s * 3 * hw, 0.0);
+        if self.pre.len() < s {
+            self.pre.resize_with(s, Preprocessor::default);
+        }
+        self.input
             .par_chunks_mut(3 * hw)
+            .zip(self.pre.par_iter_mut())
             .zip(views.par_iter())
-            .try_for_each_init(Preprocessor::default, |pre, (out, v)| {
-                pre.write_chw(&v.rgb, plan, out)
-            })?;
-        let tensor = TensorRef::from_array_view(([s, 3, h, w], &input[..]))
+            .try_for_each(|((out, pre), v)| pre.write_chw(&v.rgb, plan, out))?;
+        let tensor = TensorRef::from_array_view(([s, 3, h, w], &self.input[..]))
             .map_err(|e| OnnxError::ort("creating the input tensor", e))?;
         t.preprocess += t0.elapsed();
 
@@ -394,58 +409,68 @@ impl OnnxBackbone {
             None
         };
 
+        let poses = (0..s)
+            .map(|i| decode_pose_enc(&pose[i * 9..i * 9 + 9], w, h))
+            .collect::<Result<Vec<_>, _>>()?;
+        let points_from = self.opts.points_from;
+        // one task per view; the long loops inside are parallel too (rayon balances both)
+        let decoded = poses
+            .into_par_iter()
+            .enumerate()
+            .map(|(i, (cam_from_window, camera))| {
+                let px = i * hw..(i + 1) * hw;
+                let (conf, other) = match points_from {
+                    PointSource::DepthAndCamera => (&dconf[px.clone()], &pconf[px.clone()]),
+                    PointSource::PointHead => (&pconf[px.clone()], &dconf[px.clone()]),
+                };
+                let depth_v = par_map(&depth[px.clone()], w, valid_depth);
+                let points = match points_from {
+                    PointSource::DepthAndCamera => {
+                        unproject_to_window(&depth_v, w, &camera, &cam_from_window)
+                    }
+                    PointSource::PointHead => {
+                        let mut p = vec![[0.0f32; 3]; hw];
+                        p.par_chunks_mut(ROWS_PER_TASK * w)
+                            .zip(
+                                wpts[i * hw * 3..(i + 1) * hw * 3]
+                                    .par_chunks(ROWS_PER_TASK * w * 3),
+                            )
+                            .for_each(|(o, src)| {
+                                for (o, q) in o.iter_mut().zip(src.chunks_exact(3)) {
+                                    *o = [q[0], q[1], q[2]];
+                                }
+                            });
+                        p
+                    }
+                };
+                let entropy = match feats {
+                    Some((c, data)) => {
+                        let mut e = vec![0.0f32; hw];
+                        entropy_channel_major(&data[i * c * hw..(i + 1) * c * hw], c, &mut e)?;
+                        e
+                    }
+                    None => par_map(conf, w, uncertainty_from_confidence),
+                };
+                Ok(ViewOut {
+                    points,
+                    confidence: conf.to_vec(),
+                    raw: ViewRaw {
+                        depth: depth_v,
+                        other_conf: other.to_vec(),
+                        entropy,
+                        cam_from_window,
+                        camera,
+                    },
+                })
+            })
+            .collect::<Result<Vec<ViewOut>, OnnxError>>()?;
         let mut all_points = Vec::with_capacity(s);
         let mut all_conf = Vec::with_capacity(s);
         let mut raws = Vec::with_capacity(s);
-        for i in 0..s {
-            let (cam_from_window, camera) = decode_pose_enc(&pose[i * 9..i * 9 + 9], w, h)?;
-            let d = &depth[i * hw..(i + 1) * hw];
-            let (conf, other) = match self.opts.points_from {
-                PointSource::DepthAndCamera => {
-                    (&dconf[i * hw..(i + 1) * hw], &pconf[i * hw..(i + 1) * hw])
-                }
-                PointSource::PointHead => {
-                    (&pconf[i * hw..(i + 1) * hw], &dconf[i * hw..(i + 1) * hw])
-                }
-            };
-            let depth_v: Vec<f32> = d
-                .par_iter()
-                .map(|&z| {
-                    if z.is_finite() && z > 0.0 {
-                        z
-                    } else {
-                        f32::NAN
-                    }
-                })
-                .collect();
-            let points: Vec<[f32; 3]> = match self.opts.points_from {
-                PointSource::DepthAndCamera => {
-                    unproject_to_world(&depth_v, w, &camera, &cam_from_window)
-                }
-                PointSource::PointHead => wpts[i * hw * 3..(i + 1) * hw * 3]
-                    .par_chunks_exact(3)
-                    .map(|p| [p[0], p[1], p[2]])
-                    .collect(),
-            };
-            let mut entropy = vec![0.0f32; hw];
-            match feats {
-                Some((c, data)) => {
-                    entropy_channel_major(&data[i * c * hw..(i + 1) * c * hw], c, &mut entropy)?
-                }
-                None => entropy
-                    .par_iter_mut()
-                    .zip(conf.par_iter())
-                    .for_each(|(e, &c)| *e = uncertainty_from_confidence(c)),
-            }
-            all_points.push(points);
-            all_conf.push(conf.to_vec());
-            raws.push(ViewRaw {
-                depth: depth_v,
-                other_conf: other.to_vec(),
-                entropy,
-                cam_from_window,
-                camera,
-            });
+        for v in decoded {
+            all_points.push(v.points);
+            all_conf.push(v.confidence);
+            raws.push(v.raw);
         }
         t.postprocess += t2.elapsed();
         Ok(WindowOut {
@@ -457,36 +482,64 @@ impl OnnxBackbone {
     }
 }
 
-/// Points in the window frame from depth at model resolution (COLMAP pixel centres).
-fn unproject_to_world(
+/// Rows of a model-resolution map per parallel task.
+const ROWS_PER_TASK: usize = 16;
+
+/// `f` of every element of a map `w` wide, in parallel over row bands.
+fn par_map(src: &[f32], w: usize, f: impl Fn(f32) -> f32 + Sync) -> Vec<f32> {
+    let mut out = vec![0.0f32; src.len()];
+    out.par_chunks_mut(ROWS_PER_TASK * w.max(1))
+        .zip(src.par_chunks(ROWS_PER_TASK * w.max(1)))
+        .for_each(|(o, s)| {
+            for (o, &v) in o.iter_mut().zip(s) {
+                *o = f(v);
+            }
+        });
+    out
+}
+
+/// A model depth, or NaN where it is not a positive finite number.
+#[inline(always)]
+fn valid_depth(z: f32) -> f32 {
+    if z.is_finite() && z > 0.0 {
+        z
+    } else {
+        f32::NAN
+    }
+}
+
+/// Points in the window frame from depth at model resolution (COLMAP pixel centres), in f32
+/// (the model's own precision). NaN depth gives NaN points (no branch: it propagates).
+fn unproject_to_window(
     depth: &[f32],
     w: usize,
     cam: &Camera,
     cam_from_window: &Rigid3,
 ) -> Vec<[f32; 3]> {
     let window_from_cam = cam_from_window.inverse();
-    let r = window_from_cam.rotation_matrix();
-    let t = window_from_cam.translation;
-    let (ifx, ify, cx, cy) = (1.0 / cam.fx, 1.0 / cam.fy, cam.cx, cam.cy);
-    let mut out = vec![[f32::NAN; 3]; depth.len()];
-    out.par_chunks_mut(w)
-        .zip(depth.par_chunks(w))
+    let rm = window_from_cam.rotation_matrix();
+    let r: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| rm[(i, j)] as f32));
+    let t = window_from_cam.translation.map(|v| v as f32);
+    let xs: Vec<f32> = (0..w)
+        .map(|c| ((c as f64 + 0.5 - cam.cx) / cam.fx) as f32)
+        .collect();
+    let (ify, cy) = (1.0 / cam.fy, cam.cy);
+    let mut out = vec![[0.0f32; 3]; depth.len()];
+    out.par_chunks_mut(ROWS_PER_TASK * w)
+        .zip(depth.par_chunks(ROWS_PER_TASK * w))
         .enumerate()
-        .for_each(|(row, (o, d))| {
-            let y = (row as f64 + 0.5 - cy) * ify;
-            for (col, (p, &z)) in o.iter_mut().zip(d).enumerate() {
-                if z.is_nan() {
-                    continue;
+        .for_each(|(band, (o, d))| {
+            for (k, (o, d)) in o.chunks_exact_mut(w).zip(d.chunks_exact(w)).enumerate() {
+                let row = band * ROWS_PER_TASK + k;
+                let y = ((row as f64 + 0.5 - cy) * ify) as f32;
+                let ry = [r[0][1] * y, r[1][1] * y, r[2][1] * y];
+                for ((p, &z), &x) in o.iter_mut().zip(d).zip(&xs) {
+                    *p = [
+                        (r[0][0] * x + ry[0] + r[0][2]) * z + t.x,
+                        (r[1][0] * x + ry[1] + r[1][2]) * z + t.y,
+                        (r[2][0] * x + ry[2] + r[2][2]) * z + t.z,
+                    ];
                 }
-                let z = f64::from(z);
-                let x = (col as f64 + 0.5 - cx) * ifx * z;
-                let yz = y * z;
-                let q = Vec3::new(
-                    r[(0, 0)] * x + r[(0, 1)] * yz + r[(0, 2)] * z + t.x,
-                    r[(1, 0)] * x + r[(1, 1)] * yz + r[(1, 2)] * z + t.y,
-                    r[(2, 0)] * x + r[(2, 1)] * yz + r[(2, 2)] * z + t.z,
-                );
-                *p = [q.x as f32, q.y as f32, q.z as f32];
             }
         });
     out
@@ -517,16 +570,21 @@ fn resample<T: Copy + Send + Sync>(
     out
 }
 
-fn apply_sim3(t: &Sim3, p: [f32; 3]) -> [f32; 3] {
-    if p[0].is_nan() {
-        return p;
-    }
-    let q = t.transform_point(&Vec3::new(
-        f64::from(p[0]),
-        f64::from(p[1]),
-        f64::from(p[2]),
-    ));
-    [q.x as f32, q.y as f32, q.z as f32]
+/// `p ← s R p + t` for every point, in f32 (NaN points stay NaN), in parallel.
+fn sim3_in_place(t: &Sim3, points: &mut [[f32; 3]]) {
+    let m = t.rotation.to_rotation_matrix().into_inner() * t.scale;
+    let m: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)] as f32));
+    let tr = t.translation.map(|v| v as f32);
+    points.par_chunks_mut(1 << 14).for_each(|c| {
+        for p in c {
+            let [x, y, z] = *p;
+            *p = [
+                m[0][0] * x + m[0][1] * y + m[0][2] * z + tr.x,
+                m[1][0] * x + m[1][1] * y + m[1][2] * z + tr.y,
+                m[2][0] * x + m[2][1] * y + m[2][2] * z + tr.z,
+            ];
+        }
+    });
 }
 
 impl Backbone for OnnxBackbone {
@@ -670,18 +728,14 @@ impl Backbone for OnnxBackbone {
                 .take()
                 .ok_or_else(|| OnnxError::Input(format!("view {v} taken twice")))?;
             let world_from_window = alignment[wi].world_from_window;
-            let (points, depth) = if wi == 0 {
-                (points, raw.depth)
-            } else {
+            let (mut points, mut depth) = (points, raw.depth);
+            if wi != 0 {
+                sim3_in_place(&world_from_window, &mut points);
                 let s = world_from_window.scale as f32;
-                (
-                    points
-                        .par_iter()
-                        .map(|p| apply_sim3(&world_from_window, *p))
-                        .collect(),
-                    raw.depth.par_iter().map(|z| z * s).collect(),
-                )
-            };
+                depth
+                    .par_chunks_mut(1 << 14)
+                    .for_each(|d| d.iter_mut().for_each(|z| *z *= s));
+            }
             // cam_from_world = cam_from_window ∘ window_from_world, the camera frame scaled with it
             let cam_from_world = world_from_window.transform_cam_from_world(&raw.cam_from_window);
             let w = plan.model_w;

@@ -60,8 +60,9 @@ pub struct ChunkAlignOptions {
     /// Huber IRLS: `delta` in the (normalised) units of the earlier window, and the number of
     /// re-weightings. Default δ = 0.1, 5 iterations.
     pub huber: HuberOptions,
-    /// At most this many point pairs per window pair (an even, deterministic subsample).
-    /// Default 200 000.
+    /// At most this many shared pixels per window pair are considered (an even, deterministic
+    /// subsample of the shared views' pixels, taken before the confidence filter; the medians
+    /// are over it too). 7 parameters need far fewer; more only costs time. Default 50 000.
     pub max_points: usize,
     /// Estimate the scale too (VGGT-style models normalise each window's scale). Default true.
     pub with_scale: bool,
@@ -72,7 +73,7 @@ impl Default for ChunkAlignOptions {
         Self {
             conf_fraction: 0.1,
             huber: HuberOptions::default(),
-            max_points: 200_000,
+            max_points: 50_000,
             with_scale: true,
         }
     }
@@ -146,10 +147,8 @@ fn overlap_pairs(
         )));
     }
     let valid = |p: &[f32; 3], c: f32| c.is_finite() && p.iter().all(|x| x.is_finite());
-    // medians of each window's confidence over the shared views
-    let mut ca = Vec::new();
-    let mut cb = Vec::new();
-    for v in shared.clone() {
+    let mut views = Vec::with_capacity(shared.len());
+    for v in shared {
         let (pa, a_c) = window_view(a, v)?;
         let (pb, b_c) = window_view(b, v)?;
         if pa.len() != pb.len() {
@@ -161,50 +160,50 @@ fn overlap_pairs(
                 b.views
             )));
         }
-        ca.extend(
-            pa.iter()
-                .zip(a_c)
-                .filter(|(p, c)| valid(p, **c))
-                .map(|(_, c)| *c),
-        );
-        cb.extend(
-            pb.iter()
-                .zip(b_c)
-                .filter(|(p, c)| valid(p, **c))
-                .map(|(_, c)| *c),
-        );
+        views.push((pa, a_c, pb, b_c));
     }
+    // an even, deterministic subsample of the shared pixels, taken before anything else:
+    // every `stride`-th pixel of the shared views (in order), at most `max_points`
+    let total: usize = views.iter().map(|v| v.0.len()).sum();
+    let stride = total.div_ceil(opts.max_points).max(1);
+    let sample = |f: &mut dyn FnMut(usize, usize)| {
+        let mut g0 = 0usize; // global index of the view's first pixel
+        for (k, v) in views.iter().enumerate() {
+            let first = (stride - g0 % stride) % stride;
+            for i in (first..v.0.len()).step_by(stride) {
+                f(k, i);
+            }
+            g0 += v.0.len();
+        }
+    };
+    // medians of each window's confidence over the sampled valid pixels
+    let mut ca = Vec::with_capacity(opts.max_points);
+    let mut cb = Vec::with_capacity(opts.max_points);
+    sample(&mut |k, i| {
+        let (pa, a_c, pb, b_c) = views[k];
+        if valid(&pa[i], a_c[i]) {
+            ca.push(a_c[i]);
+        }
+        if valid(&pb[i], b_c[i]) {
+            cb.push(b_c[i]);
+        }
+    });
     let (ta, tb) = (
         opts.conf_fraction as f32 * median(ca),
         opts.conf_fraction as f32 * median(cb),
     );
-    let mut src = Vec::new();
-    let mut dst = Vec::new();
-    let mut w = Vec::new();
-    for v in shared {
-        let (pa, a_c) = window_view(a, v)?;
-        let (pb, b_c) = window_view(b, v)?;
-        for i in 0..pa.len() {
-            let (c1, c2) = (a_c[i], b_c[i]);
-            if valid(&pa[i], c1)
-                && valid(&pb[i], c2)
-                && c1 > ta
-                && c2 > tb
-                && c1 >= 0.0
-                && c2 >= 0.0
-            {
-                src.push(pb[i]);
-                dst.push(pa[i]);
-                w.push((f64::from(c1) * f64::from(c2)).sqrt());
-            }
+    let mut src = Vec::with_capacity(opts.max_points);
+    let mut dst = Vec::with_capacity(opts.max_points);
+    let mut w = Vec::with_capacity(opts.max_points);
+    sample(&mut |k, i| {
+        let (pa, a_c, pb, b_c) = views[k];
+        let (c1, c2) = (a_c[i], b_c[i]);
+        if valid(&pa[i], c1) && valid(&pb[i], c2) && c1 > ta && c2 > tb && c1 >= 0.0 && c2 >= 0.0 {
+            src.push(pb[i]);
+            dst.push(pa[i]);
+            w.push((f64::from(c1) * f64::from(c2)).sqrt());
         }
-    }
-    if src.len() > opts.max_points {
-        let stride = src.len().div_ceil(opts.max_points);
-        src = src.into_iter().step_by(stride).collect();
-        dst = dst.into_iter().step_by(stride).collect();
-        w = w.into_iter().step_by(stride).collect();
-    }
+    });
     Ok((src, dst, w))
 }
 

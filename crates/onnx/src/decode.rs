@@ -56,14 +56,18 @@ fn exp_neg(x: f32) -> f32 {
     const LN2_LO: f32 = 1.428_606_8e-6;
     const MAGIC: f32 = 12_582_912.0; // 1.5 · 2^23: adding it rounds to an integer
     let x = x.max(-87.0);
-    let n = (x * LOG2E + MAGIC) - MAGIC;
+    // `t = n + MAGIC` holds the integer `n` in its low mantissa bits: read it with integer
+    // ops (a float → int `as` cast saturates, which does not vectorise)
+    let t = x * LOG2E + MAGIC;
+    let n = t - MAGIC;
+    let ni = t.to_bits().wrapping_sub(MAGIC.to_bits()) as i32;
     let r = x - n * LN2_HI - n * LN2_LO;
     // degree-6 Taylor polynomial on |r| <= ln2/2 (error < 2e-7 relative)
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let bits = ((n as i32 + 127) as u32) << 23;
+    let bits = (ni.wrapping_add(127) as u32) << 23;
     p * f32::from_bits(bits)
 }
 
@@ -103,33 +107,38 @@ pub fn entropy_channel_major(
         )));
     }
     let inv_log_c = 1.0 / (channels as f32).ln();
+    const EXP_MASK: u32 = 0x7f80_0000;
     out.par_chunks_mut(BLOCK).enumerate().for_each(|(bi, o)| {
         let p0 = bi * BLOCK;
         let len = o.len();
         let mut max = [f32::NEG_INFINITY; BLOCK];
         let mut z = [0.0f32; BLOCK];
         let mut zl = [0.0f32; BLOCK];
-        let mut finite = true;
+        let (max, z, zl) = (&mut max[..len], &mut z[..len], &mut zl[..len]);
+        // any non-finite logit in the block (an integer OR reduction, vectorised)
+        let mut nonfinite = 0u32;
         for c in 0..channels {
-            let l = &feat[c * n + p0..c * n + p0 + len];
-            for (m, &v) in max[..len].iter_mut().zip(l) {
+            let l = &feat[c * n + p0..][..len];
+            for (m, &v) in max.iter_mut().zip(l) {
                 *m = m.max(v);
             }
-            finite &= l.iter().all(|v| v.is_finite());
+            nonfinite |= l.iter().fold(0u32, |a, v| {
+                a | u32::from(v.to_bits() & EXP_MASK == EXP_MASK)
+            });
         }
         for c in 0..channels {
-            let l = &feat[c * n + p0..c * n + p0 + len];
-            for i in 0..len {
-                let x = l[i] - max[i];
+            let l = &feat[c * n + p0..][..len];
+            for (((zi, zli), &m), &v) in z.iter_mut().zip(zl.iter_mut()).zip(max.iter()).zip(l) {
+                let x = v - m;
                 let e = exp_neg(x);
-                z[i] += e;
-                zl[i] += e * x;
+                *zi += e;
+                *zli += e * x;
             }
         }
-        for i in 0..len {
-            o[i] = ((ln_ge1(z[i]) - zl[i] / z[i]) * inv_log_c).clamp(0.0, 1.0);
+        for ((oi, &zi), &zli) in o.iter_mut().zip(z.iter()).zip(zl.iter()) {
+            *oi = ((ln_ge1(zi) - zli / zi) * inv_log_c).clamp(0.0, 1.0);
         }
-        if !finite {
+        if nonfinite != 0 {
             let mut logits = vec![0.0f32; channels];
             for (i, oi) in o.iter_mut().enumerate() {
                 let p = p0 + i;

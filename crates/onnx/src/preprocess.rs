@@ -9,7 +9,7 @@
 //! (`y_m = y_r − crop_top`).
 
 use crate::OnnxError;
-use fast_image_resize::{self as fr, images::TypedImage, images::TypedImageRef, pixels::F32x3};
+use fast_image_resize::{self as fr, images::Image, images::ImageRef};
 use retrofit_core::{Camera, Map2};
 
 /// How an input image of `input_w × input_h` becomes a `model_w × model_h` model input: resize
@@ -218,11 +218,13 @@ pub fn vggt_camera(fov_h: f64, fov_w: f64, w: usize, h: usize) -> Result<Camera,
 /// The shift from VGGT's integer-pixel-centre coordinates to COLMAP's (0.5, 0.5) convention.
 pub const VGGT_PIXEL_CENTRE_SHIFT: f64 = 0.5;
 
-/// Resizes views into a model input tensor. Keeps its buffers between calls.
+/// Resizes views into a model input tensor. Keeps its buffers between calls (reuse one per
+/// view slot: a fresh buffer costs page faults on every call).
 #[derive(Default)]
 pub struct Preprocessor {
     resizer: fr::Resizer,
-    src: Vec<F32x3>,
+    /// The resized image (`resized_w × resized_h`, interleaved RGB).
+    resized: Vec<[f32; 3]>,
 }
 
 impl std::fmt::Debug for Preprocessor {
@@ -231,9 +233,36 @@ impl std::fmt::Debug for Preprocessor {
     }
 }
 
+/// Crop `src` (`src_w` wide) at (`left`, `top`), clamp to [0, 1] and write it channel-major.
+fn write_planes(
+    src: &[[f32; 3]],
+    src_w: usize,
+    left: usize,
+    top: usize,
+    (mw, mh): (usize, usize),
+    out: &mut [f32],
+) {
+    let plane = mw * mh;
+    let (r_out, rest) = out.split_at_mut(plane);
+    let (g_out, b_out) = rest.split_at_mut(plane);
+    let rows = r_out
+        .chunks_exact_mut(mw)
+        .zip(g_out.chunks_exact_mut(mw))
+        .zip(b_out.chunks_exact_mut(mw));
+    for (r, ((ro, go), bo)) in rows.enumerate() {
+        let row = &src[(r + top) * src_w + left..][..mw];
+        for (((p, ro), go), bo) in row.iter().zip(ro).zip(go).zip(bo) {
+            *ro = p[0].clamp(0.0, 1.0);
+            *go = p[1].clamp(0.0, 1.0);
+            *bo = p[2].clamp(0.0, 1.0);
+        }
+    }
+}
+
 impl Preprocessor {
-    /// Resize `rgb` (bicubic, Catmull-Rom) per `plan`, crop, clamp to [0, 1], and write it
-    /// channel-major into `out` (`3 × model_h × model_w` floats).
+    /// Resize `rgb` (bicubic, Catmull-Rom, on f32 pixels: no quantisation) per `plan`, crop,
+    /// clamp to [0, 1], and write it channel-major into `out` (`3 × model_h × model_w`
+    /// floats).
     pub fn write_chw(
         &mut self,
         rgb: &Map2<[f32; 3]>,
@@ -249,41 +278,35 @@ impl Preprocessor {
             )));
         }
         rgb.check_size(plan.input_w, plan.input_h)?;
-        let plane = mw * mh;
-        let (r_out, rest) = out.split_at_mut(plane);
-        let (g_out, b_out) = rest.split_at_mut(plane);
-        let mut write = |src: &[[f32; 3]], src_w: usize| {
-            for r in 0..mh {
-                let row = &src[(r + plan.crop_top) * src_w + plan.crop_left..][..mw];
-                let (ro, go, bo) = (
-                    &mut r_out[r * mw..(r + 1) * mw],
-                    &mut g_out[r * mw..(r + 1) * mw],
-                    &mut b_out[r * mw..(r + 1) * mw],
-                );
-                for (c, p) in row.iter().enumerate() {
-                    ro[c] = p[0].clamp(0.0, 1.0);
-                    go[c] = p[1].clamp(0.0, 1.0);
-                    bo[c] = p[2].clamp(0.0, 1.0);
-                }
-            }
-        };
+        let (left, top) = (plan.crop_left, plan.crop_top);
         if plan.resized_w == plan.input_w && plan.resized_h == plan.input_h {
-            write(rgb.as_slice(), plan.input_w);
+            write_planes(rgb.as_slice(), plan.input_w, left, top, (mw, mh), out);
             return Ok(());
         }
-        self.src.clear();
-        self.src
-            .extend(rgb.as_slice().iter().map(|p| F32x3::new(*p)));
-        let src = TypedImageRef::new(plan.input_w as u32, plan.input_h as u32, &self.src)
-            .map_err(|e| OnnxError::Resize(e.to_string()))?;
-        let mut dst = TypedImage::<F32x3>::new(plan.resized_w as u32, plan.resized_h as u32);
+        let err = |e: &dyn std::fmt::Display| OnnxError::Resize(e.to_string());
+        // the pixels are read and written in place, as bytes (no conversion copies)
+        let src = ImageRef::new(
+            plan.input_w as u32,
+            plan.input_h as u32,
+            bytemuck::cast_slice(rgb.as_slice()),
+            fr::PixelType::F32x3,
+        )
+        .map_err(|e| err(&e))?;
+        self.resized
+            .resize(plan.resized_w * plan.resized_h, [0.0; 3]);
+        let mut dst = Image::from_slice_u8(
+            plan.resized_w as u32,
+            plan.resized_h as u32,
+            bytemuck::cast_slice_mut(&mut self.resized),
+            fr::PixelType::F32x3,
+        )
+        .map_err(|e| err(&e))?;
         let opts = fr::ResizeOptions::new()
             .resize_alg(fr::ResizeAlg::Convolution(fr::FilterType::CatmullRom));
         self.resizer
-            .resize_typed(&src, &mut dst, &opts)
-            .map_err(|e| OnnxError::Resize(e.to_string()))?;
-        let px: Vec<[f32; 3]> = dst.pixels().iter().map(|p| p.0).collect();
-        write(&px, plan.resized_w);
+            .resize(&src, &mut dst, &opts)
+            .map_err(|e| err(&e))?;
+        write_planes(&self.resized, plan.resized_w, left, top, (mw, mh), out);
         Ok(())
     }
 }

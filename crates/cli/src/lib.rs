@@ -43,6 +43,8 @@ enum Command {
     Demo(commands::demo::Args),
     /// Fit the learned selector and the fusion gate on synthetic scenes with ground truth.
     TrainGate(commands::train::Args),
+    /// The reconstruction benchmark: coarse / sparse / dense, ablations and selector curves.
+    BenchRecon(commands::bench_recon::Args),
 }
 
 /// Parse the arguments, run the command, report an error once and return the exit code.
@@ -57,6 +59,7 @@ pub fn main() -> ExitCode {
         Command::Reconstruct(a) => commands::reconstruct::run(&ctx, a),
         Command::Demo(a) => commands::demo::run(&ctx, a),
         Command::TrainGate(a) => commands::train::run(&ctx, a),
+        Command::BenchRecon(a) => commands::bench_recon::run(&ctx, a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -21,7 +21,10 @@ pub mod training;
 
 pub use options::{BackboneKind, Mode, ReconstructOptions};
 pub use progress::{NoProgress, Progress};
-pub use run::{Reconstruction, StageTimes, ViewMaps, ViewReport, reconstruct};
+pub use run::{
+    Prepared, Reconstruction, RefineCache, StageTimes, ViewMaps, ViewReport, finish, prepare,
+    reconstruct,
+};
 
 use thiserror::Error;
 

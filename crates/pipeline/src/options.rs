@@ -68,6 +68,14 @@ pub struct ReconstructOptions {
     pub fuse: retrofit_fuse::FuseOptions,
     /// Keep the per-view maps in the result (for `--dump` and benchmarks).
     pub keep_maps: bool,
+    /// Fuse the depth maps into a cloud (default); false stops at the per-view depth maps
+    /// (benchmarks of per-pixel metrics), leaving the cloud empty.
+    pub fuse_cloud: bool,
+    /// Selector model (learned selector and calibrations) instead of the committed
+    /// `weights/selector.json`.
+    pub selector_model: Option<retrofit_select::LearnedModel>,
+    /// Fusion gate instead of the committed `weights/gate.json`.
+    pub gate: Option<retrofit_select::Gate>,
 }
 
 impl Default for ReconstructOptions {
@@ -87,6 +95,9 @@ impl Default for ReconstructOptions {
             fusion: retrofit_select::FusionMode::Gated,
             fuse: retrofit_fuse::FuseOptions::default(),
             keep_maps: false,
+            fuse_cloud: true,
+            selector_model: None,
+            gate: None,
         }
     }
 }

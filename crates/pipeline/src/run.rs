@@ -108,15 +108,145 @@ fn resize_rgb(rgb: &Map2<[u8; 3]>, w: usize, h: usize) -> Map2<[u8; 3]> {
     })
 }
 
-/// Run the pipeline on a scene.
+/// The scene loaded and the backbone run once: everything the later stages need. Build it with
+/// [`prepare`], then run the rest of the pipeline with [`finish`] as many times as wanted (the
+/// benchmark harness evaluates many selector / fusion variants on one backbone pass).
+pub struct Prepared<'s> {
+    pub(crate) views: Vec<Loaded<'s>>,
+    /// Reports of the views that failed to load.
+    pub(crate) skipped: Vec<ViewReport>,
+    pub(crate) sources: Vec<Vec<usize>>,
+    pub(crate) predictions: Vec<Result<BackboneView, String>>,
+    /// Whether the backbone ran at full resolution (dense mode).
+    pub(crate) full_resolution: bool,
+    pub(crate) backbone_name: String,
+    pub(crate) uncertainty: Option<UncertaintySource>,
+    pub(crate) sim3_rms: Option<f64>,
+    pub(crate) load_s: f64,
+    pub(crate) backbone_s: f64,
+}
+
+impl std::fmt::Debug for Prepared<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Prepared")
+            .field("views", &self.views.len())
+            .field("skipped", &self.skipped.len())
+            .field("full_resolution", &self.full_resolution)
+            .field("backbone", &self.backbone_name)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Prepared<'_> {
+    /// The number of loaded views.
+    pub fn len(&self) -> usize {
+        self.views.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.views.is_empty()
+    }
+    /// The image of loaded view `i`.
+    pub fn image(&self, i: usize) -> &Image {
+        self.views[i].image
+    }
+    /// Output-resolution camera of loaded view `i`.
+    pub fn camera(&self, i: usize) -> &Camera {
+        &self.views[i].camera
+    }
+    /// The backbone's prediction for view `i` (or why it failed).
+    pub fn prediction(&self, i: usize) -> Result<&BackboneView, &str> {
+        self.predictions[i].as_ref().map_err(String::as_str)
+    }
+    /// Source views of view `i` (indices of loaded views).
+    pub fn sources(&self, i: usize) -> &[usize] {
+        &self.sources[i]
+    }
+    /// Seconds spent loading and in the backbone.
+    pub fn times(&self) -> (f64, f64) {
+        (self.load_s, self.backbone_s)
+    }
+
+    /// The selector features of view `i` at backbone resolution: the backbone's maps, the
+    /// image gradient and the cross-view consistency with its source views' predictions.
+    pub fn features(&self, i: usize) -> Option<retrofit_select::PixelFeatures> {
+        let bv = self.predictions[i].as_ref().ok()?;
+        let v = &self.views[i];
+        let gray_low = retrofit_stereo::resize_area(&v.gray, bv.depth.width(), bv.depth.height());
+        let nbs: Vec<&BackboneView> = self.sources[i]
+            .iter()
+            .filter_map(|&j| self.predictions[j].as_ref().ok())
+            .collect();
+        let consistency =
+            (!nbs.is_empty()).then(|| retrofit_select::cross_view_consistency(bv, &nbs));
+        Some(retrofit_select::compute_features(
+            bv,
+            &gray_low,
+            consistency.as_ref(),
+        ))
+    }
+
+    /// Refine **every** pixel of every view (for benchmarks): because a pixel's refinement does
+    /// not depend on the rest of the selection, [`finish`] with this cache gives exactly the
+    /// result of refining the selected pixels, for any selection.
+    pub fn refine_all(
+        &self,
+        opts: &ReconstructOptions,
+        progress: &dyn Progress,
+    ) -> Result<RefineCache, PipelineError> {
+        progress.stage("refine every pixel", self.views.len() as u64);
+        let mut per_view = Vec::with_capacity(self.views.len());
+        for (i, v) in self.views.iter().enumerate() {
+            let out = match &self.predictions[i] {
+                Ok(bv) if !self.sources[i].is_empty() => {
+                    let (w, h) = (v.camera.width, v.camera.height);
+                    let all: Vec<(u32, u32)> =
+                        (0..h).flat_map(|r| (0..w).map(move |c| (c, r))).collect();
+                    Some(refine_view(
+                        &self.views,
+                        i,
+                        &self.sources[i],
+                        bv,
+                        &all,
+                        opts,
+                    )?)
+                }
+                _ => None,
+            };
+            per_view.push(out);
+            progress.advance(1);
+        }
+        progress.finish();
+        Ok(RefineCache { per_view })
+    }
+}
+
+/// Every pixel refined, per view, row-major (see [`Prepared::refine_all`]).
+#[derive(Debug, Clone)]
+pub struct RefineCache {
+    pub per_view: Vec<Option<retrofit_refine::RefineOutput>>,
+}
+
+/// Run the pipeline on a scene: [`prepare`] then [`finish`].
 pub fn reconstruct(
     scene: &Eth3dScene,
     opts: &ReconstructOptions,
     progress: &dyn Progress,
 ) -> Result<Reconstruction, PipelineError> {
-    opts.validate()?;
     let t_total = Instant::now();
-    let mut times = StageTimes::default();
+    let prepared = prepare(scene, opts, progress)?;
+    let mut rec = finish(&prepared, opts, progress, None)?;
+    rec.times.total_s = t_total.elapsed().as_secs_f64();
+    Ok(rec)
+}
+
+/// Load the scene and run the backbone for every view: at low resolution, or at full
+/// resolution for `Mode::Dense`.
+pub fn prepare<'s>(
+    scene: &'s Eth3dScene,
+    opts: &ReconstructOptions,
+    progress: &dyn Progress,
+) -> Result<Prepared<'s>, PipelineError> {
+    opts.validate()?;
     let model = &scene.model;
     let images = scene.views();
     if images.is_empty() {
@@ -138,13 +268,13 @@ pub fn reconstruct(
         .collect();
     progress.finish();
     let mut views: Vec<Loaded<'_>> = Vec::new();
-    let mut reports = Vec::new();
+    let mut skipped = Vec::new();
     for (image, r) in images.iter().zip(loaded) {
         match r {
             Ok(v) => views.push(v),
             Err(why) => {
                 tracing::warn!("view {}: {why}; skipped", image.name);
-                reports.push(skipped_report(image, why));
+                skipped.push(skipped_report(image, why));
             }
         }
     }
@@ -156,21 +286,65 @@ pub fn reconstruct(
     if views.iter().all(|v| v.depth_range.is_none()) {
         return Err(PipelineError::NoDepthRange);
     }
-    times.load_s = t.elapsed().as_secs_f64();
+    let load_s = t.elapsed().as_secs_f64();
 
     let sources = source_indices(model, &views, opts.num_sources);
 
     // 2. Backbone (or the dense sweep) for every view.
     let t = Instant::now();
-    let level_full = opts.mode == Mode::Dense;
+    let full_resolution = opts.mode == Mode::Dense;
     let inputs: Vec<BackboneInput> = views
         .iter()
         .enumerate()
-        .map(|(i, v)| backbone_input(i, v, &sources[i], opts, level_full))
+        .map(|(i, v)| backbone_input(i, v, &sources[i], opts, full_resolution))
         .collect();
     let (predictions, backbone_name, uncertainty, sim3_rms) =
         run_backbone(&views, &inputs, opts, progress)?;
-    times.backbone_s = t.elapsed().as_secs_f64();
+    Ok(Prepared {
+        views,
+        skipped,
+        sources,
+        predictions,
+        full_resolution,
+        backbone_name,
+        uncertainty,
+        sim3_rms,
+        load_s,
+        backbone_s: t.elapsed().as_secs_f64(),
+    })
+}
+
+/// Selection, refinement, gating (sparse mode) and fusion on a [`Prepared`] scene. `opts.mode`
+/// must match how it was prepared (dense needs a full-resolution preparation, coarse and sparse
+/// a low-resolution one). With `cache`, refinements are looked up instead of computed (bit-
+/// identical; the refine time is then the lookup's).
+pub fn finish(
+    prepared: &Prepared<'_>,
+    opts: &ReconstructOptions,
+    progress: &dyn Progress,
+    cache: Option<&RefineCache>,
+) -> Result<Reconstruction, PipelineError> {
+    opts.validate()?;
+    if prepared.full_resolution != (opts.mode == Mode::Dense) {
+        return Err(PipelineError::InvalidOptions(format!(
+            "mode {} on a scene prepared for {}",
+            opts.mode,
+            if prepared.full_resolution {
+                "the dense (full-resolution) sweep"
+            } else {
+                "the low-resolution backbone"
+            }
+        )));
+    }
+    let t_total = Instant::now();
+    let mut times = StageTimes {
+        load_s: prepared.load_s,
+        backbone_s: prepared.backbone_s,
+        ..StageTimes::default()
+    };
+    let views = &prepared.views;
+    let sources = &prepared.sources;
+    let predictions = &prepared.predictions;
 
     let mut works: Vec<Option<Work>> = Vec::with_capacity(views.len());
     let mut maps = Vec::new();
@@ -179,16 +353,22 @@ pub fn reconstruct(
     let mut view_reports = Vec::new();
     let selector = match opts.mode {
         Mode::Sparse => Some(
-            retrofit_select::Selector::new(opts.select.clone())
-                .map_err(|e| PipelineError::Select(e.to_string()))?,
+            match &opts.selector_model {
+                Some(m) => retrofit_select::Selector::with_model(opts.select.clone(), m.clone()),
+                None => retrofit_select::Selector::new(opts.select.clone()),
+            }
+            .map_err(|e| PipelineError::Select(e.to_string()))?,
         ),
         _ => None,
     };
-    let gate = retrofit_select::Gate::default_weights();
+    let gate = opts
+        .gate
+        .clone()
+        .unwrap_or_else(retrofit_select::Gate::default_weights);
     if opts.mode == Mode::Sparse {
         progress.stage("refine", views.len() as u64);
     }
-    for (i, (v, pred)) in views.iter().zip(&predictions).enumerate() {
+    for (i, (v, pred)) in views.iter().zip(predictions).enumerate() {
         let report_base = |skipped: Option<String>, sel: usize, w: u32, h: u32| ViewReport {
             name: v.image.name.clone(),
             skipped,
@@ -248,9 +428,9 @@ pub fn reconstruct(
                 let Some(selector) = selector.as_ref() else {
                     return Err(PipelineError::Select("no selector".into()));
                 };
-                let gray_low =
-                    retrofit_stereo::resize_area(&v.gray, bv.depth.width(), bv.depth.height());
-                let features = retrofit_select::compute_features(bv, &gray_low, None);
+                let features = prepared
+                    .features(i)
+                    .ok_or_else(|| PipelineError::Select("no features".into()))?;
                 let score_low = selector.score(&features);
                 let score_full = score_low.resize_nearest(w, h);
                 let selected = selector.select(&score_full);
@@ -264,7 +444,13 @@ pub fn reconstruct(
                 let mut refined_map = opts.keep_maps.then(|| Map2::filled(w, h, f32::NAN));
                 let mut selected_map = opts.keep_maps.then(|| Map2::filled(w, h, false));
                 if !selected.is_empty() && !sources[i].is_empty() {
-                    let out = refine_view(&views, i, &sources[i], bv, &selected, opts)?;
+                    let out = match cache
+                        .and_then(|c| c.per_view.get(i))
+                        .and_then(|o| o.as_ref())
+                    {
+                        Some(all) => lookup(all, w, &selected),
+                        None => refine_view(views, i, &sources[i], bv, &selected, opts)?,
+                    };
                     times.refine_s += t.elapsed().as_secs_f64();
                     let t = Instant::now();
                     for (k, &(c, r)) in selected.iter().enumerate() {
@@ -337,9 +523,15 @@ pub fn reconstruct(
         .filter_map(|(i, w)| w.as_ref().map(|w| (i, w)))
         .collect();
     if kept.is_empty() {
-        return Err(PipelineError::NoUsableView(
-            "no view produced a depth map".into(),
-        ));
+        let why: Vec<String> = view_reports
+            .iter()
+            .chain(&prepared.skipped)
+            .filter_map(|r| r.skipped.as_ref().map(|w| format!("{}: {w}", r.name)))
+            .collect();
+        return Err(PipelineError::NoUsableView(format!(
+            "no view produced a depth map ({})",
+            why.join("; ")
+        )));
     }
     let neighbours: Vec<Vec<usize>> = kept
         .iter()
@@ -363,29 +555,49 @@ pub fn reconstruct(
             neighbours: n,
         })
         .collect();
-    let cloud = retrofit_fuse::fuse(&fuse_views, &opts.fuse)
-        .map_err(|e| PipelineError::Fuse(e.to_string()))?;
+    let cloud = if opts.fuse_cloud {
+        retrofit_fuse::fuse(&fuse_views, &opts.fuse)
+            .map_err(|e| PipelineError::Fuse(e.to_string()))?
+    } else {
+        FusedCloud::default()
+    };
     progress.advance(1);
     progress.finish();
     times.fuse_s = t.elapsed().as_secs_f64();
-    times.total_s = t_total.elapsed().as_secs_f64();
+    times.total_s = prepared.load_s + prepared.backbone_s + t_total.elapsed().as_secs_f64();
 
     let mut all_reports = view_reports;
-    all_reports.extend(reports);
+    all_reports.extend(prepared.skipped.iter().cloned());
     Ok(Reconstruction {
         cloud,
         views: all_reports,
         maps,
         times,
-        backbone: backbone_name,
-        uncertainty,
+        backbone: prepared.backbone_name.clone(),
+        uncertainty: prepared.uncertainty,
         selected_fraction: if total_pixels > 0 {
             total_selected as f64 / total_pixels as f64
         } else {
             0.0
         },
-        sim3_residual_rms: sim3_rms,
+        sim3_residual_rms: prepared.sim3_rms,
     })
+}
+
+/// The cached refinement of every pixel (row-major, image width `w`) at `selected`.
+fn lookup(
+    all: &retrofit_refine::RefineOutput,
+    w: usize,
+    selected: &[(u32, u32)],
+) -> retrofit_refine::RefineOutput {
+    let idx = |&(c, r): &(u32, u32)| r as usize * w + c as usize;
+    retrofit_refine::RefineOutput {
+        depth: selected.iter().map(|p| all.depth[idx(p)]).collect(),
+        entropy: selected.iter().map(|p| all.entropy[idx(p)]).collect(),
+        confidence: selected.iter().map(|p| all.confidence[idx(p)]).collect(),
+        best_cost: selected.iter().map(|p| all.best_cost[idx(p)]).collect(),
+        ..Default::default()
+    }
 }
 
 /// Source views of every view, as indices into `views`, best first.

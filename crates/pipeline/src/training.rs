@@ -1,7 +1,7 @@
 //! Training data for the learned selector and the fusion gate (`retrofit train-gate`): the
 //! pipeline's own features and refinements on scenes with GT depth, labelled with the GT.
 
-use crate::run::{backbone_input, load_view, refine_view, source_indices};
+use crate::run::refine_view;
 use crate::{PipelineError, ReconstructOptions};
 use retrofit_core::Map2;
 use retrofit_io::eth3d::Eth3dScene;
@@ -43,21 +43,27 @@ pub fn collect_training_samples(
             images.len()
         )));
     }
-    let mut views = Vec::new();
-    for image in &images {
-        views.push(load_view(scene, image, opts).map_err(PipelineError::NoUsableView)?);
+    let mut o = opts.clone();
+    o.mode = crate::Mode::Sparse;
+    let prepared = crate::run::prepare(scene, &o, &crate::NoProgress)?;
+    if prepared.len() != images.len() {
+        return Err(PipelineError::NoUsableView(format!(
+            "{} of {} views failed to load",
+            images.len() - prepared.len(),
+            images.len()
+        )));
     }
-    let sources = source_indices(&scene.model, &views, opts.num_sources);
-    let inputs: Vec<_> = views
-        .iter()
-        .enumerate()
-        .map(|(i, v)| backbone_input(i, v, &sources[i], opts, false))
-        .collect();
-    let selector = retrofit_select::Selector::new(opts.select.clone())
-        .map_err(|e| PipelineError::Select(e.to_string()))?;
+    let views = &prepared.views;
+    let sources = &prepared.sources;
+    let selector = match &opts.selector_model {
+        Some(m) => retrofit_select::Selector::with_model(opts.select.clone(), m.clone()),
+        None => retrofit_select::Selector::new(opts.select.clone()),
+    }
+    .map_err(|e| PipelineError::Select(e.to_string()))?;
     let mut out = TrainingSamples::default();
     for (i, v) in views.iter().enumerate() {
-        let bv = retrofit_backbone::sweep_view(i, &inputs, &opts.plane_sweep)
+        let bv = prepared
+            .prediction(i)
             .map_err(|e| PipelineError::Backbone(format!("{}: {e}", v.image.name)))?;
         let (w, h) = (v.camera.width as usize, v.camera.height as usize);
         let gt_v = &gt[i];
@@ -65,8 +71,9 @@ pub fn collect_training_samples(
             PipelineError::InvalidOptions(format!("GT depth of {}: {e}", v.image.name))
         })?;
         let (wl, hl) = (bv.depth.width(), bv.depth.height());
-        let gray_low = retrofit_stereo::resize_area(&v.gray, wl, hl);
-        let features = retrofit_select::compute_features(&bv, &gray_low, None);
+        let features = prepared
+            .features(i)
+            .ok_or_else(|| PipelineError::Select("no features".into()))?;
         let coarse_full = bv.depth.resize_nearest(w, h);
 
         // Selector samples: a seeded subsample of the full-resolution pixels with GT.
@@ -101,7 +108,7 @@ pub fn collect_training_samples(
         if selected.is_empty() || sources[i].is_empty() {
             continue;
         }
-        let refined = refine_view(&views, i, &sources[i], &bv, &selected, opts)?;
+        let refined = refine_view(views, i, &sources[i], bv, &selected, opts)?;
         let entropy_full = bv.entropy.resize_nearest(w, h);
         for (k, &(c, r)) in selected.iter().enumerate() {
             let (c, r) = (c as usize, r as usize);

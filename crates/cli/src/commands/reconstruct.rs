@@ -65,6 +65,23 @@ pub struct PipelineArgs {
     /// Write per-view PNGs (image, coarse depth, entropy, selection, refined depth, error vs GT) and PFMs here.
     #[arg(long)]
     pub dump: Option<PathBuf>,
+    /// Folder with selector.json and gate.json to use instead of the committed weights (e.g.
+    /// the output of `retrofit train-gate --out DIR`).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+}
+
+/// The selector model and gate of `dir` (selector.json, gate.json).
+pub fn read_weights(dir: &Path) -> Result<(retrofit_select::LearnedModel, retrofit_select::Gate)> {
+    let read = |name: &str| -> Result<String> {
+        let p = dir.join(name);
+        std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))
+    };
+    let model = retrofit_select::load_weights_json(&read("selector.json")?)
+        .with_context(|| format!("{}", dir.join("selector.json").display()))?;
+    let gate = retrofit_select::load_weights_json(&read("gate.json")?)
+        .with_context(|| format!("{}", dir.join("gate.json").display()))?;
+    Ok((model, gate))
 }
 
 fn parse_range(s: &str) -> Result<(f64, f64), String> {
@@ -117,6 +134,11 @@ impl PipelineArgs {
         }
         if let Some(v) = self.voxel {
             o.fuse.voxel_size = Some(v);
+        }
+        if let Some(dir) = &self.weights {
+            let (m, g) = read_weights(dir).map_err(|e| bad(format!("--weights: {e:#}")))?;
+            o.selector_model = Some(m);
+            o.gate = Some(g);
         }
         o.validate().map_err(|e| bad(e.to_string()))?;
         Ok(o)

@@ -1,0 +1,857 @@
+//! `retrofit bench-recon`: the reconstruction benchmark (issue 4), one reproducible harness.
+//!
+//! On a scene with GT (by default a synthetic thin-structure scene it generates, ≥ 2048 px
+//! wide): the low-resolution backbone runs **once** and its output is kept in memory
+//! ([`retrofit_pipeline::prepare`]); every variant then runs selection / refinement / gating /
+//! fusion on it ([`retrofit_pipeline::finish`]).
+//!
+//! - coarse, sparse (the defaults; refinement really run and timed) and dense (the full-
+//!   resolution sweep, prepared once): ETH3D F1, NN accuracy / completeness, the share of
+//!   pixels with relative depth error > 1 %, time per stage, peak memory (VmHWM, reset before
+//!   each mode through `/proc/self/clear_refs`);
+//! - the ablations (α sweep, selectors, fusion modes) and the curves against the selection
+//!   fraction reuse one refinement of every pixel ([`retrofit_pipeline::Prepared::refine_all`]):
+//!   a pixel's refinement does not depend on the rest of the selection, so this is
+//!   bit-identical to refining each selection and much cheaper;
+//! - selector recall (share of the 10 % highest-error pixels selected) and the gap closed
+//!   (coarse → dense) against the selection fraction, plotted to PNG.
+//!
+//! On a scene without GT depth (a real scene) it reports time, peak memory, points, the recall
+//! of the scene's `points3D.txt` against the fused cloud and, with the dense run, the share of
+//! the sparse cloud within 1 cm of the dense cloud.
+//!
+//! Writes `results.json`, `tables.md` and the plots under `--out`.
+
+use super::reconstruct::PipelineArgs;
+use super::{Context, out, print_json};
+use anyhow::{Context as _, Result};
+use plotters::prelude::*;
+use retrofit_core::Map2;
+use retrofit_eval::{Eth3dOptions, GtScan, NnOptions};
+use retrofit_pipeline::{Mode, NoProgress, Prepared, ReconstructOptions, Reconstruction};
+use retrofit_select::{FusionMode, SelectorKind};
+use serde_json::{Value, json};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Output folder (scene/, results.json, tables.md, *.png).
+    #[arg(long, default_value = "out/bench-recon")]
+    pub out: PathBuf,
+    /// An existing scene in ETH3D layout instead of a synthetic one. With GT depth maps and
+    /// scans it runs the synthetic benchmark; without, the real-scene report.
+    #[arg(long)]
+    pub scene: Option<PathBuf>,
+    /// Synthetic scene preset.
+    #[arg(long, default_value = "thin")]
+    pub preset: String,
+    #[arg(long, default_value_t = 2048)]
+    pub width: u32,
+    #[arg(long, default_value_t = 1365)]
+    pub height: u32,
+    #[arg(long, default_value_t = 5)]
+    pub views: usize,
+    /// Seed of the synthetic scene (train-gate uses 1000 and up, the demo 1).
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Skip the dense baseline (slow: the full-resolution sweep of every view).
+    #[arg(long)]
+    pub no_dense: bool,
+    /// Skip the ablations and curves (main table only).
+    #[arg(long)]
+    pub main_only: bool,
+    /// Selection fractions of the curves.
+    #[arg(long, default_value = "0.02,0.05,0.1,0.15,0.2,0.3")]
+    pub fractions: String,
+    /// Also fuse and ETH3D-evaluate every point of the curves (the F1@2cm gap closed).
+    #[arg(long)]
+    pub f1_curves: bool,
+    #[command(flatten)]
+    pub pipeline: PipelineArgs,
+}
+
+/// Peak resident memory of this process (VmHWM) in MiB, if readable.
+fn peak_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// Current resident memory (VmRSS) in MiB, if readable.
+fn rss_mib() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// Reset VmHWM to the current RSS (Linux `clear_refs` 5); false where unsupported.
+fn reset_peak() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+/// Pooled counts of GT-valid pixels and of those with relative error > 1 %.
+fn bad_share(depths: &[&Map2<f32>], gts: &[Map2<f32>]) -> f64 {
+    let (mut bad, mut n) = (0usize, 0usize);
+    for (d, g) in depths.iter().zip(gts) {
+        for (d, g) in d.as_slice().iter().zip(g.as_slice()) {
+            if !(g.is_finite() && *g > 0.0) {
+                continue;
+            }
+            n += 1;
+            if !(d.is_finite() && *d > 0.0) || (d - g).abs() / g > 0.01 {
+                bad += 1;
+            }
+        }
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        bad as f64 / n as f64
+    }
+}
+
+/// Stack maps of one width vertically (to pool per-view rankings); None if widths differ.
+fn stack(maps: &[Map2<f32>]) -> Option<Map2<f32>> {
+    let w = maps.first()?.width();
+    if maps.iter().any(|m| m.width() != w) {
+        return None;
+    }
+    let h: usize = maps.iter().map(Map2::height).sum();
+    let v: Vec<f32> = maps
+        .iter()
+        .flat_map(|m| m.as_slice().iter().copied())
+        .collect();
+    Map2::from_vec(w, h, v).ok()
+}
+
+struct Gt {
+    depths: Vec<Map2<f32>>,
+    scans: Vec<GtScan>,
+    points: Vec<[f32; 3]>,
+}
+
+fn read_gt(scene: &retrofit_io::eth3d::Eth3dScene) -> Result<Option<Gt>> {
+    let Some(mlp) = scene.scan_alignment_path() else {
+        return Ok(None);
+    };
+    let mut depths = Vec::new();
+    for image in scene.views() {
+        let cam = scene
+            .model
+            .camera_of(image)
+            .ok_or_else(|| anyhow::anyhow!("{}: no camera", image.name))?;
+        let Some(p) = scene.gt_depth_path(image) else {
+            return Ok(None);
+        };
+        depths.push(retrofit_io::depth::read_depth_raw(
+            &p,
+            cam.width as usize,
+            cam.height as usize,
+        )?);
+    }
+    let scans: Vec<GtScan> = retrofit_io::mlp::read_scans(&mlp)?
+        .into_iter()
+        .map(|(r, pts)| GtScan {
+            global_from_scan: r.global_from_scan,
+            points_in_scan: pts,
+        })
+        .collect();
+    let points = retrofit_eval::eth3d_gt_points_global(&scans);
+    Ok(Some(Gt {
+        depths,
+        scans,
+        points,
+    }))
+}
+
+const TOL: [f64; 3] = [0.01, 0.02, 0.05];
+
+/// Cloud metrics against the GT: ETH3D F1 and NN accuracy / completeness.
+fn cloud_metrics(points: &[[f32; 3]], gt: &Gt) -> Result<Value> {
+    if points.is_empty() {
+        return Ok(json!(null));
+    }
+    let eth = retrofit_eval::evaluate_eth3d(
+        points,
+        &gt.scans,
+        &Eth3dOptions {
+            tolerances: TOL.to_vec(),
+            ..Eth3dOptions::default()
+        },
+        false,
+    )?;
+    let nn = retrofit_eval::evaluate_nn(
+        points,
+        &gt.points,
+        &NnOptions {
+            tolerances: TOL.to_vec(),
+        },
+    )?;
+    Ok(json!({
+        "f1": eth.f1, "eth3d_accuracy": eth.accuracy, "eth3d_completeness": eth.completeness,
+        "nn_acc_mean": nn.accuracy_mean, "nn_acc_median": nn.accuracy_median,
+        "nn_comp_mean": nn.completeness_mean, "nn_comp_median": nn.completeness_median,
+    }))
+}
+
+fn times_json(r: &Reconstruction) -> Value {
+    json!(r.times)
+}
+
+/// The per-view full-resolution depth maps that were fused (coarse: the coarse depth
+/// upsampled nearest, as the sparse mode starts from).
+fn full_depths(rec: &Reconstruction) -> Vec<Map2<f32>> {
+    rec.maps
+        .iter()
+        .map(|m| {
+            let (w, h) = (m.camera.width as usize, m.camera.height as usize);
+            if m.depth.width() == w && m.depth.height() == h {
+                m.depth.clone()
+            } else {
+                m.depth.resize_nearest(w, h)
+            }
+        })
+        .collect()
+}
+
+struct Ctx<'a> {
+    prepared: &'a Prepared<'a>,
+    cache: &'a retrofit_pipeline::RefineCache,
+    gt: &'a Gt,
+    base: ReconstructOptions,
+}
+
+impl Ctx<'_> {
+    /// A variant on the cached refinement: its per-pixel share > 1 %, the selection and
+    /// (with `fuse`) the cloud metrics; gap closed relative to coarse → dense.
+    fn variant(&self, opts: &ReconstructOptions, fuse: bool) -> Result<Value> {
+        let mut o = opts.clone();
+        o.keep_maps = true;
+        o.fuse_cloud = fuse;
+        let t = Instant::now();
+        let rec = retrofit_pipeline::finish(self.prepared, &o, &NoProgress, Some(self.cache))?;
+        let secs = t.elapsed().as_secs_f64();
+        let depths = full_depths(&rec);
+        let bad = bad_share(&depths.iter().collect::<Vec<_>>(), &self.gt.depths);
+        let mut v = json!({
+            "selector": o.select.kind.name(),
+            "fraction": o.select.fraction, "alpha": o.select.alpha,
+            "fusion": o.fusion.to_string(),
+            "selected_fraction": rec.selected_fraction,
+            "bad_share": bad, "seconds": secs,
+        });
+        if fuse {
+            v["points"] = json!(rec.cloud.positions.len());
+            v["cloud"] = cloud_metrics(&rec.cloud.positions, self.gt)?;
+        }
+        Ok(v)
+    }
+}
+
+fn parse_fractions(s: &str) -> Result<Vec<f64>> {
+    s.split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<f64>()
+                .with_context(|| format!("--fractions: {x:?}"))
+        })
+        .collect()
+}
+
+pub fn run(ctx: &Context, args: Args) -> Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let load_start = load_average();
+    let t_all = Instant::now();
+    let scene_dir = match &args.scene {
+        Some(s) => s.clone(),
+        None => {
+            let dir = args.out.join("scene");
+            if !dir.join("dslr_scan_eval").exists() {
+                let sa = super::synth::Args {
+                    preset: args.preset.clone(),
+                    out: dir.clone(),
+                    width: args.width,
+                    height: args.height,
+                    views: args.views,
+                    seed: args.seed,
+                };
+                let so = super::synth::options(&sa)?;
+                tracing::info!("synthesising {}x{} x {}", so.width, so.height, so.num_views);
+                let synth = retrofit_synth::generate(&so)?;
+                retrofit_synth::write_eth3d(&synth, &dir)?;
+            }
+            dir
+        }
+    };
+    let scene = retrofit_io::eth3d::open_scene(&scene_dir, None)?;
+    let gt = read_gt(&scene)?;
+    // The weights are read after the dense run (it does not use them), so that a training run
+    // may still be writing them when the benchmark starts.
+    let mut pargs = args.pipeline.clone();
+    let weights_dir = pargs.weights.take();
+    let mut base = pargs.to_options()?;
+    base.mode = Mode::Sparse;
+    base.keep_maps = gt.is_some();
+    let bars = crate::progress::Bars::default();
+
+    // Dense first: its own (full-resolution) preparation, dropped before the rest.
+    let dense: Option<(Reconstruction, Option<f64>)> = if args.no_dense {
+        None
+    } else {
+        reset_peak();
+        let dopts = ReconstructOptions {
+            mode: Mode::Dense,
+            ..base.clone()
+        };
+        let dp = retrofit_pipeline::prepare(&scene, &dopts, &bars)?;
+        let rec = retrofit_pipeline::finish(&dp, &dopts, &bars, None)?;
+        Some((rec, peak_mib()))
+    };
+    if let Some(dir) = &weights_dir {
+        let (m, g) = super::reconstruct::read_weights(dir)?;
+        base.selector_model = Some(m);
+        base.gate = Some(g);
+    }
+
+    // Coarse and sparse share one backbone pass.
+    let peak_reset = reset_peak();
+    let rss_before_sparse = rss_mib();
+    let prepared = retrofit_pipeline::prepare(&scene, &base, &bars)?;
+    let mut results = json!({
+        "scene": scene_dir, "load_average_start": load_start,
+        "threads": rayon_threads(), "peak_reset_supported": peak_reset,
+        "options": format!("{:?}", base.select),
+        "rss_mib_before_coarse_sparse": rss_before_sparse,
+    });
+    let coarse = retrofit_pipeline::finish(
+        &prepared,
+        &ReconstructOptions {
+            mode: Mode::Coarse,
+            ..base.clone()
+        },
+        &bars,
+        None,
+    )?;
+    let sparse = retrofit_pipeline::finish(&prepared, &base, &bars, None)?;
+    let sparse_peak = peak_mib();
+    let coarse_depths = full_depths(&coarse);
+    let sparse_depths = full_depths(&sparse);
+
+    let mut tables = String::new();
+    let la = load_average();
+    let main_row = |name: &str, rec: &Reconstruction, peak: Option<f64>| {
+        json!({"mode": name, "points": rec.cloud.positions.len(), "times_s": times_json(rec),
+               "peak_mib": peak, "selected_fraction": rec.selected_fraction})
+    };
+    let mut rows = vec![
+        main_row("coarse", &coarse, None),
+        main_row("sparse", &sparse, sparse_peak),
+    ];
+
+    let Some(gt) = gt else {
+        // Real scene: points3D recall, sparse vs dense.
+        drop(prepared);
+
+        if let Some((d, p)) = &dense {
+            rows.push(main_row("dense", d, *p));
+        }
+        let pts: Vec<[f32; 3]> = scene
+            .model
+            .points3d
+            .values()
+            .map(|p| {
+                [
+                    p.p_in_world.x as f32,
+                    p.p_in_world.y as f32,
+                    p.p_in_world.z as f32,
+                ]
+            })
+            .collect();
+        let nn = |cloud: &[[f32; 3]], gt_pts: &[[f32; 3]]| {
+            retrofit_eval::evaluate_nn(
+                cloud,
+                gt_pts,
+                &NnOptions {
+                    tolerances: TOL.to_vec(),
+                },
+            )
+        };
+        for (row, rec) in rows.iter_mut().zip(
+            [Some(&coarse), Some(&sparse), dense.as_ref().map(|d| &d.0)]
+                .into_iter()
+                .flatten(),
+        ) {
+            if !rec.cloud.positions.is_empty() && !pts.is_empty() {
+                row["points3d_recall"] = json!(nn(&rec.cloud.positions, &pts)?.recall);
+            }
+        }
+        if let Some((d, _)) = &dense {
+            let r = nn(&sparse.cloud.positions, &d.cloud.positions)?;
+            results["sparse_within_1cm_of_dense"] = json!(r.precision[0]);
+        }
+        results["main"] = json!(rows);
+        results["load_average_end"] = json!(la);
+        results["points3d"] = json!(pts.len());
+        return finish_output(ctx, &args, &results, &real_tables(&results));
+    };
+
+    // Per-pixel and cloud metrics of coarse and sparse (dense at the end: the slowest part).
+    for (row, rec, depths) in [
+        (0usize, &coarse, &coarse_depths),
+        (1, &sparse, &sparse_depths),
+    ] {
+        rows[row]["cloud"] = cloud_metrics(&rec.cloud.positions, &gt)?;
+        rows[row]["bad_share"] = json!(bad_share(&depths.iter().collect::<Vec<_>>(), &gt.depths));
+    }
+    results["main"] = json!(rows.clone());
+    write_json(&args.out.join("results.json"), &results)?;
+
+    if !args.main_only {
+        let t = Instant::now();
+        let cache = prepared.refine_all(&base, &bars)?;
+        results["refine_all_s"] = json!(t.elapsed().as_secs_f64());
+        let cx = Ctx {
+            prepared: &prepared,
+            cache: &cache,
+            gt: &gt,
+            base: base.clone(),
+        };
+        // α sweep (default selector), selector ablation, fusion ablation: fused and evaluated.
+        let mut alpha = Vec::new();
+        for a in [0.1f32, 0.3, 0.6, 0.8] {
+            let mut o = cx.base.clone();
+            o.select.fraction = None;
+            o.select.alpha = Some(a);
+            alpha.push(cx.variant(&o, true)?);
+        }
+        results["alpha_sweep"] = json!(alpha);
+        let kinds = [
+            SelectorKind::Random,
+            SelectorKind::Edge,
+            SelectorKind::Entropy,
+            SelectorKind::MixtureEntropy,
+            SelectorKind::Learned,
+        ];
+        let mut sel = Vec::new();
+        for k in kinds {
+            let mut o = cx.base.clone();
+            o.select.kind = k;
+            sel.push(cx.variant(&o, true)?);
+        }
+        results["selector_ablation"] = json!(sel);
+        let mut fus = Vec::new();
+        for f in [FusionMode::Direct, FusionMode::Entropy, FusionMode::Gated] {
+            let mut o = cx.base.clone();
+            o.fusion = f;
+            fus.push(cx.variant(&o, true)?);
+        }
+        results["fusion_ablation"] = json!(fus);
+        // Curves: recall and gap closed against the selection fraction.
+        let fractions = parse_fractions(&args.fractions)?;
+        let err_full: Vec<Map2<f32>> = coarse_depths
+            .iter()
+            .zip(&gt.depths)
+            .map(|(d, g)| retrofit_pipeline::stats::relative_error(d, g))
+            .collect();
+        let err_stack = stack(&err_full).context("views of different widths")?;
+        let mut curves = Vec::new();
+        for k in kinds {
+            let selector = retrofit_select::Selector::new(retrofit_select::SelectOptions {
+                kind: k,
+                ..cx.base.select.clone()
+            })?;
+            let scores: Vec<Map2<f32>> = (0..prepared.len())
+                .map(|i| {
+                    let f = prepared.features(i).context("no features")?;
+                    let c = prepared.camera(i);
+                    Ok(selector
+                        .score(&f)
+                        .resize_nearest(c.width as usize, c.height as usize))
+                })
+                .collect::<Result<_>>()?;
+            let score_stack = stack(&scores).context("views of different widths")?;
+            let recall = retrofit_select::recall_curve(&score_stack, &err_stack, &fractions)?;
+            let mut pts = Vec::new();
+            for (&f, &r) in fractions.iter().zip(&recall) {
+                let mut o = cx.base.clone();
+                o.select.kind = k;
+                o.select.fraction = Some(f);
+                let mut v = cx.variant(&o, args.f1_curves)?;
+                v["recall_top10"] = json!(r);
+                pts.push(v);
+            }
+            curves.push(json!({"selector": k.name(), "points": pts}));
+        }
+        results["curves"] = json!(curves);
+        write_json(&args.out.join("results.json"), &results)?;
+    }
+    drop(prepared);
+
+    if let Some((d, p)) = &dense {
+        let mut row = main_row("dense", d, *p);
+        let depths = full_depths(d);
+        row["cloud"] = cloud_metrics(&d.cloud.positions, &gt)?;
+        row["bad_share"] = json!(bad_share(&depths.iter().collect::<Vec<_>>(), &gt.depths));
+        rows.push(row);
+        rows[1]["speedup_end_to_end"] = json!(d.times.total_s / sparse.times.total_s);
+    }
+    results["main"] = json!(rows);
+    add_gaps(&mut results);
+    if let Ok(fractions) = parse_fractions(&args.fractions) {
+        plot_curves(&args.out, &results, &fractions)?;
+    }
+    results["load_average_end"] = json!(load_average());
+    results["total_s"] = json!(t_all.elapsed().as_secs_f64());
+    write!(tables, "{}", synth_tables(&results)).ok();
+    finish_output(ctx, &args, &results, &tables)
+}
+
+/// Gap closed (coarse → dense) on the share of pixels > 1 % and on F1@2cm, for the sparse row
+/// and every ablation and curve point, from the main rows.
+fn add_gaps(r: &mut Value) {
+    let main = r["main"].clone();
+    let by = |m: &str| {
+        main.as_array()
+            .and_then(|a| a.iter().find(|x| x["mode"] == m))
+            .cloned()
+    };
+    let (Some(c), Some(d)) = (by("coarse"), by("dense")) else {
+        return;
+    };
+    let get = |v: &Value, k: &str| -> Option<f64> {
+        if k == "f1" {
+            v["cloud"]["f1"][1].as_f64()
+        } else {
+            v[k].as_f64()
+        }
+    };
+    let gap = |v: &mut Value| {
+        for (k, out_k) in [("bad_share", "gap_closed_bad"), ("f1", "gap_closed_f1_2cm")] {
+            if let (Some(x), Some(c0), Some(d0)) = (get(v, k), get(&c, k), get(&d, k)) {
+                v[out_k] = json!((x - c0) / (d0 - c0));
+            }
+        }
+    };
+    if let Some(a) = r["main"].as_array_mut() {
+        a.iter_mut().filter(|x| x["mode"] == "sparse").for_each(gap);
+    }
+    for key in ["alpha_sweep", "selector_ablation", "fusion_ablation"] {
+        if let Some(a) = r[key].as_array_mut() {
+            a.iter_mut().for_each(gap);
+        }
+    }
+    if let Some(cs) = r["curves"].as_array_mut() {
+        for c in cs {
+            if let Some(p) = c["points"].as_array_mut() {
+                p.iter_mut().for_each(gap);
+            }
+        }
+    }
+}
+
+fn rayon_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+fn write_json(path: &Path, v: &Value) -> Result<()> {
+    let s = serde_json::to_string_pretty(v)?;
+    retrofit_io::atomic::write_atomic(path, |w| {
+        use std::io::Write as _;
+        w.write_all(s.as_bytes())?;
+        w.write_all(b"\n")
+    })?;
+    Ok(())
+}
+
+fn finish_output(ctx: &Context, args: &Args, results: &Value, tables: &str) -> Result<()> {
+    write_json(&args.out.join("results.json"), results)?;
+    let t = tables.to_string();
+    retrofit_io::atomic::write_atomic(&args.out.join("tables.md"), |w| {
+        use std::io::Write as _;
+        w.write_all(t.as_bytes())
+    })?;
+    if ctx.json {
+        return print_json(results);
+    }
+    out(tables);
+    Ok(())
+}
+
+fn f(v: &Value, digits: usize) -> String {
+    v.as_f64()
+        .map_or_else(|| "–".into(), |x| format!("{x:.digits$}"))
+}
+
+fn pct(v: &Value) -> String {
+    v.as_f64()
+        .map_or_else(|| "–".into(), |x| format!("{:.1} %", 100.0 * x))
+}
+
+fn f1s(v: &Value) -> String {
+    (0..3)
+        .map(|i| f(&v["cloud"]["f1"][i], 3))
+        .collect::<Vec<_>>()
+        .join(" / ")
+}
+
+fn synth_tables(r: &Value) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "load average {} → {}\n",
+        r["load_average_start"].as_str().unwrap_or("?"),
+        r["load_average_end"].as_str().unwrap_or("?")
+    );
+    let _ = writeln!(
+        s,
+        "| mode | selected | F1 1/2/5 cm | NN acc / comp mean (m) | px > 1 % | points | backbone s | select s | refine s | gate s | fuse s | total s | peak MiB |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for m in r["main"].as_array().into_iter().flatten() {
+        let t = &m["times_s"];
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            m["mode"].as_str().unwrap_or(""),
+            pct(&m["selected_fraction"]),
+            f1s(m),
+            f(&m["cloud"]["nn_acc_mean"], 4),
+            f(&m["cloud"]["nn_comp_mean"], 4),
+            pct(&m["bad_share"]),
+            m["points"],
+            f(&t["backbone_s"], 1),
+            f(&t["select_s"], 1),
+            f(&t["refine_s"], 1),
+            f(&t["gate_s"], 2),
+            f(&t["fuse_s"], 1),
+            f(&t["total_s"], 1),
+            f(&m["peak_mib"], 0),
+        );
+    }
+    if let Some(m) = r["main"].get(1) {
+        let _ = writeln!(
+            s,
+            "\nsparse: gap closed {} (px > 1 %), {} (F1@2cm); end-to-end speed-up over dense {}×",
+            pct(&m["gap_closed_bad"]),
+            pct(&m["gap_closed_f1_2cm"]),
+            f(&m["speedup_end_to_end"], 1)
+        );
+    }
+    let table = |s: &mut String, title: &str, key: &str, col: &str| {
+        let Some(rows) = r[key].as_array() else {
+            return;
+        };
+        let _ = writeln!(
+            s,
+            "\n{title}\n\n| {col} | selected | F1 1/2/5 cm | px > 1 % | gap closed (px > 1 %) | gap closed (F1@2cm) |\n|---|---|---|---|---|---|"
+        );
+        for v in rows {
+            let name = match key {
+                "alpha_sweep" => format!("α = {}", f(&v["alpha"], 1)),
+                "fusion_ablation" => v["fusion"].as_str().unwrap_or("").to_string(),
+                _ => v["selector"].as_str().unwrap_or("").to_string(),
+            };
+            let _ = writeln!(
+                s,
+                "| {name} | {} | {} | {} | {} | {} |",
+                pct(&v["selected_fraction"]),
+                f1s(v),
+                pct(&v["bad_share"]),
+                pct(&v["gap_closed_bad"]),
+                pct(&v["gap_closed_f1_2cm"])
+            );
+        }
+    };
+    table(&mut s, "α sweep (default selector)", "alpha_sweep", "α");
+    table(
+        &mut s,
+        "Selector ablation (default fraction)",
+        "selector_ablation",
+        "selector",
+    );
+    table(
+        &mut s,
+        "Fusion ablation (default selector and fraction)",
+        "fusion_ablation",
+        "fusion",
+    );
+    if let Some(curves) = r["curves"].as_array() {
+        let fr: Vec<String> = curves[0]["points"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|p| pct(&p["fraction"].as_f64().map_or(json!(null), |x| json!(x))))
+            .collect();
+        let head = |s: &mut String, what: &str| {
+            let _ = writeln!(
+                s,
+                "\n{what}\n\n| selector | {} |\n|---|{}",
+                fr.join(" | "),
+                "---|".repeat(fr.len())
+            );
+        };
+        for (what, key) in [
+            (
+                "Selector recall (share of the 10 % highest-error pixels selected) vs selection",
+                "recall_top10",
+            ),
+            ("Gap closed (px > 1 %) vs selection", "gap_closed_bad"),
+            ("Gap closed (F1@2cm) vs selection", "gap_closed_f1_2cm"),
+        ] {
+            if curves[0]["points"][0].get(key).is_none_or(Value::is_null) {
+                continue;
+            }
+            head(&mut s, what);
+            for c in curves {
+                let vals: Vec<String> = c["points"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .map(|p| {
+                        if key == "recall_top10" {
+                            f(&p[key], 2)
+                        } else {
+                            pct(&p[key])
+                        }
+                    })
+                    .collect();
+                let _ = writeln!(
+                    s,
+                    "| {} | {} |",
+                    c["selector"].as_str().unwrap_or(""),
+                    vals.join(" | ")
+                );
+            }
+        }
+    }
+    s
+}
+
+fn real_tables(r: &Value) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "load average {} → {}; {} points in points3D\n",
+        r["load_average_start"].as_str().unwrap_or("?"),
+        r["load_average_end"].as_str().unwrap_or("?"),
+        r["points3d"]
+    );
+    let _ = writeln!(
+        s,
+        "| mode | selected | points | points3D recall 1/2/5 cm | backbone s | refine s | fuse s | total s | peak MiB |\n|---|---|---|---|---|---|---|---|---|"
+    );
+    for m in r["main"].as_array().into_iter().flatten() {
+        let t = &m["times_s"];
+        let rec = (0..3)
+            .map(|i| f(&m["points3d_recall"][i], 3))
+            .collect::<Vec<_>>()
+            .join(" / ");
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {rec} | {} | {} | {} | {} | {} |",
+            m["mode"].as_str().unwrap_or(""),
+            pct(&m["selected_fraction"]),
+            m["points"],
+            f(&t["backbone_s"], 1),
+            f(&t["refine_s"], 1),
+            f(&t["fuse_s"], 1),
+            f(&t["total_s"], 1),
+            f(&m["peak_mib"], 0)
+        );
+    }
+    if !r["sparse_within_1cm_of_dense"].is_null() {
+        let _ = writeln!(
+            s,
+            "\nshare of the sparse cloud within 1 cm of the dense cloud: {}",
+            pct(&r["sparse_within_1cm_of_dense"])
+        );
+    }
+    s
+}
+
+/// recall.png and gap.png (and gap_f1.png with `--f1-curves`) under `dir`.
+fn plot_curves(dir: &Path, r: &Value, fractions: &[f64]) -> Result<()> {
+    let Some(curves) = r["curves"].as_array() else {
+        return Ok(());
+    };
+    let colours = [BLACK, BLUE, RED, GREEN, MAGENTA, CYAN];
+    for (file, key, title, ylo) in [
+        (
+            "recall.png",
+            "recall_top10",
+            "selector recall (top-10 % error pixels)",
+            0.0,
+        ),
+        (
+            "gap.png",
+            "gap_closed_bad",
+            "gap closed, share of pixels > 1 % error",
+            -0.2,
+        ),
+        (
+            "gap_f1.png",
+            "gap_closed_f1_2cm",
+            "gap closed, F1@2cm",
+            -0.2,
+        ),
+    ] {
+        if curves[0]["points"][0].get(key).is_none_or(Value::is_null) {
+            continue;
+        }
+        let path: PathBuf = dir.join(file);
+        let draw = || -> std::result::Result<(), Box<dyn std::error::Error>> {
+            let root = BitMapBackend::new(&path, (640, 420)).into_drawing_area();
+            root.fill(&WHITE)?;
+            let xmax = fractions.iter().copied().fold(0.0, f64::max) * 1.05;
+            let mut chart = ChartBuilder::on(&root)
+                .caption(title, ("sans-serif", 20))
+                .margin(12)
+                .x_label_area_size(40)
+                .y_label_area_size(48)
+                .build_cartesian_2d(0.0..xmax, ylo..1.05f64)?;
+            chart.configure_mesh().x_desc("selected fraction").draw()?;
+            for (c, colour) in curves.iter().zip(colours.iter().cycle()) {
+                let pts: Vec<(f64, f64)> = c["points"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|p| Some((p["fraction"].as_f64()?, p[key].as_f64()?)))
+                    .collect();
+                let name = c["selector"].as_str().unwrap_or("").to_string();
+                chart
+                    .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))?
+                    .label(name)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+                    });
+                chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, colour.filled())))?;
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .position(SeriesLabelPosition::LowerRight)
+                .draw()?;
+            root.present()?;
+            Ok(())
+        };
+        if let Err(e) = draw() {
+            tracing::warn!(
+                "plot {}: {e} (plots need system fonts through fontconfig)",
+                path.display()
+            );
+        }
+    }
+    Ok(())
+}

@@ -152,3 +152,29 @@ fn exit_codes_follow_the_official_evaluator() {
         .expect("runs");
     assert_eq!(out.status.code(), Some(1));
 }
+
+/// An evaluation whose memory estimate exceeds the limit stops before it starts, exit 1, with
+/// the estimate in the message; with room to spare the same call succeeds.
+#[test]
+fn memory_limit_refuses_early_with_the_estimate() {
+    let small = shared_dir().join("eth3d-reference/small");
+    for metric in ["eth3d", "nn"] {
+        let run = |limit: &str| {
+            retrofit()
+                .args(["-q", "eval", "--metric", metric, "--reconstruction_ply_path"])
+                .arg(small.join("recon.ply"))
+                .arg("--ground_truth_mlp_path")
+                .arg(small.join("gt/scan_alignment.mlp"))
+                .args(["--max-memory-gib", limit])
+                .output()
+                .expect("runs")
+        };
+        let out = run("0.000001");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{metric}: {err}");
+        assert!(err.contains("needs about") && err.contains("MiB"), "{metric}: {err}");
+        assert!(out.stdout.is_empty(), "{metric}: no scores on refusal");
+        let out = run("64");
+        assert!(out.status.success(), "{metric}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+}

@@ -129,6 +129,11 @@ impl KdTree {
         Ok(Self::finish(points, None, depth))
     }
 
+    /// The points in tree order, dropping the nodes.
+    pub fn into_points(self) -> Vec<[f32; 3]> {
+        self.points
+    }
+
     /// Build and keep, for every point, its index in `points` (4 more bytes per point).
     pub fn new_with_indices(points: &[[f32; 3]]) -> Result<Self, AlignError> {
         let depth = Self::check(points)?;
@@ -346,6 +351,16 @@ impl KdTree {
             self.search(far, q, best);
         }
     }
+}
+
+/// Reorders finite `points` in place into the order a tree over them would hold (median
+/// splits down to leaves of at most [`LEAF_SIZE`]): a spatially coherent query order that
+/// costs no memory.
+pub fn spatial_sort(points: &mut [[f32; 3]]) -> Result<(), AlignError> {
+    let depth = KdTree::check(points)?;
+    let (lo, hi) = bbox(points);
+    split_rec(points, depth, lo, hi);
+    Ok(())
 }
 
 /// A plane between two sibling boxes: the axis with the widest gap between the left box's

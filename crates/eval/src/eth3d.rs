@@ -25,7 +25,7 @@
 
 use crate::EvalError;
 use crate::format::cpp_cout_f32;
-use crate::kdtree::{KdTree, morton_order};
+use crate::kdtree::KdTree;
 use rayon::prelude::*;
 use retrofit_core::Rigid3;
 
@@ -247,7 +247,11 @@ pub fn eth3d_gt_points_global(scans: &[GtScan]) -> Vec<[f32; 3]> {
 
 #[inline(always)]
 fn cell_coord(v: f32, inv: f32, shift: f32) -> i64 {
-    (v * inv + shift).floor() as i64
+    // floor without a libm call (the baseline x86-64 target has no SSE4.1 `roundss`): exact
+    // for every finite float, since floats of magnitude >= 2^23 are integers.
+    let x = v * inv + shift;
+    let t = x as i64;
+    t - ((t as f32) > x) as i64
 }
 
 /// Points per chunk of the parallel cell reduction. Fixed (not derived from the thread count),
@@ -258,8 +262,10 @@ const CELL_CHUNK: usize = 1 << 16;
 /// points `pts` with per-point values `vals`: the points are sorted by cell, the sorted run is
 /// cut into fixed chunks at cell boundaries, chunks are folded in parallel from `init()` and the
 /// chunk results merged in chunk order.
+#[allow(clippy::too_many_arguments)]
 fn fold_cells<A: Send>(
-    pts: &[[f32; 3]],
+    n: usize,
+    point: impl Fn(usize) -> [f32; 3] + Sync,
     vals: &[u8],
     inv: f32,
     shift: f32,
@@ -269,8 +275,9 @@ fn fold_cells<A: Send>(
 ) -> A {
     // The cell coordinate is monotone in each coordinate, so the cell range follows from the
     // coordinate range.
-    let (lo_p, hi_p) = pts
-        .par_iter()
+    let (lo_p, hi_p) = (0..n)
+        .into_par_iter()
+        .map(&point)
         .fold(
             || ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
             |(mut lo, mut hi), p| {
@@ -296,8 +303,9 @@ fn fold_cells<A: Send>(
     const BITS: u32 = 18;
     if (0..3).all(|k| hi[k] - lo[k] < (1i64 << BITS)) {
         // key = cell (3 × 18 bits) << 8 | value
-        let mut keys: Vec<u64> = pts
-            .par_iter()
+        let mut keys: Vec<u64> = (0..n)
+            .into_par_iter()
+            .map(&point)
             .zip(vals.par_iter())
             .map(|(p, &v)| {
                 let c: [u64; 3] =
@@ -308,8 +316,9 @@ fn fold_cells<A: Send>(
         keys.par_sort_unstable();
         fold_sorted(&keys, |k| k >> 8, |k| (k & 0xff) as u8, init, visit, merge)
     } else {
-        let mut keyed: Vec<([i64; 3], u8)> = pts
-            .par_iter()
+        let mut keyed: Vec<([i64; 3], u8)> = (0..n)
+            .into_par_iter()
+            .map(&point)
             .zip(vals.par_iter())
             .map(|(p, &v)| (std::array::from_fn(|k| cell_coord(p[k], inv, shift)), v))
             .collect();
@@ -367,7 +376,13 @@ fn fold_sorted<K: Sync, C: PartialEq, A: Send>(
 
 /// `first[i]` = index of the smallest tolerance for which GT point `i` is complete (`nt` if
 /// none). Returns the official completeness per tolerance.
-fn completeness_from_first(pts: &[[f32; 3]], first: &[u8], nt: usize, inv: f32) -> Vec<f32> {
+fn completeness_from_first(
+    n: usize,
+    point: impl Fn(usize) -> [f32; 3] + Sync,
+    first: &[u8],
+    nt: usize,
+    inv: f32,
+) -> Vec<f32> {
     struct Acc {
         sum: Vec<f64>,
         cells: usize,
@@ -400,10 +415,8 @@ fn completeness_from_first(pts: &[[f32; 3]], first: &[u8], nt: usize, inv: f32) 
     };
     let mut total = init();
     for shift in GRID_SHIFTS {
-        merge(
-            &mut total,
-            fold_cells(pts, first, inv, shift, init, visit, merge),
-        );
+        let part = fold_cells(n, &point, first, inv, shift, init, visit, merge);
+        merge(&mut total, part);
     }
     total
         .sum
@@ -470,10 +483,17 @@ fn accuracy_from_packed(pts: &[[f32; 3]], packed: &[u8], nt: usize, inv: f32) ->
     };
     let mut total = init();
     for shift in GRID_SHIFTS {
-        merge(
-            &mut total,
-            fold_cells(pts, packed, inv, shift, init, visit, merge),
+        let part = fold_cells(
+            pts.len(),
+            |i| pts[i],
+            packed,
+            inv,
+            shift,
+            init,
+            visit,
+            merge,
         );
+        merge(&mut total, part);
     }
     (0..nt)
         .map(|t| {
@@ -500,25 +520,29 @@ fn d2_f32(q: &[f32; 3], p: &[f32; 3]) -> f32 {
 /// float32 `d² <= t²` (the official test on nanoflann's nearest neighbour), or `nt`. Results
 /// are in query order.
 ///
-/// Queries run in Morton order. Most GT points lie within the smallest tolerance of the
+/// Queries run in index order, which callers make spatially coherent. Most GT points lie within the smallest tolerance of the
 /// neighbour found for the previous query; that anchor settles them (index 0) without a
 /// search. The others search the tree, bounded by the largest tolerance and by the previous
 /// anchor's distance.
-fn nn_first_tolerance(tree: &KdTree, queries: &[[f32; 3]], tol_sq: &[f32]) -> Vec<u8> {
+fn nn_first_tolerance(
+    tree: &KdTree,
+    n: usize,
+    query: impl Fn(usize) -> [f32; 3] + Sync,
+    tol_sq: &[f32],
+) -> Vec<u8> {
     let nt = tol_sq.len();
     let tmax_sq = tol_sq[nt - 1];
     // f64 search bound with a margin; the final decision is made on the float32 distance.
     let bound = tmax_sq as f64 * (1.0 + 1e-5) + 1e-30;
-    let order = morton_order(queries);
-    let mut sorted_first = vec![nt as u8; queries.len()];
-    sorted_first
+    let mut first = vec![nt as u8; n];
+    first
         .par_chunks_mut(CHUNK)
-        .zip(order.par_chunks(CHUNK))
-        .for_each(|(out, idx)| {
+        .enumerate()
+        .for_each(|(c, out)| {
             // The neighbour found for the last searched query.
             let mut anchor: Option<[f32; 3]> = None;
-            for (o, &i) in out.iter_mut().zip(idx) {
-                let q = &queries[i as usize];
+            for (j, o) in out.iter_mut().enumerate() {
+                let q = &query(c * CHUNK + j);
                 let mut b = bound;
                 if let Some(a) = anchor {
                     if d2_f32(q, &a) <= tol_sq[0] {
@@ -541,10 +565,6 @@ fn nn_first_tolerance(tree: &KdTree, queries: &[[f32; 3]], tol_sq: &[f32]) -> Ve
                 }
             }
         });
-    let mut first = vec![nt as u8; queries.len()];
-    for (j, &i) in order.iter().enumerate() {
-        first[i as usize] = sorted_first[j];
-    }
     first
 }
 
@@ -559,21 +579,39 @@ fn dist(a: &[f32; 3], b: &[f32; 3]) -> f64 {
 // ---------------------------------------------------------------------------------------------
 // Accuracy: the beam model on a spherical grid.
 
-/// A scan point with its ray direction and range (float32, as the official code).
+/// A scan point with its range (float32, as the official code).
 #[derive(Clone, Copy)]
 struct ScanPoint {
     p: [f32; 3],
-    dir: [f32; 3],
     radius: f32,
 }
 
+impl ScanPoint {
+    /// The unit ray direction, `p / |p|` as the official code computes it.
+    #[inline(always)]
+    fn dir(&self) -> [f32; 3] {
+        [
+            self.p[0] / self.radius,
+            self.p[1] / self.radius,
+            self.p[2] / self.radius,
+        ]
+    }
+}
+
+/// One scan's points bucketed on the official azimuth × inclination grid. Points at the
+/// scanner origin (no direction) sit in one extra bucket after the grid's cells: they count
+/// for completeness but cannot be classified by the beam model.
 struct SphericalGrid {
     ext_az: f32,
     ext_inc: f32,
-    /// `cell_start[c]..cell_start[c+1]` indexes `points`.
+    /// `cell_start[c]..cell_start[c+1]` indexes `points`; `c == NUM_CELLS` is the origin bucket.
     cell_start: Vec<u32>,
     points: Vec<ScanPoint>,
+    /// With `keep_index`: each point's index in the scan's input list.
+    input_index: Option<Vec<u32>>,
 }
+
+const NUM_CELLS: usize = (CELLS_AZIMUTH * CELLS_INCLINATION) as usize;
 
 #[inline(always)]
 fn imod(k: i32, n: i32) -> i32 {
@@ -582,7 +620,9 @@ fn imod(k: i32, n: i32) -> i32 {
 }
 
 impl SphericalGrid {
-    fn new(scan: &[[f32; 3]]) -> Self {
+    /// Buckets the finite points of `scan` (consumed: its memory is released before the
+    /// grid's own arrays are complete). Returns the grid and the number of non-finite points.
+    fn new(scan: Vec<[f32; 3]>, keep_index: bool) -> (Self, usize) {
         let ext_az = (2.0 * std::f64::consts::PI / CELLS_AZIMUTH as f64) as f32;
         let ext_inc = (std::f64::consts::PI / CELLS_INCLINATION as f64) as f32;
         let mut g = Self {
@@ -590,54 +630,74 @@ impl SphericalGrid {
             ext_inc,
             cell_start: Vec::new(),
             points: Vec::new(),
+            input_index: None,
         };
-        let num_cells = (CELLS_AZIMUTH * CELLS_INCLINATION) as usize;
-        let with_cell: Vec<(u32, ScanPoint)> = scan
+        // Bucket of every point; u32::MAX for a non-finite one.
+        let cells: Vec<u32> = scan
             .par_iter()
-            .filter(|p| finite3(p))
-            .filter_map(|p| {
+            .map(|p| {
+                if !finite3(p) {
+                    return u32::MAX;
+                }
                 let r = dot3(p, p).sqrt();
                 if r <= 0.0 {
-                    return None;
+                    return NUM_CELLS as u32;
                 }
                 let (az, inc) = angles(p, r);
-                let dir = [p[0] / r, p[1] / r, p[2] / r];
                 let (ca, ci) = g.coords_without_wrap(az, inc);
-                let cell = imod(ca, CELLS_AZIMUTH) + CELLS_AZIMUTH * ci;
-                Some((
-                    cell as u32,
-                    ScanPoint {
-                        p: *p,
-                        dir,
-                        radius: r,
-                    },
-                ))
+                (imod(ca, CELLS_AZIMUTH) + CELLS_AZIMUTH * ci) as u32
             })
             .collect();
-        let mut start = vec![0u32; num_cells + 1];
-        for (c, _) in &with_cell {
-            start[*c as usize + 1] += 1;
+        let mut start = vec![0u32; NUM_CELLS + 2];
+        let mut skipped = 0usize;
+        for &c in &cells {
+            if c == u32::MAX {
+                skipped += 1;
+            } else {
+                start[c as usize + 1] += 1;
+            }
         }
-        for c in 0..num_cells {
+        for c in 0..=NUM_CELLS {
             start[c + 1] += start[c];
         }
+        let total = start[NUM_CELLS + 1] as usize;
         let mut fill = start.clone();
         let mut pts = vec![
             ScanPoint {
                 p: [0.0; 3],
-                dir: [0.0; 3],
-                radius: 0.0
+                radius: 0.0,
             };
-            with_cell.len()
+            total
         ];
-        for (c, sp) in with_cell {
+        let mut index = if keep_index {
+            vec![0u32; total]
+        } else {
+            Vec::new()
+        };
+        for (i, (&c, p)) in cells.iter().zip(&scan).enumerate() {
+            if c == u32::MAX {
+                continue;
+            }
             let slot = &mut fill[c as usize];
-            pts[*slot as usize] = sp;
+            pts[*slot as usize] = ScanPoint {
+                p: *p,
+                radius: dot3(p, p).sqrt(),
+            };
+            if keep_index {
+                index[*slot as usize] = i as u32;
+            }
             *slot += 1;
         }
+        drop(scan);
         g.cell_start = start;
         g.points = pts;
-        g
+        g.input_index = keep_index.then_some(index);
+        (g, skipped)
+    }
+
+    /// Heap bytes of a grid over `n` points.
+    fn memory_bytes(n: usize, keep_index: bool) -> usize {
+        (NUM_CELLS + 2) * 4 * 2 + n * (16 + 4 + if keep_index { 4 } else { 0 })
     }
 
     /// The official `CellCoordinatesWithoutWrap`: azimuth floor-like (truncation, −1 for
@@ -708,14 +768,15 @@ fn classify(p: &[f32; 3], grid: &SphericalGrid, par: &Params) -> (usize, bool) {
         for ca in ca0..=ca1 {
             let c = (imod(ca, CELLS_AZIMUTH) + CELLS_AZIMUTH * ci) as usize;
             for s in grid.cell(c) {
-                let along = dot3(&s.dir, p);
+                let dir = s.dir();
+                let along = dot3(&dir, p);
                 if along < 0.0 {
                     continue;
                 }
                 let e = [
-                    p[0] - along * s.dir[0],
-                    p[1] - along * s.dir[1],
-                    p[2] - along * s.dir[2],
+                    p[0] - along * dir[0],
+                    p[1] - along * dir[1],
+                    p[2] - along * dir[2],
                 ];
                 if dot3(&e, &e) <= beam_sq {
                     let f = [s.p[0] - p[0], s.p[1] - p[1], s.p[2] - p[2]];
@@ -738,7 +799,7 @@ fn classify(p: &[f32; 3], grid: &SphericalGrid, par: &Params) -> (usize, bool) {
 
 /// Packed accuracy classification of every point (see `accuracy_from_packed`), in the order
 /// of `pts` (callers pass a spatially coherent order, which keeps the scan grids in cache).
-fn classify_all(pts: &[[f32; 3]], scans: &[(Affine32, SphericalGrid)], par: &Params) -> Vec<u8> {
+fn classify_all(pts: &[[f32; 3]], scans: &[(Affine32, &SphericalGrid)], par: &Params) -> Vec<u8> {
     let nt = par.tol_sq.len();
     let mut packed = vec![0u8; pts.len()];
     packed
@@ -773,66 +834,104 @@ fn classify_all(pts: &[[f32; 3]], scans: &[(Affine32, SphericalGrid)], par: &Par
 ///
 /// An empty reconstruction scores 0 everywhere (with a warning); non-finite points are
 /// skipped, counted and warned about; an empty ground truth is an error.
+///
+/// This copies the inputs; [`evaluate_eth3d_owned`] takes them by value and needs no copy.
 pub fn evaluate_eth3d(
     recon: &[[f32; 3]],
     scans: &[GtScan],
     opts: &Eth3dOptions,
     keep_per_point: bool,
 ) -> Result<Eth3dResult, EvalError> {
+    evaluate_eth3d_owned(recon.to_vec(), scans.to_vec(), opts, keep_per_point)
+}
+
+/// Heap bytes [`evaluate_eth3d_owned`] needs at its peak beyond its inputs, for
+/// `num_recon` reconstruction points and `num_gt` GT points (without `keep_per_point`, which
+/// adds index and per-point class arrays).
+pub fn eth3d_memory_bytes(num_recon: usize, num_gt: usize) -> usize {
+    // Grids are built first, while the scans' input points are still held (per scan; this
+    // assumes one scan, the worst case), then the tree over the reconstruction (in place),
+    // then per-point bytes and the sorted cell keys of the larger cloud.
+    let grids = SphericalGrid::memory_bytes(num_gt, false);
+    let tree_nodes = KdTree::memory_bytes(num_recon, false) - 12 * num_recon;
+    let later = tree_nodes + num_recon.max(num_gt) * (1 + 8) + num_gt;
+    (grids).max(later + grids - 4 * num_gt)
+}
+
+/// As [`evaluate_eth3d`], consuming the inputs so that no copy of them is made: the
+/// reconstruction becomes the k-d tree (reordered in place) and each scan's points become its
+/// spherical grid. The peak heap beyond the inputs is [`eth3d_memory_bytes`].
+pub fn evaluate_eth3d_owned(
+    mut recon: Vec<[f32; 3]>,
+    scans: Vec<GtScan>,
+    opts: &Eth3dOptions,
+    keep_per_point: bool,
+) -> Result<Eth3dResult, EvalError> {
     opts.validate()?;
     let par = Params::new(opts);
     let nt = par.tol_sq.len();
-    if recon.len() > u32::MAX as usize {
-        return Err(EvalError::TooManyPoints(recon.len()));
+    let tstart = std::time::Instant::now();
+    let num_recon_input = recon.len();
+    let scan_sizes: Vec<usize> = scans.iter().map(|s| s.points_in_scan.len()).collect();
+    let num_gt_input: usize = scan_sizes.iter().sum();
+    if num_recon_input > u32::MAX as usize {
+        return Err(EvalError::TooManyPoints(num_recon_input));
+    }
+    if scan_sizes.iter().any(|&n| n > u32::MAX as usize) || num_gt_input > u32::MAX as usize {
+        return Err(EvalError::TooManyPoints(num_gt_input));
     }
 
-    let tstart = std::time::Instant::now();
-    // GT in the global frame, finite points only.
-    let gt_all = eth3d_gt_points_global(scans);
-    let gt_finite_mask: Vec<bool> = scans
-        .iter()
-        .flat_map(|s| s.points_in_scan.iter().map(finite3))
+    // Ground truth: each scan's finite points bucketed on its spherical grid (the scan's own
+    // vector is consumed). `to_global` is the official float32 transform to the global frame.
+    let mut grids: Vec<(Affine32, Affine32, SphericalGrid)> = Vec::with_capacity(scans.len());
+    let mut num_skipped_gt = 0usize;
+    for s in scans {
+        let to_global = Affine32::global_from_scan(&s.global_from_scan);
+        let (grid, skipped) = SphericalGrid::new(s.points_in_scan, keep_per_point);
+        num_skipped_gt += skipped;
+        grids.push((to_global, to_global.inverse(), grid));
+    }
+    let gt_offsets: Vec<usize> = std::iter::once(0)
+        .chain(grids.iter().scan(0, |acc, g| {
+            *acc += g.2.points.len();
+            Some(*acc)
+        }))
         .collect();
-    let gt: Vec<[f32; 3]> = gt_all
-        .iter()
-        .zip(&gt_finite_mask)
-        .filter(|(_, ok)| **ok)
-        .map(|(p, _)| *p)
-        .collect();
-    let num_skipped_gt = gt_all.len() - gt.len();
+    let num_gt = *gt_offsets.last().unwrap_or(&0);
     if num_skipped_gt > 0 {
         tracing::warn!("ETH3D evaluation: skipped {num_skipped_gt} non-finite ground-truth points");
     }
-    if gt.is_empty() {
+    if num_gt == 0 {
         return Err(EvalError::EmptyInput(
             "the ground truth has no (finite) points".into(),
         ));
     }
-    if gt.len() > u32::MAX as usize {
-        return Err(EvalError::TooManyPoints(gt.len()));
-    }
-
-    tracing::debug!(
-        "ETH3D evaluation: ground truth in the global frame at {:?}",
-        tstart.elapsed()
-    );
-    // Reconstruction, finite points only.
-    let any_bad = recon.par_iter().any(|p| !finite3(p));
-    let (rec, rec_index): (std::borrow::Cow<[[f32; 3]]>, Option<Vec<u32>>) = if any_bad {
-        let idx: Vec<u32> = (0..recon.len() as u32)
-            .filter(|&i| finite3(&recon[i as usize]))
-            .collect();
-        let pts = idx.iter().map(|&i| recon[i as usize]).collect();
-        (std::borrow::Cow::Owned(pts), Some(idx))
-    } else {
-        (std::borrow::Cow::Borrowed(recon), None)
+    // GT point `i` (in grid order, over all scans) in the global frame.
+    let gt_point = |i: usize| -> [f32; 3] {
+        let k = gt_offsets.partition_point(|&o| o <= i) - 1;
+        let (to_global, _, g) = &grids[k];
+        to_global.apply(&g.points[i - gt_offsets[k]].p)
     };
-    let num_skipped = recon.len() - rec.len();
+    tracing::debug!("ETH3D evaluation: scan grids at {:?}", tstart.elapsed());
+
+    // Reconstruction, finite points only (`rec_index`: input index of each kept point).
+    let rec_index: Option<Vec<u32>> = if recon.par_iter().any(|p| !finite3(p)) {
+        let idx = keep_per_point.then(|| {
+            (0..recon.len() as u32)
+                .filter(|&i| finite3(&recon[i as usize]))
+                .collect()
+        });
+        recon.retain(finite3);
+        idx
+    } else {
+        None
+    };
+    let num_skipped = num_recon_input - recon.len();
     if num_skipped > 0 {
         tracing::warn!("ETH3D evaluation: skipped {num_skipped} non-finite reconstruction points");
     }
 
-    if rec.is_empty() {
+    if recon.is_empty() {
         tracing::warn!("ETH3D evaluation: the reconstruction is empty; all scores are 0");
         return Ok(Eth3dResult {
             tolerances: opts.tolerances.clone(),
@@ -840,56 +939,59 @@ pub fn evaluate_eth3d(
             accuracy: vec![0.0; nt],
             f1: vec![0.0; nt],
             num_recon_points: 0,
-            num_gt_points: gt.len(),
+            num_gt_points: num_gt,
             num_skipped_nonfinite: num_skipped,
             num_skipped_nonfinite_gt: num_skipped_gt,
             num_observed_recon_points: 0,
             recon_classes: keep_per_point
-                .then(|| vec![vec![AccuracyClass::Unobserved; recon.len()]; nt]),
-            gt_complete: keep_per_point.then(|| vec![vec![false; gt_all.len()]; nt]),
+                .then(|| vec![vec![AccuracyClass::Unobserved; num_recon_input]; nt]),
+            gt_complete: keep_per_point.then(|| vec![vec![false; num_gt_input]; nt]),
         });
     }
+    let num_rec = recon.len();
 
-    // Completeness.
-    // The tree keeps the reconstruction in a spatial order, which accuracy reuses.
-    let tree = KdTree::new_with_indices(&rec)?;
+    // The tree over the reconstruction; its point order is spatial, and accuracy reuses it.
+    let tree = if keep_per_point {
+        let t = KdTree::new_with_indices(&recon)?;
+        drop(recon);
+        t
+    } else {
+        KdTree::from_points(recon)?
+    };
     tracing::debug!(
-        "ETH3D evaluation: reconstruction tree built at {:?}",
-        tstart.elapsed()
-    );
-    let first_complete = nn_first_tolerance(&tree, &gt, &par.tol_sq);
-    tracing::debug!(
-        "ETH3D evaluation: completeness NN at {:?}",
-        tstart.elapsed()
-    );
-    let completeness = completeness_from_first(&gt, &first_complete, nt, par.voxel_inv);
-    tracing::debug!(
-        "ETH3D evaluation: completeness cells at {:?}",
+        "ETH3D evaluation: reconstruction tree at {:?}",
         tstart.elapsed()
     );
 
-    // Accuracy.
-    let grids: Vec<(Affine32, SphericalGrid)> = scans
+    // Accuracy, in tree order: `packed[j]` belongs to tree point `j`.
+    let scan_grids: Vec<(Affine32, &SphericalGrid)> = grids
         .iter()
-        .map(|s| {
-            let g = Affine32::global_from_scan(&s.global_from_scan);
-            (g.inverse(), SphericalGrid::new(&s.points_in_scan))
-        })
+        .map(|(_, from_global, g)| (*from_global, g))
         .collect();
-    tracing::debug!("ETH3D evaluation: scan grids at {:?}", tstart.elapsed());
-    // In tree order: `packed[j]` belongs to `rec[tree_index[j]]`.
-    let packed = classify_all(tree.points(), &grids, &par);
+    let packed = classify_all(tree.points(), &scan_grids, &par);
     tracing::debug!(
         "ETH3D evaluation: accuracy classified at {:?}",
         tstart.elapsed()
     );
-    drop(grids);
     let accuracy = accuracy_from_packed(tree.points(), &packed, nt, par.voxel_inv);
     tracing::debug!("ETH3D evaluation: accuracy cells at {:?}", tstart.elapsed());
     let num_observed = packed
-        .iter()
+        .par_iter()
         .filter(|&&v| ((v & !FLAG_INACCURATE) as usize) < nt || v & FLAG_INACCURATE != 0)
         .count();
+
+    // Completeness, in grid order (spatially coherent along each inclination ring).
+    let first_complete = nn_first_tolerance(&tree, num_gt, gt_point, &par.tol_sq);
+    tracing::debug!(
+        "ETH3D evaluation: completeness NN at {:?}",
+        tstart.elapsed()
+    );
+    let completeness =
+        completeness_from_first(num_gt, gt_point, &first_complete, nt, par.voxel_inv);
+    tracing::debug!(
+        "ETH3D evaluation: completeness cells at {:?}",
+        tstart.elapsed()
+    );
 
     let f1 = completeness
         .iter()
@@ -904,11 +1006,11 @@ pub fn evaluate_eth3d(
         })
         .collect();
 
-    let tree_index = tree.indices().unwrap_or(&[]);
     let recon_classes = keep_per_point.then(|| {
+        let tree_index = tree.indices().unwrap_or(&[]);
         (0..nt)
             .map(|t| {
-                let mut v = vec![AccuracyClass::Unobserved; recon.len()];
+                let mut v = vec![AccuracyClass::Unobserved; num_recon_input];
                 for (&pk, &r) in packed.iter().zip(tree_index) {
                     let r = r as usize;
                     let i = rec_index.as_ref().map_or(r, |ix| ix[r] as usize);
@@ -926,14 +1028,21 @@ pub fn evaluate_eth3d(
             .collect()
     });
     let gt_complete = keep_per_point.then(|| {
+        // input offset of each scan in the order of `eth3d_gt_points_global`
+        let input_offsets: Vec<usize> = std::iter::once(0)
+            .chain(scan_sizes.iter().scan(0, |acc, &n| {
+                *acc += n;
+                Some(*acc)
+            }))
+            .collect();
         (0..nt)
             .map(|t| {
-                let mut v = vec![false; gt_all.len()];
-                let mut j = 0;
-                for (i, ok) in gt_finite_mask.iter().enumerate() {
-                    if *ok {
-                        v[i] = (first_complete[j] as usize) <= t;
-                        j += 1;
+                let mut v = vec![false; num_gt_input];
+                for (k, (_, _, g)) in grids.iter().enumerate() {
+                    let idx = g.input_index.as_deref().unwrap_or(&[]);
+                    for (j, &i) in idx.iter().enumerate() {
+                        let f = first_complete[gt_offsets[k] + j] as usize;
+                        v[input_offsets[k] + i as usize] = f <= t;
                     }
                 }
                 v
@@ -946,8 +1055,8 @@ pub fn evaluate_eth3d(
         completeness: completeness.iter().map(|&v| v as f64).collect(),
         accuracy: accuracy.iter().map(|&v| v as f64).collect(),
         f1,
-        num_recon_points: rec.len(),
-        num_gt_points: gt.len(),
+        num_recon_points: num_rec,
+        num_gt_points: num_gt,
         num_skipped_nonfinite: num_skipped,
         num_skipped_nonfinite_gt: num_skipped_gt,
         num_observed_recon_points: num_observed,
@@ -1000,4 +1109,43 @@ pub fn eth3d_completeness_colors(complete: &[bool]) -> Vec<[u8; 3]> {
 /// The official per-tolerance file suffix: `.tolerance_<t as std::cout prints the float>.ply`.
 pub fn eth3d_cloud_file_suffix(tolerance: f64) -> String {
     format!(".tolerance_{}.ply", cpp_cout_f32(tolerance as f32))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cell_coord_is_floor() {
+        let vals = [
+            0.0f32,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            0.999_999_9,
+            -0.999_999_9,
+            1e-30,
+            -1e-30,
+            8_388_607.5,
+            -8_388_607.5,
+            8_388_608.0,
+            -8_388_609.0,
+            1e15,
+            -1e15,
+            123.456,
+            -123.456,
+        ];
+        for &v in &vals {
+            for (inv, shift) in [(1.0f32, 0.0f32), (100.0, 0.5), (33.3, 0.5), (1.0, 0.5)] {
+                let x = v * inv + shift;
+                assert_eq!(
+                    cell_coord(v, inv, shift),
+                    x.floor() as i64,
+                    "{v} {inv} {shift}"
+                );
+            }
+        }
+    }
 }

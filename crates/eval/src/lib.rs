@@ -25,8 +25,8 @@ pub use depth::{DepthMetrics, DepthOptions, DepthResult, evaluate_depth};
 pub use error::EvalError;
 pub use eth3d::{
     AccuracyClass, Eth3dOptions, Eth3dResult, GtScan, eth3d_accuracy_colors,
-    eth3d_cloud_file_suffix, eth3d_completeness_colors, eth3d_gt_points_global,
-    eth3d_official_stdout_tail, evaluate_eth3d,
+    eth3d_cloud_file_suffix, eth3d_completeness_colors, eth3d_gt_points_global, eth3d_memory_bytes,
+    eth3d_official_stdout_tail, evaluate_eth3d, evaluate_eth3d_owned,
 };
 pub use format::{cpp_cout_f32, cpp_cout_f64};
-pub use nn::{NnOptions, NnResult, evaluate_nn};
+pub use nn::{NnOptions, NnResult, evaluate_nn, evaluate_nn_owned, nn_memory_bytes};

@@ -1,12 +1,12 @@
 //! Nearest-neighbour scoring: precision / recall / F1 at tolerances (strict `<`), plus the
 //! mean and median NN distances both ways (DTU-style "accuracy", "completeness", "overall").
 //!
-//! Distances are exact (f64 from the f32 coordinates). Queries run in Morton order, each one
-//! bounded by its distance to the previous query's neighbour, on the tree of
-//! [`crate::kdtree`].
+//! Distances are exact (f64 from the f32 coordinates). Each cloud becomes a k-d tree
+//! ([`crate::kdtree`]) and is queried in the other tree's point order (spatially coherent), each
+//! query bounded by its distance to the previous query's neighbour.
 
 use crate::EvalError;
-use crate::kdtree::{KdTree, morton_order};
+use crate::kdtree::{KdTree, spatial_sort};
 use rayon::prelude::*;
 
 const CHUNK: usize = 4096;
@@ -76,27 +76,16 @@ pub struct NnResult {
     pub num_skipped_nonfinite_gt: usize,
 }
 
-fn finite(points: &[[f32; 3]]) -> std::borrow::Cow<'_, [[f32; 3]]> {
-    let ok = |p: &[f32; 3]| p.iter().all(|v| v.is_finite());
-    if points.par_iter().all(ok) {
-        std::borrow::Cow::Borrowed(points)
-    } else {
-        std::borrow::Cow::Owned(points.par_iter().copied().filter(ok).collect())
-    }
-}
-
-/// Exact NN distance of every query to the tree, in Morton order of the queries (the order
-/// does not matter to the statistics).
+/// Exact NN distance to `tree` of every query in `queries`, in that order (callers pass a
+/// spatially coherent order, such as another tree's points).
 pub(crate) fn nn_distances(tree: &KdTree, queries: &[[f32; 3]]) -> Vec<f64> {
-    let order = morton_order(queries);
     let mut out = vec![0.0f64; queries.len()];
     out.par_chunks_mut(CHUNK)
-        .zip(order.par_chunks(CHUNK))
-        .for_each(|(out, idx)| {
+        .zip(queries.par_chunks(CHUNK))
+        .for_each(|(out, queries)| {
             // The neighbour of the previous query bounds this one's distance.
             let mut anchor: Option<[f32; 3]> = None;
-            for (o, &i) in out.iter_mut().zip(idx) {
-                let q = &queries[i as usize];
+            for (o, q) in out.iter_mut().zip(queries) {
                 let mut bound = f64::INFINITY;
                 if let Some(a) = anchor {
                     let dx = q[0] as f64 - a[0] as f64;
@@ -147,7 +136,13 @@ fn stats(mut d: Vec<f64>, tol: &[f64]) -> Stats {
             || vec![0usize; tol.len()],
             |a, b| a.iter().zip(&b).map(|(x, y)| x + y).collect(),
         );
-    let sum: f64 = d.par_iter().sum();
+    // Fixed chunks summed in order: the same mean on any number of threads.
+    let sum: f64 = d
+        .par_chunks(65_536)
+        .map(|c| c.iter().sum::<f64>())
+        .collect::<Vec<f64>>()
+        .iter()
+        .sum();
     let mid = n / 2;
     let (_, &mut hi, _) = d.select_nth_unstable_by(mid, f64::total_cmp);
     let median = if n % 2 == 1 {
@@ -166,42 +161,65 @@ fn stats(mut d: Vec<f64>, tol: &[f64]) -> Stats {
 /// Plain nearest-neighbour evaluation of `recon` against `gt` (same frame). Non-finite points
 /// are skipped and counted. An empty reconstruction scores 0 (means/medians +inf) with a
 /// warning; an empty GT is an error.
+///
+/// This copies the inputs; [`evaluate_nn_owned`] takes them by value and needs no copy.
 pub fn evaluate_nn(
     recon: &[[f32; 3]],
     gt: &[[f32; 3]],
     opts: &NnOptions,
 ) -> Result<NnResult, EvalError> {
+    evaluate_nn_owned(recon.to_vec(), gt.to_vec(), opts)
+}
+
+/// Heap bytes [`evaluate_nn_owned`] needs at its peak beyond its inputs: the two trees' nodes
+/// and one distance per point of the larger cloud.
+pub fn nn_memory_bytes(num_recon: usize, num_gt: usize) -> usize {
+    KdTree::memory_bytes(num_recon, false) - 12 * num_recon + KdTree::memory_bytes(num_gt, false)
+        - 12 * num_gt
+        + 8 * num_recon.max(num_gt)
+}
+
+/// As [`evaluate_nn`], consuming the inputs: each cloud becomes its k-d tree in place, in turn,
+/// and is queried in the other's spatial order. The peak heap beyond the inputs is
+/// [`nn_memory_bytes`].
+pub fn evaluate_nn_owned(
+    mut recon: Vec<[f32; 3]>,
+    mut gt: Vec<[f32; 3]>,
+    opts: &NnOptions,
+) -> Result<NnResult, EvalError> {
     opts.validate()?;
-    let rec = finite(recon);
-    let g = finite(gt);
-    let skipped = recon.len() - rec.len();
-    let skipped_gt = gt.len() - g.len();
+    let ok = |p: &[f32; 3]| p.iter().all(|v| v.is_finite());
+    let (n_rec_in, n_gt_in) = (recon.len(), gt.len());
+    recon.retain(ok);
+    gt.retain(ok);
+    let skipped = n_rec_in - recon.len();
+    let skipped_gt = n_gt_in - gt.len();
     if skipped + skipped_gt > 0 {
         tracing::warn!(
             "NN evaluation: skipped {skipped} non-finite reconstruction and {skipped_gt} GT points"
         );
     }
-    if g.is_empty() {
+    if gt.is_empty() {
         return Err(EvalError::EmptyInput(
             "the ground truth has no (finite) points".into(),
         ));
     }
+    let (n_rec, n_gt) = (recon.len(), gt.len());
     let tol = &opts.tolerances;
-    let (acc, comp) = if rec.is_empty() {
+    let (acc, comp) = if recon.is_empty() {
         tracing::warn!("NN evaluation: the reconstruction is empty; all scores are 0");
         (stats(Vec::new(), tol), stats(Vec::new(), tol))
     } else {
-        // One tree at a time keeps the peak memory low.
-        let acc_d = {
-            let t = KdTree::new(&g)?;
-            nn_distances(&t, &rec)
-        };
-        let acc = stats(acc_d, tol);
-        let comp_d = {
-            let t = KdTree::new(&rec)?;
-            nn_distances(&t, &g)
-        };
-        (acc, stats(comp_d, tol))
+        // One tree at a time: the reconstruction is put in spatial order in place, queried
+        // against the GT tree; then the GT tree's points (already in spatial order) are
+        // queried against a tree over the reconstruction.
+        spatial_sort(&mut recon)?;
+        let gt_tree = KdTree::from_points(gt)?;
+        let acc = stats(nn_distances(&gt_tree, &recon), tol);
+        let gt = gt_tree.into_points();
+        let rec_tree = KdTree::from_points(recon)?;
+        let comp = stats(nn_distances(&rec_tree, &gt), tol);
+        (acc, comp)
     };
     let f1 = acc
         .frac_below
@@ -225,8 +243,8 @@ pub fn evaluate_nn(
         completeness_mean: comp.mean,
         completeness_median: comp.median,
         overall: 0.5 * (acc.mean + comp.mean),
-        num_recon_points: rec.len(),
-        num_gt_points: g.len(),
+        num_recon_points: n_rec,
+        num_gt_points: n_gt,
         num_skipped_nonfinite: skipped,
         num_skipped_nonfinite_gt: skipped_gt,
     })

@@ -77,6 +77,10 @@ pub struct Args {
     /// Draw precision / recall / F1 against tolerance into this PNG.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Memory the evaluation may use, in GiB (default: the system's available memory). The
+    /// evaluation stops before it starts when its estimate exceeds this.
+    #[arg(long = "max-memory-gib")]
+    pub max_memory_gib: Option<f64>,
 }
 
 pub fn parse_tolerances(s: &str) -> Result<Vec<f64>> {
@@ -159,6 +163,49 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     }
 }
 
+/// Refuses to start an evaluation whose estimated extra memory exceeds `--max-memory-gib` or,
+/// by default, the memory the system reports available. The inputs are already loaded.
+fn check_memory(args: &Args, extra_bytes: usize, what: &str) -> Result<()> {
+    const GIB: f64 = (1u64 << 30) as f64;
+    let (limit, source) = match args.max_memory_gib {
+        Some(g) => (g * GIB, "--max-memory-gib"),
+        None => match available_memory_bytes() {
+            Some(b) => (b as f64, "available memory (/proc/meminfo)"),
+            None => return Ok(()),
+        },
+    };
+    tracing::debug!(
+        "{what}: estimated {:.2} GiB beyond the loaded points, limit {:.2} GiB ({source})",
+        extra_bytes as f64 / GIB,
+        limit / GIB
+    );
+    if extra_bytes as f64 > limit {
+        let size = |b: f64| {
+            if b >= GIB {
+                format!("{:.2} GiB", b / GIB)
+            } else {
+                format!("{:.1} MiB", b / (1u64 << 20) as f64)
+            }
+        };
+        return Err(anyhow::Error::new(BadInput(format!(
+            "{what} needs about {} beyond the points already loaded, but the limit is {} ({source}); \
+             evaluate a subsample or use a machine with more memory",
+            size(extra_bytes as f64),
+            size(limit)
+        )))
+        .context(WithCode(1)));
+    }
+    Ok(())
+}
+
+/// `MemAvailable` of `/proc/meminfo`, in bytes (Linux only).
+fn available_memory_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = s.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 fn need<'a>(p: &'a Option<PathBuf>, flag: &str) -> Result<&'a Path> {
     p.as_deref()
         .ok_or_else(|| BadInput(format!("{flag} is required")).into())
@@ -186,8 +233,21 @@ fn run_eth3d(ctx: &Context, args: &Args) -> Result<()> {
     let recon = read_recon(recon_path)?;
     let keep =
         args.completeness_cloud_output_path.is_some() || args.accuracy_cloud_output_path.is_some();
-    let r = retrofit_eval::evaluate_eth3d(&recon, &scans, &opts, keep)?;
-    write_eth3d_clouds(args, &recon, &scans, &r)?;
+    let num_gt: usize = scans.iter().map(|s| s.points_in_scan.len()).sum();
+    let r = if keep {
+        // The coloured clouds need the inputs afterwards: evaluate on copies.
+        let extra = retrofit_eval::eth3d_memory_bytes(recon.len(), num_gt)
+            + 12 * (recon.len() + num_gt)
+            + 6 * opts.tolerances.len() * (recon.len() + num_gt);
+        check_memory(args, extra, "ETH3D evaluation with coloured clouds")?;
+        let r = retrofit_eval::evaluate_eth3d(&recon, &scans, &opts, true)?;
+        write_eth3d_clouds(args, &recon, &scans, &r)?;
+        r
+    } else {
+        let extra = retrofit_eval::eth3d_memory_bytes(recon.len(), num_gt);
+        check_memory(args, extra, "ETH3D evaluation")?;
+        retrofit_eval::evaluate_eth3d_owned(recon, scans, &opts, false)?
+    };
     if let Some(p) = &args.plot {
         crate::plot::precision_recall(
             p,
@@ -357,7 +417,12 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
         other => return Err(BadInput(format!("unknown --align {other:?} (none, sim3)")).into()),
     }
     let opts = retrofit_eval::NnOptions { tolerances };
-    let r = retrofit_eval::evaluate_nn(&recon, &gt, &opts)?;
+    check_memory(
+        args,
+        retrofit_eval::nn_memory_bytes(recon.len(), gt.len()),
+        "NN evaluation",
+    )?;
+    let r = retrofit_eval::evaluate_nn_owned(recon, gt, &opts)?;
     if let Some(p) = &args.plot {
         crate::plot::precision_recall(
             p,

@@ -161,7 +161,13 @@ fn memory_limit_refuses_early_with_the_estimate() {
     for metric in ["eth3d", "nn"] {
         let run = |limit: &str| {
             retrofit()
-                .args(["-q", "eval", "--metric", metric, "--reconstruction_ply_path"])
+                .args([
+                    "-q",
+                    "eval",
+                    "--metric",
+                    metric,
+                    "--reconstruction_ply_path",
+                ])
                 .arg(small.join("recon.ply"))
                 .arg("--ground_truth_mlp_path")
                 .arg(small.join("gt/scan_alignment.mlp"))
@@ -172,9 +178,16 @@ fn memory_limit_refuses_early_with_the_estimate() {
         let out = run("0.000001");
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(1), "{metric}: {err}");
-        assert!(err.contains("needs about") && err.contains("MiB"), "{metric}: {err}");
+        assert!(
+            err.contains("needs about") && err.contains("MiB"),
+            "{metric}: {err}"
+        );
         assert!(out.stdout.is_empty(), "{metric}: no scores on refusal");
         let out = run("64");
-        assert!(out.status.success(), "{metric}: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{metric}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
 }

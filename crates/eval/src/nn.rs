@@ -171,12 +171,11 @@ pub fn evaluate_nn(
     evaluate_nn_owned(recon.to_vec(), gt.to_vec(), opts)
 }
 
-/// Heap bytes [`evaluate_nn_owned`] needs at its peak beyond its inputs: the two trees' nodes
-/// and one distance per point of the larger cloud.
+/// Heap bytes [`evaluate_nn_owned`] needs at its peak beyond its inputs: one tree's nodes at a
+/// time and one f64 distance per query.
 pub fn nn_memory_bytes(num_recon: usize, num_gt: usize) -> usize {
-    KdTree::memory_bytes(num_recon, false) - 12 * num_recon + KdTree::memory_bytes(num_gt, false)
-        - 12 * num_gt
-        + 8 * num_recon.max(num_gt)
+    let nodes = |n: usize| KdTree::memory_bytes(n, false) - 12 * n;
+    (nodes(num_gt) + 8 * num_recon).max(nodes(num_recon) + 8 * num_gt)
 }
 
 /// As [`evaluate_nn`], consuming the inputs: each cloud becomes its k-d tree in place, in turn,

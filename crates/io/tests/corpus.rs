@@ -1,8 +1,10 @@
 //! The malformed-input corpus in `tests/corpus/<reader>/`: every file must give the expected
 //! error kind, and the message must name the file (and the 1-based line for text formats).
 
+mod common;
+use common::check;
 use retrofit_core::CoreError;
-use retrofit_io::{IoError, IoErrorKind, colmap, depth, eth3d, mlp, ply};
+use retrofit_io::{IoErrorKind, colmap, depth, eth3d, mlp, ply};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -16,24 +18,6 @@ fn corpus(rel: &str) -> PathBuf {
     let p = root.join(rel);
     assert!(p.exists(), "corpus entry {} is missing", p.display());
     p
-}
-
-/// Asserts the kind, the path, the line, and that the message starts with `path:line: `.
-#[track_caller]
-fn check(err: IoError, kind: IoErrorKind, file: &Path, line: Option<usize>) -> String {
-    let msg = err.to_string();
-    assert_eq!(err.kind(), kind, "{msg}");
-    assert_eq!(err.path(), file, "{msg}");
-    assert_eq!(err.line(), line, "{msg}");
-    let prefix = match line {
-        Some(l) => format!("{}:{l}: ", file.display()),
-        None => format!("{}: ", file.display()),
-    };
-    assert!(
-        msg.starts_with(&prefix),
-        "{msg:?} should start with {prefix:?}"
-    );
-    msg
 }
 
 #[track_caller]

@@ -2,8 +2,10 @@
 //! a fuzz target fail; now each gives the exact error kind, named after the file (and line, for
 //! text formats), and never a panic or a hang.
 
+mod common;
+use common::check;
 use retrofit_core::Camera;
-use retrofit_io::{IoError, IoErrorKind, colmap, depth, mlp, ply};
+use retrofit_io::{IoErrorKind, colmap, depth, mlp, ply};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -13,24 +15,6 @@ fn input(rel: &str) -> (PathBuf, Vec<u8>) {
         .join(rel);
     let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     (p, bytes)
-}
-
-/// Asserts the kind, the path, the line, and that the message starts with `path[:line]: `.
-#[track_caller]
-fn check(err: IoError, kind: IoErrorKind, file: &Path, line: Option<usize>) -> String {
-    let msg = err.to_string();
-    assert_eq!(err.kind(), kind, "{msg}");
-    assert_eq!(err.path(), file, "{msg}");
-    assert_eq!(err.line(), line, "{msg}");
-    let prefix = match line {
-        Some(l) => format!("{}:{l}: ", file.display()),
-        None => format!("{}: ", file.display()),
-    };
-    assert!(
-        msg.starts_with(&prefix),
-        "{msg:?} should start with {prefix:?}"
-    );
-    msg
 }
 
 /// The cameras the `colmap_binary` target gives `images.bin`: ids 0..64.

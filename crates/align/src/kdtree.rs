@@ -398,12 +398,9 @@ fn spread_bits_21(v: u64) -> u64 {
     x
 }
 
-/// 63-bit Morton (Z-order) codes of finite points, quantised on 2²¹ steps per axis over their
-/// bounding box. Non-finite points get code `u64::MAX`.
-pub fn morton_codes(points: &[[f32; 3]]) -> Vec<u64> {
-    let (lo, hi) = points
-        .par_iter()
-        .filter(|p| p.iter().all(|v| v.is_finite()))
+/// The per-axis minimum and maximum of `points` (`+inf` / `-inf` when there are none).
+pub fn bounds(points: impl ParallelIterator<Item = [f32; 3]>) -> ([f32; 3], [f32; 3]) {
+    points
         .fold(
             || ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
             |(mut lo, mut hi), p| {
@@ -416,15 +413,25 @@ pub fn morton_codes(points: &[[f32; 3]]) -> Vec<u64> {
         )
         .reduce(
             || ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
-            |a, b| {
-                let mut r = a;
+            |(mut lo, mut hi), (l, h)| {
                 for k in 0..3 {
-                    r.0[k] = r.0[k].min(b.0[k]);
-                    r.1[k] = r.1[k].max(b.1[k]);
+                    lo[k] = lo[k].min(l[k]);
+                    hi[k] = hi[k].max(h[k]);
                 }
-                r
+                (lo, hi)
             },
-        );
+        )
+}
+
+/// 63-bit Morton (Z-order) codes of finite points, quantised on 2²¹ steps per axis over their
+/// bounding box. Non-finite points get code `u64::MAX`.
+pub fn morton_codes(points: &[[f32; 3]]) -> Vec<u64> {
+    let (lo, hi) = bounds(
+        points
+            .par_iter()
+            .filter(|p| p.iter().all(|v| v.is_finite()))
+            .copied(),
+    );
     let mut scale = [0.0f64; 3];
     for k in 0..3 {
         let ext = hi[k] as f64 - lo[k] as f64;

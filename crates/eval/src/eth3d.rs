@@ -25,7 +25,7 @@
 
 use crate::EvalError;
 use crate::format::cpp_cout_f32;
-use crate::kdtree::KdTree;
+use crate::kdtree::{KdTree, bounds};
 use rayon::prelude::*;
 use retrofit_core::Rigid3;
 
@@ -275,29 +275,7 @@ fn fold_cells<A: Send>(
 ) -> A {
     // The cell coordinate is monotone in each coordinate, so the cell range follows from the
     // coordinate range.
-    let (lo_p, hi_p) = (0..n)
-        .into_par_iter()
-        .map(&point)
-        .fold(
-            || ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
-            |(mut lo, mut hi), p| {
-                for k in 0..3 {
-                    lo[k] = lo[k].min(p[k]);
-                    hi[k] = hi[k].max(p[k]);
-                }
-                (lo, hi)
-            },
-        )
-        .reduce(
-            || ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
-            |(mut lo, mut hi), (l, h)| {
-                for k in 0..3 {
-                    lo[k] = lo[k].min(l[k]);
-                    hi[k] = hi[k].max(h[k]);
-                }
-                (lo, hi)
-            },
-        );
+    let (lo_p, hi_p) = bounds((0..n).into_par_iter().map(&point));
     let lo: [i64; 3] = std::array::from_fn(|k| cell_coord(lo_p[k], inv, shift));
     let hi: [i64; 3] = std::array::from_fn(|k| cell_coord(hi_p[k], inv, shift));
     const BITS: u32 = 18;

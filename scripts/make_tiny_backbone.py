@@ -104,7 +104,7 @@ class G:
         return self.const(values, np.int64, "i")
 
 
-def tiny_graph(with_features=True, bad=False, fixed=None):
+def tiny_graph(with_features=True, bad=False, fixed=None, runtime_bad=False):
     g = G()
     if fixed is None:
         in_shape = ["S", 3, "H", "W"]
@@ -198,6 +198,10 @@ def tiny_graph(with_features=True, bad=False, fixed=None):
     g.op("Unsqueeze", [pts, g.ints([0])], out="world_points")
     if bad:
         g.op("Identity", [depth3], out="depth")  # rank 3: violates the contract
+    elif runtime_bad:
+        # declared [1,S,H,W,1] (passes the load-time check) but one column short at run time
+        short = g.op("Slice", [depth3, g.ints([0]), g.ints([-1]), g.ints([2])])
+        g.op("Unsqueeze", [short, g.ints([0, 4])], out="depth")
     else:
         g.op("Unsqueeze", [depth3, g.ints([0, 4])], out="depth")
 
@@ -302,24 +306,26 @@ def main():
     ap.add_argument("--no-features", action="store_true", help="tiny model without depth_head_features")
     ap.add_argument("--bad", action="store_true", help="tiny model whose depth output has the wrong rank")
     ap.add_argument("--fixed", help="tiny model with fixed HxW, e.g. 28x42")
+    ap.add_argument("--runtime-bad", action="store_true", help="tiny model whose depth output is declared right but is one column short at run time")
     args = ap.parse_args()
 
     if args.medium:
         save(medium_graph(args.height, args.width), args.out or os.path.join(REPO, "target", "onnx-bench", "medium.onnx"))
         return
-    if args.out or args.no_features or args.bad or args.fixed:
+    if args.out or args.no_features or args.bad or args.fixed or args.runtime_bad:
         fixed = None
         if args.fixed:
             h, w = args.fixed.lower().split("x")
             fixed = (int(h), int(w))
         out = args.out or os.path.join(DATA, "tiny_backbone_variant.onnx")
-        save(tiny_graph(with_features=not args.no_features, bad=args.bad, fixed=fixed), out)
+        save(tiny_graph(with_features=not args.no_features, bad=args.bad, fixed=fixed, runtime_bad=args.runtime_bad), out)
         return
     # the committed test models
     save(tiny_graph(), os.path.join(DATA, "tiny_backbone.onnx"))
     save(tiny_graph(with_features=False), os.path.join(DATA, "tiny_backbone_nofeat.onnx"))
     save(tiny_graph(bad=True), os.path.join(DATA, "tiny_backbone_bad.onnx"))
     save(tiny_graph(fixed=(28, 42)), os.path.join(DATA, "tiny_backbone_fixed_28x42.onnx"))
+    save(tiny_graph(runtime_bad=True), os.path.join(DATA, "tiny_backbone_runtime_bad.onnx"))
 
 
 if __name__ == "__main__":

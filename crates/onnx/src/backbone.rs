@@ -317,6 +317,46 @@ impl OnnxBackbone {
     }
 
     /// The resize plan for an input image of `w × h`.
+    /// Estimated bytes of one global-attention tensor for a window of `s` views under `plan`.
+    fn attention_bytes(&self, s: usize, plan: &ResizePlan) -> u64 {
+        estimate_attention_bytes(
+            s,
+            plan.model_h,
+            plan.model_w,
+            self.opts.patch_size,
+            self.opts.extra_tokens_per_view,
+        )
+    }
+
+    /// The warning `predict` logs before running `num_views` views of `width × height` when a
+    /// window's attention tensor is estimated above `memory_budget_bytes` (`None` if it fits).
+    pub fn memory_warning_for(
+        &self,
+        num_views: usize,
+        width: usize,
+        height: usize,
+    ) -> Result<Option<String>, OnnxError> {
+        let plan = self.plan_for(width, height)?;
+        let windows = plan_windows(num_views, self.opts.chunk_size, self.opts.overlap);
+        let s_max = windows.iter().map(|r| r.len()).max().unwrap_or(0);
+        Ok(self.memory_warning(s_max, &plan))
+    }
+
+    fn memory_warning(&self, s_max: usize, plan: &ResizePlan) -> Option<String> {
+        let est = self.attention_bytes(s_max, plan);
+        let gib = |b: u64| b as f64 / f64::from(1u32 << 30);
+        (est > self.opts.memory_budget_bytes).then(|| {
+            format!(
+                "{s_max} views per window at {}x{} need about {:.1} GiB for one global-attention tensor [16, S·P, S·P] \
+                 (budget {:.1} GiB); lower chunk_size if the model runs out of memory",
+                plan.model_w,
+                plan.model_h,
+                gib(est),
+                gib(self.opts.memory_budget_bytes)
+            )
+        })
+    }
+
     pub fn plan_for(&self, w: usize, h: usize) -> Result<ResizePlan, OnnxError> {
         match self.contract.fixed_size {
             Some((mh, mw)) => ResizePlan::for_fixed_model(w, h, mh, mw, self.opts.patch_size),
@@ -627,27 +667,12 @@ impl Backbone for OnnxBackbone {
         }
         let windows = plan_windows(n, self.opts.chunk_size, self.opts.overlap);
         let s_max = windows.iter().map(|r| r.len()).max().unwrap_or(0);
-        let est = estimate_attention_bytes(
-            s_max,
-            plan.model_h,
-            plan.model_w,
-            self.opts.patch_size,
-            self.opts.extra_tokens_per_view,
-        );
-        if est > self.opts.memory_budget_bytes {
-            tracing::warn!(
-                "{s_max} views per window at {}x{} need about {:.1} GiB for one global-attention tensor [16, S·P, S·P] \
-                 (budget {:.1} GiB); lower chunk_size if the model runs out of memory",
-                plan.model_w,
-                plan.model_h,
-                est as f64 / f64::from(1u32 << 30),
-                self.opts.memory_budget_bytes as f64 / f64::from(1u32 << 30)
-            );
-        } else {
-            tracing::debug!(
+        match self.memory_warning(s_max, &plan) {
+            Some(w) => tracing::warn!("{w}"),
+            None => tracing::debug!(
                 "attention memory estimate per window: {:.2} GiB",
-                est as f64 / f64::from(1u32 << 30)
-            );
+                self.attention_bytes(s_max, &plan) as f64 / f64::from(1u32 << 30)
+            ),
         }
         tracing::info!(
             "{}: {n} views, {}x{} → {}x{}, {} window(s) of <= {s_max}",

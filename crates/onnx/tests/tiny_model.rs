@@ -319,3 +319,46 @@ fn bad_inputs_and_models_are_errors() {
     let e = bb.predict(&inputs).expect_err("sizes");
     assert!(e.to_string().contains("same size"), "{e}");
 }
+
+/// A model that passes the load-time contract check but whose `depth` is one column short at
+/// run time: `predict` returns `OutputShape` naming the output and both shapes, no panic.
+#[test]
+fn output_misshaped_only_at_run_time_is_an_error() {
+    let mut bb = backbone("tiny_backbone_runtime_bad.onnx", opts(42));
+    let e = bb.predict(&views(2, 42, 28, 7)).expect_err("misshaped");
+    match &e {
+        OnnxError::OutputShape {
+            name,
+            got,
+            expected,
+        } => {
+            assert_eq!(name, "depth");
+            assert_eq!(got, &vec![1, 2, 28, 41, 1], "{e}");
+            assert_eq!(expected, "[1, 2, 28, 42, 1]", "{e}");
+        }
+        other => panic!("expected OutputShape, got {other}"),
+    }
+}
+
+/// The memory warning carries the estimate of the largest window's attention tensor, and
+/// appears only above the budget: VGGT's 518×350 (37×25 patches + 5 tokens = 930 per view)
+/// at 16 views per window is 16·(16·930)²·4 B = 13.2 GiB.
+#[test]
+fn memory_warning_gives_the_estimate_before_running() {
+    let bb = backbone("tiny_backbone.onnx", OnnxOptions::default());
+    assert_eq!(bb.memory_warning_for(16, 518, 350).expect("plan"), None);
+    let small = OnnxOptions {
+        memory_budget_bytes: 1 << 30,
+        ..OnnxOptions::default()
+    };
+    let bb = backbone("tiny_backbone.onnx", small);
+    let w = bb
+        .memory_warning_for(40, 518, 350)
+        .expect("plan")
+        .expect("over budget");
+    // 40 views → windows of at most 16: the estimate is the 16-view one
+    assert!(w.starts_with("16 views per window at 518x350"), "{w}");
+    assert!(w.contains("about 13.2 GiB"), "{w}");
+    assert!(w.contains("budget 1.0 GiB"), "{w}");
+    assert_eq!(bb.memory_warning_for(1, 518, 350).expect("plan"), None);
+}

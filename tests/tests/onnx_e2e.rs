@@ -31,13 +31,14 @@ fn model(name: &str) -> PathBuf {
     p
 }
 
-fn synth(dir: &Path) -> PathBuf {
+fn synth(dir: &Path, views: usize) -> PathBuf {
     let scene = dir.join("scene");
+    let views = views.to_string();
     let o = retrofit()
         .args([
-            "-q", "synth", "--preset", "thin", "--width", "320", "--height", "214", "--views", "4",
-            "--seed", "7", "--out",
+            "-q", "synth", "--preset", "thin", "--width", "320", "--height", "214",
         ])
+        .args(["--views", &views, "--seed", "7", "--out"])
         .arg(&scene)
         .output()
         .expect("runs");
@@ -45,16 +46,21 @@ fn synth(dir: &Path) -> PathBuf {
     scene
 }
 
-fn reconstruct(scene: &Path, model: &Path, out: &Path) -> serde_json::Value {
-    let o = retrofit()
+fn run_reconstruct(scene: &Path, model: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    retrofit()
         .args(["-q", "--json", "reconstruct"])
         .arg(scene)
         .arg("--out")
         .arg(out)
         .args(["--backbone", "onnx", "--model"])
         .arg(model)
+        .args(extra)
         .output()
-        .expect("runs");
+        .expect("runs")
+}
+
+fn reconstruct(scene: &Path, model: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
+    let o = run_reconstruct(scene, model, out, extra);
     assert!(
         o.status.success(),
         "reconstruct --backbone onnx failed (is ONNX Runtime installed? run `bash scripts/test.sh`, \
@@ -102,9 +108,15 @@ fn check_cloud(ply: &Path, summary: &serde_json::Value) {
 #[test]
 fn reconstruct_with_the_tiny_model_reports_its_analytic_alignment() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let scene = synth(dir.path());
+    let scene = synth(dir.path(), 4);
     let ply = dir.path().join("cloud.ply");
-    let j = reconstruct(&scene, &model("tiny_backbone.onnx"), &ply);
+    // centres only: the residual then has a closed form
+    let j = reconstruct(
+        &scene,
+        &model("tiny_backbone.onnx"),
+        &ply,
+        &["--align-centres-only"],
+    );
     assert_eq!(j["backbone"], "onnx:tiny_backbone", "{j}");
     // the model has the 8-channel head-feature output: the uncertainty is its softmax entropy
     assert_eq!(
@@ -139,10 +151,36 @@ fn reconstruct_with_the_tiny_model_reports_its_analytic_alignment() {
 #[test]
 fn without_head_features_the_summary_says_confidence() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let scene = synth(dir.path());
+    let scene = synth(dir.path(), 4);
     let ply = dir.path().join("cloud.ply");
-    let j = reconstruct(&scene, &model("tiny_backbone_nofeat.onnx"), &ply);
+    let j = reconstruct(&scene, &model("tiny_backbone_nofeat.onnx"), &ply, &[]);
     assert_eq!(j["backbone"], "onnx:tiny_backbone_nofeat", "{j}");
     assert_eq!(j["uncertainty"], "Confidence", "{j}");
     check_cloud(&ply, &j);
+}
+
+/// Two views give two camera centres, which cannot fix a Sim(3); the sparse keypoints'
+/// points3D can. Centres only is a clear error (exit 1, no cloud), the default runs.
+#[test]
+fn two_views_align_on_the_sparse_keypoints() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scene = synth(dir.path(), 2);
+    let ply = dir.path().join("cloud.ply");
+    let o = run_reconstruct(
+        &scene,
+        &model("tiny_backbone.onnx"),
+        &ply,
+        &["--align-centres-only"],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("at least 3 correspondences"), "{err}");
+    assert!(!ply.exists());
+
+    let j = reconstruct(&scene, &model("tiny_backbone.onnx"), &ply, &[]);
+    assert_eq!(j["views"].as_array().expect("views").len(), 2, "{j}");
+    let r = j["sim3_residual_rms"].as_f64().expect("residual");
+    assert!(r.is_finite() && r >= 0.0, "{j}");
+    let pts = retrofit_io::ply::read_ply_positions(&ply).expect("ply");
+    assert!(pts.iter().all(|p| p.iter().all(|v| v.is_finite())));
 }

@@ -45,6 +45,17 @@ fn code_of(err: &anyhow::Error) -> u8 {
         {
             return BAD_INPUT;
         }
+        // the scene cannot be reconstructed as given: no usable view, no depth bound, bad
+        // options, a degenerate alignment to the calibration
+        if let Some(e) = cause.downcast_ref::<retrofit_pipeline::PipelineError>() {
+            use retrofit_pipeline::PipelineError as P;
+            if matches!(
+                e,
+                P::InvalidOptions(_) | P::NoUsableView(_) | P::NoDepthRange | P::Align(_)
+            ) {
+                return BAD_INPUT;
+            }
+        }
     }
     INTERNAL
 }

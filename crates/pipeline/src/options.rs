@@ -62,6 +62,10 @@ pub struct ReconstructOptions {
     /// Depth hypotheses of the dense baseline at full resolution.
     pub dense_num_depths: usize,
     pub onnx: retrofit_onnx::OnnxOptions,
+    /// Align an up-to-scale backbone to the calibration on the prediction at the sparse
+    /// keypoints against their `points3D` as well as on the camera centres (default true;
+    /// false uses the centres only, which needs at least 3 non-collinear views).
+    pub align_keypoints: bool,
     pub select: retrofit_select::SelectOptions,
     pub refine: retrofit_refine::RefineOptions,
     pub fusion: retrofit_select::FusionMode,
@@ -90,6 +94,7 @@ impl Default for ReconstructOptions {
             plane_sweep: retrofit_backbone::PlaneSweepOptions::default(),
             dense_num_depths: 192,
             onnx: retrofit_onnx::OnnxOptions::default(),
+            align_keypoints: true,
             select: retrofit_select::SelectOptions::default(),
             refine: retrofit_refine::RefineOptions::default(),
             fusion: retrofit_select::FusionMode::Gated,

@@ -1,7 +1,7 @@
 use crate::{BackboneKind, Mode, PipelineError, Progress, ReconstructOptions};
 use rayon::prelude::*;
 use retrofit_core::{
-    Backbone, BackboneInput, BackboneView, Camera, Image, Map2, UncertaintySource,
+    Backbone, BackboneInput, BackboneView, Camera, Image, Map2, SparseModel, UncertaintySource,
 };
 use retrofit_fuse::{FuseView, FusedCloud};
 use retrofit_io::eth3d::Eth3dScene;
@@ -299,7 +299,7 @@ pub fn prepare<'s>(
         .map(|(i, v)| backbone_input(i, v, &sources[i], opts, full_resolution))
         .collect();
     let (predictions, backbone_name, uncertainty, sim3_rms) =
-        run_backbone(&views, &inputs, opts, progress)?;
+        run_backbone(model, &views, &inputs, opts, progress)?;
     Ok(Prepared {
         views,
         skipped,
@@ -760,6 +760,7 @@ type BackboneRun = (
 );
 
 fn run_backbone(
+    sparse: &SparseModel,
     views: &[Loaded<'_>],
     inputs: &[BackboneInput],
     opts: &ReconstructOptions,
@@ -834,14 +835,33 @@ fn run_backbone(
                 .iter()
                 .map(|v| v.image.center_in_world().into())
                 .collect();
+            // ... and on the prediction at the sparse keypoints against their `points3D`, which
+            // is what makes two views (two centres) alignable.
+            let (pred_points, calib_points) = if opts.align_keypoints {
+                keypoint_pairs(
+                    sparse,
+                    views.iter().map(|v| v.image).zip(&preds),
+                    MAX_ALIGN_KEYPOINTS,
+                )
+            } else {
+                (Vec::new(), Vec::new())
+            };
+            let points = (pred_points.len() >= 3).then_some((&pred_points[..], &calib_points[..]));
             let (world_from_model, report) = retrofit_onnx::align_to_calibration(
                 &pred_centres,
                 &calib_centres,
-                None,
-                None,
+                points.map(|p| p.0),
+                points.map(|p| p.1),
                 &retrofit_onnx::CalibAlignOptions::default(),
             )
             .map_err(|e| PipelineError::Align(e.to_string()))?;
+            tracing::info!(
+                "aligned the prediction to the calibration on {} camera centres and {} keypoints: scale {:.4}, rms residual {:.4} m",
+                pred_centres.len(),
+                points.map_or(0, |p| p.0.len()),
+                world_from_model.scale,
+                report.rms_residual
+            );
             let preds = preds
                 .into_iter()
                 .zip(views)
@@ -861,5 +881,154 @@ fn run_backbone(
                 Some(report.rms_residual),
             ))
         }
+    }
+}
+
+/// At most this many keypoint correspondences align a prediction to the calibration.
+const MAX_ALIGN_KEYPOINTS: usize = 20_000;
+
+/// Predicted points (in the prediction's frame) at the sparse model's keypoints, paired with
+/// the triangulated `p_in_world` of each. A keypoint at `xy` (calibration pixels, centres at
+/// 0.5) reads the point map's nearest pixel, the map covering the calibration image at its own
+/// size. Non-finite predictions and observations without a 3D point are skipped. Above `max`
+/// pairs, every k-th is kept (a fixed order: images as given, observations in file order).
+pub(crate) fn keypoint_pairs<'a>(
+    model: &SparseModel,
+    views: impl Iterator<Item = (&'a Image, &'a BackboneView)>,
+    max: usize,
+) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+    let mut pairs: Vec<([f64; 3], [f64; 3])> = Vec::new();
+    for (image, pred) in views {
+        let Some(cam) = model.camera_of(image) else {
+            continue;
+        };
+        let (mw, mh) = (pred.points.width(), pred.points.height());
+        let sx = mw as f64 / f64::from(cam.width);
+        let sy = mh as f64 / f64::from(cam.height);
+        for p2 in &image.points2d {
+            let Some(p3) = p2.point3d_id.and_then(|id| model.points3d.get(&id)) else {
+                continue;
+            };
+            let (x, y) = (p2.xy.x * sx, p2.xy.y * sy);
+            if !(x >= 0.0 && y >= 0.0 && x < mw as f64 && y < mh as f64) {
+                continue;
+            }
+            let q = pred.points.get(x as usize, y as usize);
+            if q.iter().all(|v| v.is_finite()) {
+                let q = [f64::from(q[0]), f64::from(q[1]), f64::from(q[2])];
+                pairs.push((q, p3.p_in_world.into()));
+            }
+        }
+    }
+    let step = pairs.len().div_ceil(max.max(1)).max(1);
+    pairs.into_iter().step_by(step).unzip()
+}
+
+#[cfg(test)]
+mod keypoint_tests {
+    use super::*;
+    use retrofit_core::{Point2D, Point3D, Rigid3, Vec2, Vec3};
+
+    /// A prediction whose point map is a known Sim(3) of the truth at the keypoints (and NaN
+    /// elsewhere): the pairs found and the transform they give back are exact.
+    #[test]
+    fn keypoint_pairs_recover_a_known_sim3_from_two_views() {
+        let cam = Camera::pinhole(1, 640, 480, 500.0, 500.0, 320.0, 240.0);
+        let mut model = SparseModel::default();
+        model.cameras.insert(1, cam.clone());
+        // model_from_world: scale 0.5, a rotation about z, a shift
+        let rot = retrofit_core::nalgebra::UnitQuaternion::from_euler_angles(0.1, -0.2, 0.7);
+        let to_model = |p: Vec3| rot * p * 0.5 + Vec3::new(1.0, -2.0, 0.5);
+        let mut preds = Vec::new();
+        let mut images = Vec::new();
+        for v in 0..2u32 {
+            let mut points = Map2::filled(160, 120, [f32::NAN; 3]);
+            let mut points2d = Vec::new();
+            for k in 0..40u64 {
+                let id = u64::from(v) * 100 + k;
+                let p = Vec3::new(k as f64 * 0.1, (k % 7) as f64 * 0.2, 3.0 + (k % 3) as f64);
+                model.points3d.insert(
+                    id,
+                    Point3D {
+                        id,
+                        p_in_world: p,
+                        rgb: [0; 3],
+                        error: 0.0,
+                        track: vec![(v + 1, k as u32)],
+                    },
+                );
+                // keypoint at a pixel centre of the 4x-smaller map
+                let (c, r) = (3 + (k as usize * 3) % 150, 2 + (k as usize * 5) % 110);
+                points2d.push(Point2D {
+                    xy: Vec2::new(c as f64 * 4.0 + 2.0, r as f64 * 4.0 + 2.0),
+                    point3d_id: Some(id),
+                });
+                let q = to_model(p);
+                *points.get_mut(c, r) = [q.x as f32, q.y as f32, q.z as f32];
+            }
+            // observations that must be skipped: no 3D point, outside the image, NaN prediction
+            points2d.push(Point2D {
+                xy: Vec2::new(10.0, 10.0),
+                point3d_id: None,
+            });
+            points2d.push(Point2D {
+                xy: Vec2::new(-1.0, 10.0),
+                point3d_id: Some(u64::from(v) * 100),
+            });
+            points2d.push(Point2D {
+                xy: Vec2::new(638.0, 478.0),
+                point3d_id: Some(u64::from(v) * 100),
+            });
+            images.push(Image {
+                id: v + 1,
+                camera_id: 1,
+                name: format!("v{v}.png"),
+                cam_from_world: Rigid3::identity(),
+                points2d,
+            });
+            preds.push(BackboneView {
+                index: v as usize,
+                depth: Map2::filled(160, 120, f32::NAN),
+                points,
+                confidence: Map2::filled(160, 120, 1.0),
+                entropy: Map2::filled(160, 120, 0.0),
+                uncertainty_source: UncertaintySource::Confidence,
+                camera: cam.rescaled(160, 120),
+                cam_from_world: Rigid3::identity(),
+                extras: Vec::new(),
+            });
+        }
+        let (pred, calib) = keypoint_pairs(&model, images.iter().zip(&preds), 1000);
+        assert_eq!(pred.len(), 80);
+        for (q, p) in pred.iter().zip(&calib) {
+            let want = to_model(Vec3::from(*p));
+            assert!((Vec3::from(*q) - want).norm() < 1e-5, "{q:?} vs {want:?}");
+        }
+        // the cap keeps every k-th pair
+        assert_eq!(
+            keypoint_pairs(&model, images.iter().zip(&preds), 30)
+                .0
+                .len(),
+            27
+        );
+        // two centres alone cannot be aligned; with the keypoints they can
+        let centres_pred = [to_model(Vec3::zeros()), to_model(Vec3::new(1.0, 0.0, 0.0))]
+            .map(|c| <[f64; 3]>::from(c));
+        let centres_calib = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]];
+        let o = retrofit_onnx::CalibAlignOptions::default();
+        assert!(
+            retrofit_onnx::align_to_calibration(&centres_pred, &centres_calib, None, None, &o)
+                .is_err()
+        );
+        let (t, report) = retrofit_onnx::align_to_calibration(
+            &centres_pred,
+            &centres_calib,
+            Some(&pred),
+            Some(&calib),
+            &o,
+        )
+        .unwrap();
+        assert!((t.scale - 2.0).abs() < 1e-6, "{}", t.scale);
+        assert!(report.rms_residual < 1e-5, "{}", report.rms_residual);
     }
 }

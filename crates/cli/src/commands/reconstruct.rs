@@ -65,6 +65,10 @@ pub struct PipelineArgs {
     /// Write per-view PNGs (image, coarse depth, entropy, selection, refined depth, error vs GT) and PFMs here.
     #[arg(long)]
     pub dump: Option<PathBuf>,
+    /// With --backbone onnx, align the prediction to the calibration on the camera centres
+    /// only (by default the sparse keypoints' points3D are used as well).
+    #[arg(long)]
+    pub align_centres_only: bool,
     /// Folder with selector.json and gate.json to use instead of the committed weights (e.g.
     /// the output of `retrofit train-gate --out DIR`).
     #[arg(long)]
@@ -100,6 +104,7 @@ impl PipelineArgs {
             output_longer_side: self.resolution,
             depth_range: self.depth_range,
             keep_maps: self.dump.is_some(),
+            align_keypoints: !self.align_centres_only,
             ..ReconstructOptions::default()
         };
         o.backbone = match self.backbone.as_str() {

@@ -71,7 +71,9 @@ impl std::str::FromStr for SelectorKind {
 /// Options of the pixel selection.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SelectOptions {
-    /// The selector (default: entropy, the paper's).
+    /// The selector. Default: `Learned`, the winner of the synthetic benchmark
+    /// (benchmarks/RESULTS.md, "Reconstruction"): recall 0.61 of the 10 % worst pixels at 10 %
+    /// selection, against 0.39 for `Edge` and 0.22 for the paper's `Entropy` on a plane sweep.
     pub kind: SelectorKind,
     /// Select the top `fraction` of the pixels by score (`round(fraction·N)` pixels, ties broken
     /// by the lower row-major index). Default `Some(0.15)`. Takes precedence over `alpha`.
@@ -86,7 +88,7 @@ pub struct SelectOptions {
 impl Default for SelectOptions {
     fn default() -> Self {
         Self {
-            kind: SelectorKind::Entropy,
+            kind: SelectorKind::Learned,
             fraction: Some(0.15),
             alpha: Some(0.3),
             seed: 0,

@@ -185,9 +185,13 @@ fn fusion_modes() {
         let w100 = g.weight(100.0 * c, 100.0 * r, hc, hr);
         assert!((w - w100).abs() < 1e-5);
     }
-    // the default gate favours the less uncertain value
-    assert!(g.weight(2.0, 2.1, 0.9, 0.1) < 0.5);
-    assert!(g.weight(2.0, 2.1, 0.1, 0.9) > 0.5);
+    // the hand-set gate favours the less uncertain value; the trained (committed) one gives
+    // the coarse depth less weight when it is the more uncertain of the two
+    let h = Gate::hand_set();
+    assert!(h.weight(2.0, 2.1, 0.9, 0.1) < 0.5);
+    assert!(h.weight(2.0, 2.1, 0.1, 0.9) > 0.5);
+    let (w_unsure, w_sure) = (g.weight(2.0, 2.1, 0.9, 0.1), g.weight(2.0, 2.1, 0.1, 0.9));
+    assert!(w_unsure < w_sure, "{w_unsure} vs {w_sure}");
     // invalid values: keep the valid one
     for mode in [FusionMode::Direct, FusionMode::Entropy, FusionMode::Gated] {
         assert_eq!(g.fuse(mode, 2.0, f32::NAN, 0.1, 0.1), 2.0);

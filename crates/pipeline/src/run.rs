@@ -644,10 +644,21 @@ pub(crate) fn refine_view(
         num_coarse_planes: opts.plane_sweep.num_depths,
         selected,
     };
-    retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|e| PipelineError::Refine {
-        view: v.image.name.clone(),
-        message: e.to_string(),
-    })
+    let out = retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|e| {
+        PipelineError::Refine {
+            view: v.image.name.clone(),
+            message: e.to_string(),
+        }
+    })?;
+    tracing::debug!(
+        "{}: refined {} px in {} cells; wide search {} px, re-centred {}",
+        v.image.name,
+        selected.len(),
+        out.cells,
+        out.wide_searched,
+        out.recentred
+    );
+    Ok(out)
 }
 
 fn skipped_report(image: &Image, why: String) -> ViewReport {
@@ -1012,8 +1023,8 @@ mod keypoint_tests {
             27
         );
         // two centres alone cannot be aligned; with the keypoints they can
-        let centres_pred = [to_model(Vec3::zeros()), to_model(Vec3::new(1.0, 0.0, 0.0))]
-            .map(|c| <[f64; 3]>::from(c));
+        let centres_pred =
+            [to_model(Vec3::zeros()), to_model(Vec3::new(1.0, 0.0, 0.0))].map(<[f64; 3]>::from);
         let centres_calib = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]];
         let o = retrofit_onnx::CalibAlignOptions::default();
         assert!(
@@ -1027,7 +1038,7 @@ mod keypoint_tests {
             Some(&calib),
             &o,
         )
-        .unwrap();
+        .expect("the keypoints fix the Sim(3)");
         assert!((t.scale - 2.0).abs() < 1e-6, "{}", t.scale);
         assert!(report.rms_residual < 1e-5, "{}", report.rms_residual);
     }

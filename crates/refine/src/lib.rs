@@ -72,11 +72,20 @@ pub struct RefineOptions {
     /// Pixels whose best local cost (1 − ZNCC) is above this (a genuinely poor local best) are
     /// searched over all coarse planes too; ≥ 2 disables the wide search.
     pub wide_search_threshold: f32,
+    /// ... and whose reference window is textured: its intensity standard deviation (grey
+    /// levels in [0, 1]) is at least this. On weak texture ZNCC is noise everywhere, so a wider
+    /// search finds no better match, only a different random one; ≥ 0.
+    pub wide_search_min_std: f32,
     /// A well-matched best candidate at the end of its window gets its window re-centred on
     /// it at most this many times (the minimum may lie just outside), 0..=8.
     pub max_recentre: usize,
     /// Softmax temperature over `−cost`, > 0.
     pub temperature: f32,
+    /// Coarse-to-fine search: the candidate windows are first evaluated every `coarse_stride`
+    /// lattice steps (on the global grid of multiples of it, so that neighbouring windows share
+    /// candidates), then each pixel searches the `coarse_stride − 1` steps on either side of
+    /// its best. 1 evaluates every lattice step (exhaustive); 1..=`sub_steps`.
+    pub coarse_stride: usize,
 }
 
 impl Default for RefineOptions {
@@ -88,8 +97,10 @@ impl Default for RefineOptions {
             window: 7,
             best_k: 2,
             wide_search_threshold: 0.3,
+            wide_search_min_std: 0.02,
             max_recentre: 2,
             temperature: 0.05,
+            coarse_stride: 2,
         }
     }
 }
@@ -119,6 +130,18 @@ impl RefineOptions {
             return bad(format!(
                 "wide_search_threshold = {} must be ≥ 0",
                 self.wide_search_threshold
+            ));
+        }
+        if !(self.wide_search_min_std.is_finite() && self.wide_search_min_std >= 0.0) {
+            return bad(format!(
+                "wide_search_min_std = {} must be finite and ≥ 0",
+                self.wide_search_min_std
+            ));
+        }
+        if !(1..=self.sub_steps).contains(&self.coarse_stride) {
+            return bad(format!(
+                "coarse_stride = {} not in 1..=sub_steps ({})",
+                self.coarse_stride, self.sub_steps
             ));
         }
         if !(self.temperature.is_finite() && self.temperature > 0.0) {
@@ -236,6 +259,20 @@ impl Lattice {
         v.dedup();
         v
     }
+    /// Sorted, de-duplicated multiples of `stride` covering each `[k − r, k + r]` (the nearest
+    /// multiples outside it included), clipped to the lattice.
+    fn grid_windows(&self, centres: &[usize], r: usize, stride: usize) -> Vec<u32> {
+        let last = self.len - 1;
+        let mut v: Vec<u32> = Vec::new();
+        for &k in centres {
+            let lo = k.saturating_sub(r) / stride * stride;
+            let hi = (k + r).div_ceil(stride) * stride;
+            v.extend((lo..=hi).step_by(stride).map(|x| x.min(last) as u32));
+        }
+        v.sort_unstable();
+        v.dedup();
+        v
+    }
     /// Every coarse plane.
     fn coarse(&self) -> Vec<u32> {
         (0..self.len).step_by(self.sub).map(|x| x as u32).collect()
@@ -268,6 +305,14 @@ struct RefStats {
     sum_sq: f32,
 }
 
+impl RefStats {
+    /// The window's intensity variance.
+    fn variance(&self) -> f32 {
+        let m = self.sum / self.n;
+        (self.sum_sq / self.n - m * m).max(0.0)
+    }
+}
+
 /// Per-thread working memory of the kernel, reused across cells (no per-pixel allocation).
 #[derive(Default)]
 struct Scratch {
@@ -284,6 +329,10 @@ struct Scratch {
     costs: Vec<f32>,
     /// Softmax buffer.
     q: Vec<f32>,
+    /// One pixel's merged (candidate, cost) list of the coarse-to-fine search.
+    merged: Vec<(u32, f32)>,
+    merged_cands: Vec<u32>,
+    merged_costs: Vec<f32>,
 }
 
 /// Counters of one refinement.
@@ -529,6 +578,87 @@ impl Refiner<'_> {
         out
     }
 
+    /// The coarse-to-fine local search of a cell's `pixels`: the centres' windows every
+    /// `coarse_stride` steps (shared by the cell), then per pixel the steps between its best
+    /// and the next grid candidates. Each pixel decides over the union of the two (sorted), so
+    /// its result depends only on the pixel and the cell's centres.
+    fn coarse_to_fine(
+        &self,
+        sc: &mut Scratch,
+        pixels: &[(usize, usize)],
+        stats: &[RefStats],
+        centres: &[usize],
+        results: &mut [PixelResult],
+    ) {
+        let opts = self.opts;
+        let stride = opts.coarse_stride;
+        let radius = opts.radius_steps * opts.sub_steps;
+        let grid = self.lattice.grid_windows(centres, radius, stride);
+        self.costs(sc, pixels, stats, &grid);
+        let c1 = std::mem::take(&mut sc.costs);
+        let n1 = grid.len();
+        // each pixel's best grid candidate and its fine window (the grid points excluded)
+        let fine: Vec<Option<(u32, u32)>> = (0..pixels.len())
+            .map(|pi| {
+                let row = &c1[pi * n1..(pi + 1) * n1];
+                let mut best = None;
+                for (i, &c) in row.iter().enumerate() {
+                    if c.is_finite() && best.is_none_or(|(_, b)| c < b) {
+                        best = Some((i, c));
+                    }
+                }
+                best.map(|(i, _)| self.window_around(grid[i], stride - 1))
+            })
+            .collect();
+        let mut union: Vec<u32> = fine
+            .iter()
+            .flatten()
+            .flat_map(|&(lo, hi)| lo..=hi)
+            .filter(|k| grid.binary_search(k).is_err())
+            .collect();
+        union.sort_unstable();
+        union.dedup();
+        self.costs(sc, pixels, stats, &union);
+        let c2 = std::mem::take(&mut sc.costs);
+        let n2 = union.len();
+        let mut q = std::mem::take(&mut sc.q);
+        let (mut merged, mut mc, mut mk) = (
+            std::mem::take(&mut sc.merged),
+            std::mem::take(&mut sc.merged_costs),
+            std::mem::take(&mut sc.merged_cands),
+        );
+        for (pi, res) in results.iter_mut().enumerate() {
+            let Some((lo, hi)) = fine[pi] else {
+                continue;
+            };
+            merged.clear();
+            merged.extend(
+                grid.iter()
+                    .copied()
+                    .zip(c1[pi * n1..(pi + 1) * n1].iter().copied()),
+            );
+            let s = union.partition_point(|&x| x < lo);
+            let e = union.partition_point(|&x| x <= hi);
+            merged.extend(
+                union[s..e]
+                    .iter()
+                    .copied()
+                    .zip(c2[pi * n2 + s..pi * n2 + e].iter().copied()),
+            );
+            merged.sort_unstable_by_key(|m| m.0);
+            mk.clear();
+            mc.clear();
+            mk.extend(merged.iter().map(|m| m.0));
+            mc.extend(merged.iter().map(|m| m.1));
+            *res = self.decide(&mut q, &mc, &mk);
+        }
+        sc.costs = c2;
+        sc.q = q;
+        sc.merged = merged;
+        sc.merged_costs = mc;
+        sc.merged_cands = mk;
+    }
+
     /// The window `k ± r`, clipped to the lattice.
     fn window_around(&self, k: u32, r: usize) -> (u32, u32) {
         let lo = (k as usize).saturating_sub(r);
@@ -560,7 +690,10 @@ impl Refiner<'_> {
         let pixels: Vec<(usize, usize)> = members.iter().map(|m| m.1).collect();
         let stats: Vec<RefStats> = pixels.iter().map(|&(c, r)| self.ref_stats(c, r)).collect();
         let mut results = vec![PixelResult::INVALID; pixels.len()];
-        if !centres.is_empty() {
+        let stride = opts.coarse_stride;
+        if !centres.is_empty() && stride > 1 {
+            self.coarse_to_fine(sc, &pixels, &stats, &centres, &mut results);
+        } else if !centres.is_empty() {
             let cands = self.lattice.windows(&centres, radius);
             self.costs(sc, &pixels, &stats, &cands);
             let costs = std::mem::take(&mut sc.costs);
@@ -603,9 +736,11 @@ impl Refiner<'_> {
         }
         // wide search for the pixels whose local best is genuinely poor (or that have none)
         if opts.wide_search_threshold < 2.0 || centres.is_empty() {
+            let min_var = opts.wide_search_min_std * opts.wide_search_min_std;
             let poor: Vec<usize> = (0..pixels.len())
                 .filter(|&i| {
-                    results[i].cost.is_nan() || results[i].cost > opts.wide_search_threshold
+                    (results[i].cost.is_nan() || results[i].cost > opts.wide_search_threshold)
+                        && stats[i].variance() >= min_var
                 })
                 .collect();
             if !poor.is_empty() {

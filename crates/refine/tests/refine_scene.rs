@@ -322,3 +322,64 @@ fn input_errors() {
     let empty = run(&s, &coarse, &[], &RefineOptions::default()).expect("empty selection");
     assert!(empty.depth.is_empty());
 }
+
+/// On an untextured region ZNCC is undefined at every depth: the local best stays "poor", but
+/// the default texture gate (`wide_search_min_std`) spares it the wide search, which could only
+/// find another meaningless minimum. Without the gate every such pixel takes it.
+#[test]
+fn untextured_pixels_skip_the_wide_search() {
+    let mut p = Plane::z(4.0, 8);
+    p.scale = 0.04;
+    p.flat = Some((Vec3::x(), 0.0)); // x > 0 (the right half of the image) is constant grey
+    let s = build(&[p]);
+    let wrong = (1.0 / (1.0 / 4.0 - 12.0 * rho_step())) as f32;
+    let coarse = coarse_view(&s, Map2::filled(LW, LH, wrong));
+    let flat: Vec<(u32, u32)> = (200..216u32)
+        .flat_map(|r| (500..516u32).map(move |c| (c, r)))
+        .collect();
+    let gated = run(&s, &coarse, &flat, &RefineOptions::default()).expect("refine");
+    assert_eq!(gated.wide_searched, 0);
+    let ungated = run(
+        &s,
+        &coarse,
+        &flat,
+        &RefineOptions {
+            wide_search_min_std: 0.0,
+            ..Default::default()
+        },
+    )
+    .expect("refine");
+    assert_eq!(ungated.wide_searched, flat.len());
+}
+
+/// The coarse-to-fine search (every 2nd lattice step, then the steps around the best) finds
+/// the same minimum as the exhaustive one on a textured plane: every depth within a quarter
+/// of a fine step of the exhaustive answer and of the GT.
+#[test]
+fn coarse_to_fine_matches_the_exhaustive_search() {
+    let mut p = Plane::z(4.0, 3);
+    p.scale = 0.04;
+    let s = build(&[p]);
+    // a coarse map off by a fraction of a coarse step, as the backbone's are
+    let coarse = coarse_view(
+        &s,
+        Map2::filled(LW, LH, (1.0 / (0.25 + 0.6 * rho_step())) as f32),
+    );
+    let selected: Vec<(u32, u32)> = (100..380u32)
+        .step_by(7)
+        .flat_map(|r| (100..540u32).step_by(5).map(move |c| (c, r)))
+        .collect();
+    let exhaustive = RefineOptions {
+        coarse_stride: 1,
+        ..Default::default()
+    };
+    assert_eq!(RefineOptions::default().coarse_stride, 2);
+    let a = run(&s, &coarse, &selected, &exhaustive).expect("refine");
+    let b = run(&s, &coarse, &selected, &RefineOptions::default()).expect("refine");
+    let fine = rho_step() / RefineOptions::default().sub_steps as f64;
+    for (i, (&da, &db)) in a.depth.iter().zip(&b.depth).enumerate() {
+        let (ra, rb) = (1.0 / f64::from(da), 1.0 / f64::from(db));
+        assert!((ra - rb).abs() < 0.25 * fine, "pixel {i}: {da} vs {db}");
+        assert!((rb - 0.25).abs() < 0.5 * fine, "pixel {i}: {db} vs GT 4");
+    }
+}

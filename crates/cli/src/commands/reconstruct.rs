@@ -59,6 +59,19 @@ pub struct PipelineArgs {
     /// Depth hypotheses of the backbone's plane sweep.
     #[arg(long)]
     pub num_depths: Option<usize>,
+    /// The sparse refiner's search radius around each candidate depth, in coarse planes.
+    #[arg(long)]
+    pub refine_radius: Option<usize>,
+    /// The sparse refiner's coarse-to-fine stride in lattice steps (1 = every step).
+    #[arg(long)]
+    pub refine_stride: Option<usize>,
+    /// The sparse refiner's wide search: pixels whose best local cost (1 − ZNCC) stays above
+    /// this are searched over every coarse plane too (≥ 2 disables it).
+    #[arg(long)]
+    pub wide_search_threshold: Option<f32>,
+    /// ... and only where the reference window's intensity std is at least this (grey in [0, 1]).
+    #[arg(long)]
+    pub wide_search_min_std: Option<f32>,
     /// Voxel size in metres for downsampling the fused cloud.
     #[arg(long)]
     pub voxel: Option<f64>,
@@ -136,6 +149,18 @@ impl PipelineArgs {
         }
         if let Some(d) = self.num_depths {
             o.plane_sweep.num_depths = d;
+        }
+        if let Some(r) = self.refine_radius {
+            o.refine.radius_steps = r;
+        }
+        if let Some(k) = self.refine_stride {
+            o.refine.coarse_stride = k;
+        }
+        if let Some(t) = self.wide_search_threshold {
+            o.refine.wide_search_threshold = t;
+        }
+        if let Some(t) = self.wide_search_min_std {
+            o.refine.wide_search_min_std = t;
         }
         if let Some(v) = self.voxel {
             o.fuse.voxel_size = Some(v);

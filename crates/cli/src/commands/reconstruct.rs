@@ -62,6 +62,9 @@ pub struct PipelineArgs {
     /// The sparse refiner's search radius around each candidate depth, in coarse planes.
     #[arg(long)]
     pub refine_radius: Option<usize>,
+    /// The sparse refiner's ZNCC window side at full resolution (odd).
+    #[arg(long)]
+    pub refine_window: Option<usize>,
     /// The sparse refiner's coarse-to-fine stride in lattice steps (1 = every step).
     #[arg(long)]
     pub refine_stride: Option<usize>,
@@ -152,6 +155,9 @@ impl PipelineArgs {
         }
         if let Some(r) = self.refine_radius {
             o.refine.radius_steps = r;
+        }
+        if let Some(w) = self.refine_window {
+            o.refine.window = w;
         }
         if let Some(k) = self.refine_stride {
             o.refine.coarse_stride = k;

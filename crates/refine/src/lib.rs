@@ -12,12 +12,17 @@
 //!   the coarse depth of its low-resolution cell **and** of the cell's neighbours within
 //!   `neighbourhood` cells (so a pixel whose cell was fattened across a depth edge still sees
 //!   the other side's depth);
+//! - the search is coarse-to-fine (`coarse_stride`, default 2): the cell's candidate windows
+//!   are evaluated every `coarse_stride` lattice steps on the global grid, then each pixel
+//!   evaluates the steps between its best and the neighbouring grid candidates, and decides
+//!   over the union of both;
 //! - a well-matched best candidate at the end of its window (the cost may still fall outside
 //!   it) gets its window re-centred on it, at most `max_recentre` times;
 //! - if the best local cost is still above `wide_search_threshold` (a genuinely poor local
-//!   best), or there is no valid candidate, the pixel is searched again over all coarse planes
-//!   and then locally around its best of those, and the better of the two results is kept
-//!   (fixes gross mismatches).
+//!   best), or there is no valid candidate, and the reference window is textured (grey-level
+//!   std ≥ `wide_search_min_std`: on weak texture ZNCC is noise at every depth), the pixel is
+//!   searched again over all coarse planes and then locally around its best of those, and the
+//!   better of the two results is kept (fixes gross mismatches).
 //!
 //! Per pixel: depth from the best candidate with a parabolic fit (when both lattice neighbours
 //! are candidates), confidence = peak probability and entropy = normalised entropy of the

@@ -98,7 +98,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     tracing::info!("fitting the gate on {} samples", samples.gate.len());
     let mut gate = retrofit_select::fit_gate(&samples.gate, &topts)?;
     let provenance = format!(
-        "trained by `retrofit train-gate` on {} synthetic '{}' scenes ({} views at {}x{}, seeds 1000..{}), {} selector and {} gate samples",
+        "trained by `retrofit train-gate` on {} synthetic '{}' scenes ({} views at {}x{}, seeds 1000..{}), {} selector and {} gate samples (the pixels the {:?} selector picks)",
         args.scenes,
         args.preset,
         args.views,
@@ -106,7 +106,8 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         args.height,
         1000 + args.scenes,
         samples.selector.len(),
-        samples.gate.len()
+        samples.gate.len(),
+        opts.select.kind
     );
     model.note.clone_from(&provenance);
     gate.note = provenance;

@@ -467,10 +467,15 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         let err_stack = stack(&err_full).context("views of different widths")?;
         let mut curves = Vec::new();
         for k in kinds {
-            let selector = retrofit_select::Selector::new(retrofit_select::SelectOptions {
+            // the same selector model as the runs (`--weights`, or the committed one)
+            let so = retrofit_select::SelectOptions {
                 kind: k,
                 ..cx.base.select.clone()
-            })?;
+            };
+            let selector = match &cx.base.selector_model {
+                Some(m) => retrofit_select::Selector::with_model(so, m.clone()),
+                None => retrofit_select::Selector::new(so),
+            }?;
             let scores: Vec<Map2<f32>> = (0..prepared.len())
                 .map(|i| {
                     let f = prepared.features(i).context("no features")?;

@@ -103,6 +103,26 @@ impl Eth3dScene {
         }
         candidates.into_iter().find(|p| p.is_file())
     }
+
+    /// The ground-truth depth of `image` ([`Self::gt_depth_path`]) read at its camera's size,
+    /// or `None` if the scene has none for it.
+    pub fn read_gt_depth(&self, image: &Image) -> Result<Option<Map2<f32>>> {
+        let Some(path) = self.gt_depth_path(image) else {
+            return Ok(None);
+        };
+        let cam = self
+            .model
+            .camera_of(image)
+            .ok_or_else(|| IoError::InvalidValue {
+                path: self.calibration_dir.join("images.txt"),
+                line: None,
+                message: format!(
+                    "image {}: camera {} is not in cameras.txt",
+                    image.name, image.camera_id
+                ),
+            })?;
+        crate::depth::read_depth_raw(&path, cam.width as usize, cam.height as usize).map(Some)
+    }
 }
 
 /// Read an image (JPEG or PNG, by content) as 8-bit RGB.

@@ -108,6 +108,18 @@ impl Default for ReconstructOptions {
 }
 
 impl ReconstructOptions {
+    /// The selector `select` describes, with [`Self::selector_model`] or else the committed
+    /// weights.
+    pub fn selector_with(
+        &self,
+        select: retrofit_select::SelectOptions,
+    ) -> Result<retrofit_select::Selector, retrofit_select::SelectError> {
+        match &self.selector_model {
+            Some(m) => retrofit_select::Selector::with_model(select, m.clone()),
+            None => retrofit_select::Selector::new(select),
+        }
+    }
+
     /// Checks every stage's options.
     pub fn validate(&self) -> Result<(), PipelineError> {
         let bad = |m: String| Err(PipelineError::InvalidOptions(m));

@@ -353,11 +353,8 @@ pub fn finish(
     let mut view_reports = Vec::new();
     let selector = match opts.mode {
         Mode::Sparse => Some(
-            match &opts.selector_model {
-                Some(m) => retrofit_select::Selector::with_model(opts.select.clone(), m.clone()),
-                None => retrofit_select::Selector::new(opts.select.clone()),
-            }
-            .map_err(|e| PipelineError::Select(e.to_string()))?,
+            opts.selector_with(opts.select.clone())
+                .map_err(|e| PipelineError::Select(e.to_string()))?,
         ),
         _ => None,
     };

@@ -55,11 +55,9 @@ pub fn collect_training_samples(
     }
     let views = &prepared.views;
     let sources = &prepared.sources;
-    let selector = match &opts.selector_model {
-        Some(m) => retrofit_select::Selector::with_model(opts.select.clone(), m.clone()),
-        None => retrofit_select::Selector::new(opts.select.clone()),
-    }
-    .map_err(|e| PipelineError::Select(e.to_string()))?;
+    let selector = opts
+        .selector_with(opts.select.clone())
+        .map_err(|e| PipelineError::Select(e.to_string()))?;
     let mut out = TrainingSamples::default();
     for (i, v) in views.iter().enumerate() {
         let bv = prepared

@@ -146,18 +146,10 @@ fn read_gt(scene: &retrofit_io::eth3d::Eth3dScene) -> Result<Option<Gt>> {
     };
     let mut depths = Vec::new();
     for image in scene.views() {
-        let cam = scene
-            .model
-            .camera_of(image)
-            .ok_or_else(|| anyhow::anyhow!("{}: no camera", image.name))?;
-        let Some(p) = scene.gt_depth_path(image) else {
+        let Some(d) = scene.read_gt_depth(image)? else {
             return Ok(None);
         };
-        depths.push(retrofit_io::depth::read_depth_raw(
-            &p,
-            cam.width as usize,
-            cam.height as usize,
-        )?);
+        depths.push(d);
     }
     let scans: Vec<GtScan> = retrofit_io::mlp::read_scans(&mlp)?
         .into_iter()
@@ -465,26 +457,26 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
             .map(|(d, g)| retrofit_pipeline::stats::relative_error(d, g))
             .collect();
         let err_stack = stack(&err_full).context("views of different widths")?;
+        let features: Vec<retrofit_select::PixelFeatures> = (0..prepared.len())
+            .map(|i| prepared.features(i).context("no features"))
+            .collect::<Result<_>>()?;
         let mut curves = Vec::new();
         for k in kinds {
             // the same selector model as the runs (`--weights`, or the committed one)
-            let so = retrofit_select::SelectOptions {
+            let selector = cx.base.selector_with(retrofit_select::SelectOptions {
                 kind: k,
                 ..cx.base.select.clone()
-            };
-            let selector = match &cx.base.selector_model {
-                Some(m) => retrofit_select::Selector::with_model(so, m.clone()),
-                None => retrofit_select::Selector::new(so),
-            }?;
-            let scores: Vec<Map2<f32>> = (0..prepared.len())
-                .map(|i| {
-                    let f = prepared.features(i).context("no features")?;
+            })?;
+            let scores: Vec<Map2<f32>> = features
+                .iter()
+                .enumerate()
+                .map(|(i, f)| {
                     let c = prepared.camera(i);
-                    Ok(selector
-                        .score(&f)
-                        .resize_nearest(c.width as usize, c.height as usize))
+                    selector
+                        .score(f)
+                        .resize_nearest(c.width as usize, c.height as usize)
                 })
-                .collect::<Result<_>>()?;
+                .collect();
             let score_stack = stack(&scores).context("views of different widths")?;
             let recall = retrofit_select::recall_curve(&score_stack, &err_stack, &fractions)?;
             let mut pts = Vec::new();

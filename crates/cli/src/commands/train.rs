@@ -60,18 +60,11 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         let scene = retrofit_io::eth3d::open_scene(&scene_dir, None)?;
         let mut gt = Vec::new();
         for image in scene.views() {
-            let cam = scene
-                .model
-                .camera_of(image)
-                .ok_or_else(|| anyhow::anyhow!("{}: no camera", image.name))?;
-            let p = scene
-                .gt_depth_path(image)
-                .ok_or_else(|| anyhow::anyhow!("{}: no GT depth map", image.name))?;
-            gt.push(retrofit_io::depth::read_depth_raw(
-                &p,
-                cam.width as usize,
-                cam.height as usize,
-            )?);
+            gt.push(
+                scene
+                    .read_gt_depth(image)?
+                    .ok_or_else(|| anyhow::anyhow!("{}: no GT depth map", image.name))?,
+            );
         }
         tracing::info!(
             "training scene {}/{}: collecting samples",

@@ -2,9 +2,16 @@
 //!
 //! A complete, balanced binary tree in heap layout (node `k` has children `2k+1`, `2k+2`):
 //! every level splits each node's points at the median of its widest axis, leaves hold at
-//! most [`LEAF_SIZE`] points stored contiguously, and every node keeps its **tight** bounding
-//! box. Tight boxes make pruning exact on flat structures (walls, floors, axis-aligned or not),
-//! and make far queries (outliers, holes) cheap compared with split-plane-only trees.
+//! most [`LEAF_SIZE`] points stored contiguously. Every node keeps its **tight** bounding box,
+//! a plane separating its children, and a **disc** (centre, normal, radius, thickness) that
+//! holds its points.
+//!
+//! - The search is depth-first and iterative: the near child by the split plane first, each
+//!   far child only if its plane, its box and (for far queries) its disc are within the best
+//!   distance so far.
+//! - Tight boxes make pruning exact on flat structures (walls, floors), axis-aligned or not.
+//! - Discs make far queries (outliers, points over holes) cheap on surfaces tilted against
+//!   the axes, where every box is as thick as the surface is tilted.
 //!
 //! Distances are computed in f64 from the f32 coordinates (the differences are exact), so the
 //! returned squared distance is the true one up to one f64 rounding.
@@ -12,8 +19,9 @@
 use crate::AlignError;
 use rayon::prelude::*;
 
-/// Maximum number of points in a leaf.
-pub const LEAF_SIZE: usize = 16;
+/// Maximum number of points in a leaf (32 measured faster than 16 at 2M and 10M points,
+/// with half the nodes).
+pub const LEAF_SIZE: usize = 32;
 const PAR_BUILD: usize = 32_768;
 
 /// One nearest-neighbour answer.
@@ -33,21 +41,181 @@ pub struct NnHit {
 pub struct KdTree {
     points: Vec<[f32; 3]>,
     indices: Option<Vec<u32>>,
-    lo: Vec<[f32; 3]>,
-    hi: Vec<[f32; 3]>,
+    /// Heap-ordered nodes, one cache line each.
+    nodes: Vec<Node>,
     /// Leaf `j` (node `first_leaf + j`) holds `points[leaf_start[j]..leaf_start[j + 1]]`.
     leaf_start: Vec<u32>,
-    /// Per internal node: a plane `x[dim] = val` with every point of the left child on or
-    /// below it and every point of the right child on or above it.
-    split: Vec<Split>,
+    /// Queries whose first leaf leaves them farther than this (squared; twice the mean leaf
+    /// disc radius) are far, and prune by the discs too.
+    far_d2: f64,
     first_leaf: usize,
 }
 
+/// A thick disc holding points: centre `c`, unit normal `n` (to f32 rounding), every point
+/// within `t` of the plane through `c` and within `r` of the normal line through `c`.
+///
+/// On a flat patch `t` is about 0, so the disc bounds the distance of a far query (an
+/// outlier, a point over a hole) by about its height above the patch's plane. The patch's
+/// axis-aligned box is as thick as the patch is tilted against the axes, and so lets a far
+/// query reach every patch within about `sqrt(2 · height · thickness)` of its foot.
 #[derive(Debug, Clone, Copy)]
-struct Split {
-    val: f32,
-    dim: u8,
+struct Disc {
+    c: [f32; 3],
+    n: [f32; 3],
+    r: f32,
+    t: f32,
 }
+
+/// The smallest f32 at or above `x` (for radii that must not shrink).
+fn f32_up(x: f64) -> f32 {
+    let y = x as f32;
+    if (y as f64) < x { y.next_up() } else { y }
+}
+
+fn f64s(v: &[f32; 3]) -> [f64; 3] {
+    [v[0] as f64, v[1] as f64, v[2] as f64]
+}
+
+fn dot(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn normalized(v: [f64; 3]) -> Option<[f64; 3]> {
+    let l = dot(&v, &v).sqrt();
+    (l > 0.0 && l.is_finite()).then(|| [v[0] / l, v[1] / l, v[2] / l])
+}
+
+impl Disc {
+    /// The disc of a leaf's points: their mean, the normal of their best-fit plane, and the
+    /// radii that hold every point.
+    fn of_points(pts: &[[f32; 3]]) -> Disc {
+        let inv = 1.0 / pts.len().max(1) as f64;
+        let mut m = [0.0f64; 3];
+        for p in pts {
+            for k in 0..3 {
+                m[k] += p[k] as f64 * inv;
+            }
+        }
+        let mut s = [0.0f64; 6]; // xx xy xz yy yz zz
+        for p in pts {
+            let d = [p[0] as f64 - m[0], p[1] as f64 - m[1], p[2] as f64 - m[2]];
+            s[0] += d[0] * d[0];
+            s[1] += d[0] * d[1];
+            s[2] += d[0] * d[2];
+            s[3] += d[1] * d[1];
+            s[4] += d[1] * d[2];
+            s[5] += d[2] * d[2];
+        }
+        let [xx, xy, xz, yy, yz, zz] = s;
+        // The adjugate's columns: for a (near) rank-2 scatter each is parallel to the normal;
+        // the longest is the best conditioned. Any unit vector gives a valid disc.
+        let cols = [
+            [yy * zz - yz * yz, xz * yz - xy * zz, xy * yz - xz * yy],
+            [xz * yz - xy * zz, xx * zz - xz * xz, xy * xz - xx * yz],
+            [xy * yz - xz * yy, xy * xz - xx * yz, xx * yy - xy * xy],
+        ];
+        let mut col = cols[0];
+        for c in &cols[1..] {
+            if dot(c, c) > dot(&col, &col) {
+                col = *c;
+            }
+        }
+        let n = normalized(col).unwrap_or([0.0, 0.0, 1.0]);
+        let mut disc = Disc {
+            c: [m[0] as f32, m[1] as f32, m[2] as f32],
+            n: [n[0] as f32, n[1] as f32, n[2] as f32],
+            r: 0.0,
+            t: 0.0,
+        };
+        let (mut r, mut t) = (0.0f64, 0.0f64);
+        for p in pts {
+            let (h, rho) = disc.coords(&f64s(p));
+            t = t.max(h.abs());
+            r = r.max(rho);
+        }
+        disc.r = f32_up(r);
+        disc.t = f32_up(t);
+        disc
+    }
+
+    /// A disc holding two child discs with `na` and `nb` points: centre and normal are the
+    /// count-weighted means of theirs; the radii bound every point either child's cylinder
+    /// can hold.
+    fn of_children(a: &Disc, na: usize, b: &Disc, nb: usize) -> Disc {
+        let (wa, wb) = (na as f64, nb as f64);
+        let (ca, cb) = (f64s(&a.c), f64s(&b.c));
+        let (ma, mb) = (f64s(&a.n), f64s(&b.n));
+        let c: [f64; 3] = std::array::from_fn(|k| (wa * ca[k] + wb * cb[k]) / (wa + wb));
+        let sign = if dot(&ma, &mb) < 0.0 { -1.0 } else { 1.0 };
+        let n = normalized(std::array::from_fn(|k| wa * ma[k] + sign * wb * mb[k])).unwrap_or(ma);
+        let mut disc = Disc {
+            c: [c[0] as f32, c[1] as f32, c[2] as f32],
+            n: [n[0] as f32, n[1] as f32, n[2] as f32],
+            r: 0.0,
+            t: 0.0,
+        };
+        let (mut r, mut t) = (0.0f64, 0.0f64);
+        for (ch, cc, mc) in [(a, ca, ma), (b, cb, mb)] {
+            // A child point is cc + h·mc + v with |h| <= ch.t, v ⊥ mc, |v| <= ch.r.
+            let (h, rho) = disc.coords(&cc);
+            let cos = dot(&f64s(&disc.n), &mc).abs().min(1.0);
+            let sin = (1.0 - cos * cos).max(0.0).sqrt();
+            let (ct, cr) = (ch.t as f64, ch.r as f64);
+            t = t.max(h.abs() + ct * cos + cr * sin);
+            r = r.max(rho + (ct * ct + cr * cr).sqrt());
+        }
+        // the f32 centre and normal moved the frame: a relative margin covers them
+        disc.r = f32_up(r * (1.0 + 1e-6));
+        disc.t = f32_up(t * (1.0 + 1e-6) + 1e-6 * r);
+        disc
+    }
+
+    /// Height of `q` above the plane and its distance from the normal line.
+    #[inline(always)]
+    fn coords(&self, q: &[f64; 3]) -> (f64, f64) {
+        let c = &self.c;
+        let d = [q[0] - c[0] as f64, q[1] - c[1] as f64, q[2] - c[2] as f64];
+        let h = self.n[0] as f64 * d[0] + self.n[1] as f64 * d[1] + self.n[2] as f64 * d[2];
+        (h, (dot(&d, &d) - h * h).max(0.0).sqrt())
+    }
+
+    /// A lower bound on the squared distance from `q` to any point the disc holds. The margin
+    /// covers the normal's f32 rounding (|n| = 1 within 1e-7) and the f64 arithmetic.
+    #[inline(always)]
+    fn d2_lower(&self, q: &[f64; 3]) -> f64 {
+        let (h, rho) = self.coords(q);
+        let e = 1e-6 * (h.abs() + rho + self.r as f64 + self.t as f64);
+        let a = (h.abs() - self.t as f64 - e).max(0.0);
+        let b = (rho - self.r as f64 - e).max(0.0);
+        a * a + b * b
+    }
+}
+
+/// Everything the search reads of a node, in one 64-byte cache line: its tight box, its disc
+/// and (internal nodes) the plane between its children: every point of the left child on or
+/// below `x[split_dim] = split_val`, every point of the right child on or above it.
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(64))]
+struct Node {
+    lo: [f32; 3],
+    hi: [f32; 3],
+    disc: Disc,
+    split_val: f32,
+    split_dim: u8,
+}
+
+const EMPTY_NODE: Node = Node {
+    lo: [f32::INFINITY; 3],
+    hi: [f32::NEG_INFINITY; 3],
+    disc: Disc {
+        c: [0.0; 3],
+        n: [0.0; 3],
+        r: 0.0,
+        t: 0.0,
+    },
+    split_val: 0.0,
+    split_dim: 0,
+};
 
 trait HasPoint: Send + Sync + Copy {
     fn p(&self) -> &[f32; 3];
@@ -126,7 +294,19 @@ impl KdTree {
         let depth = Self::check(&points)?;
         let (lo, hi) = bbox(&points);
         split_rec(&mut points, depth, lo, hi);
-        Ok(Self::finish(points, None, depth))
+        Self::finish(points, None, depth)
+    }
+
+    /// Build over points already in tree order, as [`spatial_sort`] leaves them and
+    /// [`KdTree::into_points`] returns them: no sorting, only the node boxes. The order is
+    /// checked (every two siblings must lie on either side of a plane); if it is not a tree
+    /// order, the points are sorted as [`KdTree::from_points`] sorts them.
+    pub fn from_sorted_points(points: Vec<[f32; 3]>) -> Result<Self, AlignError> {
+        let depth = Self::check(&points)?;
+        match Self::try_finish(points, None, depth) {
+            Ok(tree) => Ok(tree),
+            Err(points) => Self::from_points(points),
+        }
     }
 
     /// The points in tree order, dropping the nodes.
@@ -148,7 +328,7 @@ impl KdTree {
         let mut idx: Vec<u32> = items.par_iter().map(|it| it.i).collect();
         pts.shrink_to_fit();
         idx.shrink_to_fit();
-        Ok(Self::finish(pts, Some(idx), depth))
+        Self::finish(pts, Some(idx), depth)
     }
 
     /// Validates the input; returns the tree depth.
@@ -178,8 +358,25 @@ impl KdTree {
         Ok(depth)
     }
 
-    /// Node boxes and split planes over points already in tree order.
-    fn finish(pts: Vec<[f32; 3]>, indices: Option<Vec<u32>>, depth: usize) -> Self {
+    /// [`KdTree::try_finish`] over points that `split_rec` has just ordered, which are always
+    /// separable.
+    fn finish(
+        pts: Vec<[f32; 3]>,
+        indices: Option<Vec<u32>>,
+        depth: usize,
+    ) -> Result<Self, AlignError> {
+        Self::try_finish(pts, indices, depth).map_err(|_| {
+            AlignError::InvalidOptions("k-d tree build: siblings overlap on every axis".into())
+        })
+    }
+
+    /// Node boxes and split planes over points in tree order; gives the points back if two
+    /// siblings' boxes overlap on every axis (the order is not a tree order).
+    fn try_finish(
+        pts: Vec<[f32; 3]>,
+        indices: Option<Vec<u32>>,
+        depth: usize,
+    ) -> Result<Self, Vec<[f32; 3]>> {
         let n = pts.len();
         let num_nodes = (1usize << (depth + 1)) - 1;
         let first_leaf = (1usize << depth) - 1;
@@ -196,37 +393,64 @@ impl KdTree {
         }
         ranges(0, n as u32, depth, &mut leaf_start);
         leaf_start.push(n as u32);
-        let mut lo = vec![[f32::INFINITY; 3]; num_nodes];
-        let mut hi = vec![[f32::NEG_INFINITY; 3]; num_nodes];
-        {
-            let leaf_boxes: Vec<([f32; 3], [f32; 3])> = leaf_start
-                .par_windows(2)
-                .map(|w| bbox(&pts[w[0] as usize..w[1] as usize]))
-                .collect();
-            for (j, (l, h)) in leaf_boxes.into_iter().enumerate() {
-                lo[first_leaf + j] = l;
-                hi[first_leaf + j] = h;
+        let mut nodes = vec![EMPTY_NODE; num_nodes];
+        nodes[first_leaf..]
+            .par_iter_mut()
+            .zip(leaf_start.par_windows(2))
+            .for_each(|(node, w)| {
+                let leaf = &pts[w[0] as usize..w[1] as usize];
+                (node.lo, node.hi) = bbox(leaf);
+                node.disc = Disc::of_points(leaf);
+            });
+        // the number of points under node k
+        let count = |k: usize| {
+            let (mut a, mut b) = (k, k);
+            while a < first_leaf {
+                a = 2 * a + 1;
+                b = 2 * b + 2;
             }
-        }
-        for k in (0..first_leaf).rev() {
-            let (a, b) = (2 * k + 1, 2 * k + 2);
-            for d in 0..3 {
-                lo[k][d] = lo[a][d].min(lo[b][d]);
-                hi[k][d] = hi[a][d].max(hi[b][d]);
+            (leaf_start[b - first_leaf + 1] - leaf_start[a - first_leaf]) as usize
+        };
+        // Level by level upwards: nodes `parent_start..level_start` from their children.
+        let mut level_start = first_leaf;
+        while level_start > 0 {
+            let parent_start = (level_start - 1) / 2;
+            let (upper, lower) = nodes.split_at_mut(level_start);
+            let lower = &*lower;
+            let separable = upper[parent_start..]
+                .par_iter_mut()
+                .enumerate()
+                .map(|(i, node)| {
+                    let k = parent_start + i;
+                    let (a, b) = (2 * k + 1, 2 * k + 2);
+                    let (l, r) = (&lower[a - level_start], &lower[b - level_start]);
+                    for d in 0..3 {
+                        node.lo[d] = l.lo[d].min(r.lo[d]);
+                        node.hi[d] = l.hi[d].max(r.hi[d]);
+                    }
+                    node.disc = Disc::of_children(&l.disc, count(a), &r.disc, count(b));
+                    let Some((val, dim)) = separating_plane(&l.hi, &r.lo) else {
+                        return false;
+                    };
+                    (node.split_val, node.split_dim) = (val, dim);
+                    true
+                })
+                .all(|ok| ok);
+            if !separable {
+                return Err(pts);
             }
+            level_start = parent_start;
         }
-        let split = (0..first_leaf)
-            .map(|k| separating_plane(&hi[2 * k + 1], &lo[2 * k + 2]))
-            .collect();
-        Self {
+        let leaves = &nodes[first_leaf..];
+        let mean_r = leaves.iter().map(|n| n.disc.r as f64).sum::<f64>() / leaves.len() as f64;
+        Ok(Self {
+            far_d2: 4.0 * mean_r * mean_r,
             points: pts,
             indices,
-            lo,
-            hi,
+            nodes,
             leaf_start,
-            split,
             first_leaf,
-        }
+        })
     }
 
     /// Heap bytes held by a tree over `n` points (`with_indices`: built with indices): what
@@ -239,8 +463,7 @@ impl KdTree {
         let leaves = 1usize << depth;
         let nodes = 2 * leaves - 1;
         n * (12 + if with_indices { 4 } else { 0 })
-            + nodes * 24
-            + (leaves - 1) * std::mem::size_of::<Split>()
+            + nodes * std::mem::size_of::<Node>()
             + (leaves + 1) * 4
     }
 
@@ -248,8 +471,7 @@ impl KdTree {
     pub fn heap_bytes(&self) -> usize {
         self.points.capacity() * 12
             + self.indices.as_ref().map_or(0, |v| v.capacity() * 4)
-            + (self.lo.capacity() + self.hi.capacity()) * 12
-            + self.split.capacity() * std::mem::size_of::<Split>()
+            + self.nodes.capacity() * std::mem::size_of::<Node>()
             + self.leaf_start.capacity() * 4
     }
 
@@ -275,7 +497,7 @@ impl KdTree {
 
     #[inline(always)]
     fn box_d2(&self, k: usize, q: &[f64; 3]) -> f64 {
-        let (lo, hi) = (&self.lo[k], &self.hi[k]);
+        let (lo, hi) = (&self.nodes[k].lo, &self.nodes[k].hi);
         let mut d2 = 0.0;
         for d in 0..3 {
             let l = lo[d] as f64;
@@ -306,7 +528,7 @@ impl KdTree {
             pos: usize::MAX,
         };
         if self.box_d2(0, q) <= best.d2 {
-            self.search(0, q, &mut best);
+            self.search(q, &mut best);
         }
         if best.pos == usize::MAX {
             return None;
@@ -318,37 +540,63 @@ impl KdTree {
         })
     }
 
-    fn search(&self, k: usize, q: &[f64; 3], best: &mut Best) {
-        if k >= self.first_leaf {
-            let j = k - self.first_leaf;
-            let s = self.leaf_start[j] as usize;
-            let e = self.leaf_start[j + 1] as usize;
-            for (j, p) in self.points[s..e].iter().enumerate() {
-                let dx = q[0] - p[0] as f64;
-                let dy = q[1] - p[1] as f64;
-                let dz = q[2] - p[2] as f64;
-                let d2 = dx * dx + dy * dy + dz * dz;
-                // Ties go to the smallest position, so the answer does not depend on the
-                // order in which leaves are visited.
-                if d2 < best.d2 || (d2 == best.d2 && s + j < best.pos) {
-                    best.d2 = d2;
-                    best.pos = s + j;
+    /// Depth-first search from the root, iterative: the near child by the split plane first;
+    /// each far child is pushed with the plane's squared distance as its lower bound and
+    /// visited only if that, its tight box and, for a far query, its disc are within the best
+    /// distance when popped. A query is far when its first leaf leaves it beyond `far_d2`.
+    fn search(&self, q: &[f64; 3], best: &mut Best) {
+        // One entry per level of the current path: the depth is at most 27 (u32 points).
+        let mut stack = [(0usize, 0.0f64); 32];
+        let mut top = 0usize;
+        let mut k = 0usize;
+        let mut far = None;
+        loop {
+            while k < self.first_leaf {
+                let node = &self.nodes[k];
+                let diff = q[node.split_dim as usize] - node.split_val as f64;
+                let (near, far_child) = if diff <= 0.0 {
+                    (2 * k + 1, 2 * k + 2)
+                } else {
+                    (2 * k + 2, 2 * k + 1)
+                };
+                stack[top] = (far_child, diff * diff);
+                top += 1;
+                k = near;
+            }
+            self.scan_leaf(k - self.first_leaf, q, best);
+            let far = *far.get_or_insert(best.d2 > self.far_d2);
+            loop {
+                if top == 0 {
+                    return;
+                }
+                top -= 1;
+                let (f, lb) = stack[top];
+                if lb <= best.d2
+                    && self.box_d2(f, q) <= best.d2
+                    && (!far || self.nodes[f].disc.d2_lower(q) <= best.d2)
+                {
+                    k = f;
+                    break;
                 }
             }
-            return;
         }
-        // Near side first by the split plane; the far side only if both the plane and its
-        // tight box are within the current best distance.
-        let sp = self.split[k];
-        let diff = q[sp.dim as usize] - sp.val as f64;
-        let (near, far) = if diff <= 0.0 {
-            (2 * k + 1, 2 * k + 2)
-        } else {
-            (2 * k + 2, 2 * k + 1)
-        };
-        self.search(near, q, best);
-        if diff * diff <= best.d2 && self.box_d2(far, q) <= best.d2 {
-            self.search(far, q, best);
+    }
+
+    #[inline(always)]
+    fn scan_leaf(&self, j: usize, q: &[f64; 3], best: &mut Best) {
+        let s = self.leaf_start[j] as usize;
+        let e = self.leaf_start[j + 1] as usize;
+        for (j, p) in self.points[s..e].iter().enumerate() {
+            let dx = q[0] - p[0] as f64;
+            let dy = q[1] - p[1] as f64;
+            let dz = q[2] - p[2] as f64;
+            let d2 = dx * dx + dy * dy + dz * dz;
+            // Ties go to the smallest position, so the answer does not depend on the
+            // order in which leaves are visited.
+            if d2 < best.d2 || (d2 == best.d2 && s + j < best.pos) {
+                best.d2 = d2;
+                best.pos = s + j;
+            }
         }
     }
 }
@@ -364,9 +612,9 @@ pub fn spatial_sort(points: &mut [[f32; 3]]) -> Result<(), AlignError> {
 }
 
 /// A plane between two sibling boxes: the axis with the widest gap between the left box's
-/// top and the right box's bottom (one exists, the axis the points were split on), and a
-/// value inside that gap.
-fn separating_plane(left_hi: &[f32; 3], right_lo: &[f32; 3]) -> Split {
+/// top and the right box's bottom, and a value inside that gap; `None` if the boxes overlap
+/// on every axis (after a median split there is always one: the axis split on).
+fn separating_plane(left_hi: &[f32; 3], right_lo: &[f32; 3]) -> Option<(f32, u8)> {
     let mut dim = 0;
     for d in 1..3 {
         if right_lo[d] - left_hi[d] > right_lo[dim] - left_hi[dim] {
@@ -374,12 +622,11 @@ fn separating_plane(left_hi: &[f32; 3], right_lo: &[f32; 3]) -> Split {
         }
     }
     let (a, b) = (left_hi[dim], right_lo[dim]);
-    debug_assert!(a <= b, "siblings overlap on every axis");
-    let mid = (0.5 * (a as f64 + b as f64)) as f32;
-    Split {
-        val: if a <= b { mid.clamp(a, b) } else { a },
-        dim: dim as u8,
+    if a > b {
+        return None;
     }
+    let mid = (0.5 * (a as f64 + b as f64)) as f32;
+    Some((mid.clamp(a, b), dim as u8))
 }
 
 struct Best {
@@ -553,6 +800,92 @@ mod tests {
                 let hit = c.nearest(p, f64::INFINITY).expect("hit");
                 assert_eq!(hit.d2, 0.0);
                 assert_eq!(pts[hit.index.expect("index") as usize], *p, "point {i}");
+            }
+        }
+    }
+
+    #[test]
+    fn sorted_build_reuses_a_tree_order_and_sorts_any_other() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for &n in &[1usize, 16, 17, 1000, 4097] {
+            let pts: Vec<[f32; 3]> = (0..n)
+                .map(|_| {
+                    [
+                        rng.random_range(-1.0f32..1.0),
+                        rng.random_range(-1.0f32..1.0),
+                        rng.random_range(0.0f32..0.1),
+                    ]
+                })
+                .collect();
+            let reference = KdTree::new(&pts).expect("tree");
+            // a tree order is kept as it is
+            let mut sorted = pts.clone();
+            spatial_sort(&mut sorted).expect("sort");
+            assert_eq!(sorted, reference.points());
+            let again = KdTree::from_sorted_points(sorted).expect("tree");
+            assert_eq!(again.points(), reference.points());
+            // another order (reversed) is sorted, and the answers stay exact
+            let reversed: Vec<[f32; 3]> = reference.points().iter().rev().copied().collect();
+            let t = KdTree::from_sorted_points(reversed).expect("tree");
+            for _ in 0..200 {
+                let q = [
+                    rng.random_range(-2.0f32..2.0),
+                    rng.random_range(-2.0f32..2.0),
+                    rng.random_range(-1.0f32..1.0),
+                ];
+                let hit = t.nearest(&q, f64::INFINITY).expect("hit");
+                assert_eq!(hit.d2, brute(&pts, &q).0, "n = {n}");
+            }
+        }
+    }
+
+    /// Points on two planes tilted against every axis, with f32 rounding noise, a rotation
+    /// that makes every node box thick: the case the discs are for.
+    fn tilted_planes(rng: &mut ChaCha8Rng, n: usize) -> Vec<[f32; 3]> {
+        let (u, v, w) = (
+            [0.8f64, 0.36, 0.48],
+            [-0.6f64, 0.48, 0.64],
+            [0.0f64, -0.8, 0.6],
+        );
+        (0..n)
+            .map(|i| {
+                let (a, b) = (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+                let off = if i % 2 == 0 { 0.0 } else { 0.3 };
+                std::array::from_fn(|k| (a * u[k] + b * v[k] + off * w[k]) as f32)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn discs_hold_their_points_and_bound_far_queries() {
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        for &n in &[20usize, 300, 5000] {
+            let pts = tilted_planes(&mut rng, n);
+            let tree = KdTree::new(&pts).expect("tree");
+            // every disc's lower bound is at most the true distance to its node's points
+            for (k, d) in tree.nodes.iter().map(|n| &n.disc).enumerate() {
+                let (mut a, mut b) = (k, k);
+                while a < tree.first_leaf {
+                    a = 2 * a + 1;
+                    b = 2 * b + 2;
+                }
+                let s = tree.leaf_start[a - tree.first_leaf] as usize;
+                let e = tree.leaf_start[b - tree.first_leaf + 1] as usize;
+                let node = &tree.points[s..e];
+                for _ in 0..20 {
+                    let q: [f32; 3] = std::array::from_fn(|_| rng.random_range(-4.0f32..4.0));
+                    let lb = d.d2_lower(&f64s(&q));
+                    assert!(
+                        lb <= brute(node, &q).0,
+                        "node {k}: bound {lb} above the truth"
+                    );
+                }
+            }
+            // far queries (up to 20 plane sizes away) are exact
+            for _ in 0..300 {
+                let q: [f32; 3] = std::array::from_fn(|_| rng.random_range(-20.0f32..20.0));
+                let hit = tree.nearest(&q, f64::INFINITY).expect("hit");
+                assert_eq!(hit.d2, brute(&pts, &q).0, "n = {n}, q = {q:?}");
             }
         }
     }

@@ -216,7 +216,8 @@ pub fn evaluate_nn_owned(
         let gt_tree = KdTree::from_points(gt)?;
         let acc = stats(nn_distances(&gt_tree, &recon), tol);
         let gt = gt_tree.into_points();
-        let rec_tree = KdTree::from_points(recon)?;
+        // `recon` is still in the order spatial_sort left it: a tree order, so no re-sort.
+        let rec_tree = KdTree::from_sorted_points(recon)?;
         let comp = stats(nn_distances(&rec_tree, &gt), tol);
         (acc, comp)
     };

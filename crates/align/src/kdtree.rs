@@ -549,7 +549,7 @@ impl KdTree {
         let mut stack = [(0usize, 0.0f64); 32];
         let mut top = 0usize;
         let mut k = 0usize;
-        let mut far = None;
+        let mut first = true;
         loop {
             while k < self.first_leaf {
                 let node = &self.nodes[k];
@@ -564,20 +564,57 @@ impl KdTree {
                 k = near;
             }
             self.scan_leaf(k - self.first_leaf, q, best);
-            let far = *far.get_or_insert(best.d2 > self.far_d2);
+            if first && best.d2 > self.far_d2 {
+                return self.search_far(q, best);
+            }
+            first = false;
             loop {
                 if top == 0 {
                     return;
                 }
                 top -= 1;
                 let (f, lb) = stack[top];
-                if lb <= best.d2
-                    && self.box_d2(f, q) <= best.d2
-                    && (!far || self.nodes[f].disc.d2_lower(q) <= best.d2)
-                {
+                if lb <= best.d2 && self.box_d2(f, q) <= best.d2 {
                     k = f;
                     break;
                 }
+            }
+        }
+    }
+
+    /// The search for a far query: depth-first again from the root, but each node's
+    /// children in the order of their lower bounds (the larger of box and disc), so that the
+    /// bound tightens before the farther subtrees are reached.
+    fn search_far(&self, q: &[f64; 3], best: &mut Best) {
+        let bound = |k: usize| self.box_d2(k, q).max(self.nodes[k].disc.d2_lower(q));
+        let mut stack = [(0usize, 0.0f64); 32];
+        let mut top = 1usize;
+        stack[0] = (0, bound(0));
+        while top > 0 {
+            top -= 1;
+            let (mut k, lb) = stack[top];
+            if lb > best.d2 {
+                continue;
+            }
+            while k < self.first_leaf {
+                let (a, b) = (2 * k + 1, 2 * k + 2);
+                let (la, lb) = (bound(a), bound(b));
+                let (near, ln, far, lf) = if la <= lb {
+                    (a, la, b, lb)
+                } else {
+                    (b, lb, a, la)
+                };
+                if lf <= best.d2 {
+                    stack[top] = (far, lf);
+                    top += 1;
+                }
+                if ln > best.d2 {
+                    break;
+                }
+                k = near;
+            }
+            if k >= self.first_leaf {
+                self.scan_leaf(k - self.first_leaf, q, best);
             }
         }
     }

@@ -212,8 +212,11 @@ pub fn evaluate_nn_owned(
         // One tree at a time: the reconstruction is put in spatial order in place, queried
         // against the GT tree; then the GT tree's points (already in spatial order) are
         // queried against a tree over the reconstruction.
-        spatial_sort(&mut recon)?;
-        let gt_tree = KdTree::from_points(gt)?;
+        // Both sorts side by side: the top levels of each are single-threaded.
+        let (sorted, gt_tree) =
+            rayon::join(|| spatial_sort(&mut recon), || KdTree::from_points(gt));
+        sorted?;
+        let gt_tree = gt_tree?;
         let acc = stats(nn_distances(&gt_tree, &recon), tol);
         let gt = gt_tree.into_points();
         // `recon` is still in the order spatial_sort left it: a tree order, so no re-sort.

@@ -9,9 +9,9 @@
 //!   `depth_range` (the backbone's hypotheses); candidates live on the finer lattice with
 //!   `sub_steps` planes per coarse step;
 //! - a pixel's candidates are `±radius_steps` coarse steps (at `1 / sub_steps` spacing) around
-//!   the coarse depth of its low-resolution cell **and** of the cell's neighbours within
-//!   `neighbourhood` cells (so a pixel whose cell was fattened across a depth edge still sees
-//!   the other side's depth);
+//!   the coarse depth of its low-resolution cell **and** `±neighbour_radius_steps` around the
+//!   coarse depths of the cell's neighbours within `neighbourhood` cells (so a pixel whose cell
+//!   was fattened across a depth edge still sees the other side's depth);
 //! - the search is coarse-to-fine (`coarse_stride`, default 2): the cell's candidate windows
 //!   are evaluated every `coarse_stride` lattice steps on the global grid, then each pixel
 //!   evaluates the steps between its best and the neighbouring grid candidates, and decides
@@ -21,8 +21,8 @@
 //! - if the best local cost is still above `wide_search_threshold` (a genuinely poor local
 //!   best), or there is no valid candidate, and the reference window is textured (grey-level
 //!   std ≥ `wide_search_min_std`: on weak texture ZNCC is noise at every depth), the pixel is
-//!   searched again over all coarse planes and then locally around its best of those, and the
-//!   better of the two results is kept (fixes gross mismatches).
+//!   searched again over every `wide_stride`-th coarse plane and then locally around its best
+//!   of those, and the better of the two results is kept (fixes gross mismatches).
 //!
 //! Per pixel: depth from the best candidate with a parabolic fit (when both lattice neighbours
 //! are candidates), confidence = peak probability and entropy = normalised entropy of the
@@ -70,6 +70,10 @@ pub struct RefineOptions {
     /// Take candidate depths from the pixel's low-resolution cell and its neighbours within this
     /// many cells (1 = the 3×3 neighbourhood), 0..=4.
     pub neighbourhood: usize,
+    /// The neighbours' depths are searched ±`neighbour_radius_steps` coarse steps (the cell's
+    /// own depth ±`radius_steps`): they only have to bring the right surface in reach; the fine
+    /// step and the re-centring do the rest. 0..=`radius_steps`.
+    pub neighbour_radius_steps: usize,
     /// ZNCC window side at full resolution (odd, 3..=31).
     pub window: usize,
     /// Aggregate as the mean of the best `best_k` source costs, ≥ 1.
@@ -77,6 +81,9 @@ pub struct RefineOptions {
     /// Pixels whose best local cost (1 − ZNCC) is above this (a genuinely poor local best) are
     /// searched over all coarse planes too; ≥ 2 disables the wide search.
     pub wide_search_threshold: f32,
+    /// The wide search scores every `wide_stride`-th coarse plane, then searches
+    /// ±`wide_stride` coarse steps (at least ±`radius_steps`) around the best, 1..=8.
+    pub wide_stride: usize,
     /// ... and whose reference window is textured: its intensity standard deviation (grey
     /// levels in [0, 1]) is at least this. On weak texture ZNCC is noise everywhere, so a wider
     /// search finds no better match, only a different random one; ≥ 0.
@@ -99,10 +106,12 @@ impl Default for RefineOptions {
             radius_steps: 2,
             sub_steps: 4,
             neighbourhood: 1,
+            neighbour_radius_steps: 1,
             window: 7,
             best_k: 2,
             wide_search_threshold: 0.3,
             wide_search_min_std: 0.02,
+            wide_stride: 2,
             max_recentre: 2,
             temperature: 0.05,
             coarse_stride: 2,
@@ -121,6 +130,15 @@ impl RefineOptions {
         }
         if self.neighbourhood > 4 {
             return bad(format!("neighbourhood = {} > 4", self.neighbourhood));
+        }
+        if self.neighbour_radius_steps > self.radius_steps {
+            return bad(format!(
+                "neighbour_radius_steps = {} > radius_steps = {}",
+                self.neighbour_radius_steps, self.radius_steps
+            ));
+        }
+        if !(1..=8).contains(&self.wide_stride) {
+            return bad(format!("wide_stride = {} not in 1..=8", self.wide_stride));
         }
         if self.window.is_multiple_of(2) || !(3..=31).contains(&self.window) {
             return bad(format!("window = {} must be odd in 3..=31", self.window));
@@ -252,10 +270,10 @@ impl Lattice {
         let k = ((1.0 / z - self.rho0) / self.step).round();
         Some(k.clamp(0.0, (self.len - 1) as f64) as usize)
     }
-    /// Sorted, de-duplicated `[k − r, k + r]` windows around `centres`, clipped.
-    fn windows(&self, centres: &[usize], r: usize) -> Vec<u32> {
+    /// Sorted, de-duplicated `[k − r, k + r]` windows around `centres` `(k, r)`, clipped.
+    fn windows(&self, centres: &[(usize, usize)]) -> Vec<u32> {
         let mut v: Vec<u32> = Vec::new();
-        for &k in centres {
+        for &(k, r) in centres {
             let lo = k.saturating_sub(r);
             let hi = (k + r).min(self.len - 1);
             v.extend((lo..=hi).map(|x| x as u32));
@@ -264,12 +282,12 @@ impl Lattice {
         v.dedup();
         v
     }
-    /// Sorted, de-duplicated multiples of `stride` covering each `[k − r, k + r]` (the nearest
-    /// multiples outside it included), clipped to the lattice.
-    fn grid_windows(&self, centres: &[usize], r: usize, stride: usize) -> Vec<u32> {
+    /// Sorted, de-duplicated multiples of `stride` covering each `[k − r, k + r]` of `centres`
+    /// `(k, r)` (the nearest multiples outside it included), clipped to the lattice.
+    fn grid_windows(&self, centres: &[(usize, usize)], stride: usize) -> Vec<u32> {
         let last = self.len - 1;
         let mut v: Vec<u32> = Vec::new();
-        for &k in centres {
+        for &(k, r) in centres {
             let lo = k.saturating_sub(r) / stride * stride;
             let hi = (k + r).div_ceil(stride) * stride;
             v.extend((lo..=hi).step_by(stride).map(|x| x.min(last) as u32));
@@ -278,9 +296,12 @@ impl Lattice {
         v.dedup();
         v
     }
-    /// Every coarse plane.
-    fn coarse(&self) -> Vec<u32> {
-        (0..self.len).step_by(self.sub).map(|x| x as u32).collect()
+    /// Every `stride`-th coarse plane.
+    fn coarse(&self, stride: usize) -> Vec<u32> {
+        (0..self.len)
+            .step_by(self.sub * stride)
+            .map(|x| x as u32)
+            .collect()
     }
 }
 
@@ -592,13 +613,11 @@ impl Refiner<'_> {
         sc: &mut Scratch,
         pixels: &[(usize, usize)],
         stats: &[RefStats],
-        centres: &[usize],
+        centres: &[(usize, usize)],
         results: &mut [PixelResult],
     ) {
-        let opts = self.opts;
-        let stride = opts.coarse_stride;
-        let radius = opts.radius_steps * opts.sub_steps;
-        let grid = self.lattice.grid_windows(centres, radius, stride);
+        let stride = self.opts.coarse_stride;
+        let grid = self.lattice.grid_windows(centres, stride);
         self.costs(sc, pixels, stats, &grid);
         let c1 = std::mem::take(&mut sc.costs);
         let n1 = grid.len();
@@ -683,15 +702,18 @@ impl Refiner<'_> {
         let coarse = &self.input.coarse.depth;
         let (lw, lh) = (coarse.width(), coarse.height());
         let nb = opts.neighbourhood;
+        let radius = opts.radius_steps * opts.sub_steps;
+        let neighbour_radius = opts.neighbour_radius_steps * opts.sub_steps;
+        // (lattice index, search radius) of the cell's own depth and its neighbours'
         let mut centres = Vec::new();
         for y in cell.1.saturating_sub(nb)..(cell.1 + nb + 1).min(lh) {
             for x in cell.0.saturating_sub(nb)..(cell.0 + nb + 1).min(lw) {
                 if let Some(k) = self.lattice.index_of_depth(f64::from(*coarse.get(x, y))) {
-                    centres.push(k);
+                    let own = (x, y) == cell;
+                    centres.push((k, if own { radius } else { neighbour_radius }));
                 }
             }
         }
-        let radius = opts.radius_steps * opts.sub_steps;
         let pixels: Vec<(usize, usize)> = members.iter().map(|m| m.1).collect();
         let stats: Vec<RefStats> = pixels.iter().map(|&(c, r)| self.ref_stats(c, r)).collect();
         let mut results = vec![PixelResult::INVALID; pixels.len()];
@@ -699,7 +721,7 @@ impl Refiner<'_> {
         if !centres.is_empty() && stride > 1 {
             self.coarse_to_fine(sc, &pixels, &stats, &centres, &mut results);
         } else if !centres.is_empty() {
-            let cands = self.lattice.windows(&centres, radius);
+            let cands = self.lattice.windows(&centres);
             self.costs(sc, &pixels, &stats, &cands);
             let costs = std::mem::take(&mut sc.costs);
             let mut q = std::mem::take(&mut sc.q);
@@ -752,7 +774,7 @@ impl Refiner<'_> {
                 counts.wide += poor.len();
                 let px: Vec<(usize, usize)> = poor.iter().map(|&i| pixels[i]).collect();
                 let st: Vec<RefStats> = poor.iter().map(|&i| stats[i]).collect();
-                let coarse_set = self.lattice.coarse();
+                let coarse_set = self.lattice.coarse(opts.wide_stride);
                 self.costs(sc, &px, &st, &coarse_set);
                 let nc = coarse_set.len();
                 // each poor pixel's best coarse plane, then a local search around it
@@ -766,7 +788,8 @@ impl Refiner<'_> {
                         .filter(|x| x.1.is_finite())
                         .min_by(|x, y| x.1.total_cmp(y.1))
                     {
-                        wins.push(self.window_around(coarse_set[bi], opts.sub_steps.max(radius)));
+                        let r = (opts.sub_steps * opts.wide_stride).max(radius);
+                        wins.push(self.window_around(coarse_set[bi], r));
                         which.push((pi, i));
                     }
                 }
@@ -1070,9 +1093,19 @@ mod tests {
         assert_eq!(l.index_of_depth(1.0 / 0.4), Some(10));
         assert_eq!(l.index_of_depth(100.0), Some(40));
         assert_eq!(l.index_of_depth(f64::NAN), None);
-        assert_eq!(l.windows(&[1, 3], 2), vec![0, 1, 2, 3, 4, 5]);
-        assert_eq!(l.windows(&[40], 1), vec![39, 40]);
-        assert_eq!(l.coarse().len(), 11);
+        assert_eq!(l.windows(&[(1, 2), (3, 2)]), vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!(l.windows(&[(40, 1)]), vec![39, 40]);
+        // a radius per centre
+        assert_eq!(
+            l.windows(&[(10, 2), (20, 1)]),
+            vec![8, 9, 10, 11, 12, 19, 20, 21]
+        );
+        assert_eq!(
+            l.grid_windows(&[(10, 2), (20, 1)], 2),
+            vec![8, 10, 12, 18, 20, 22]
+        );
+        assert_eq!(l.coarse(1).len(), 11);
+        assert_eq!(l.coarse(2), vec![0, 8, 16, 24, 32, 40]);
     }
 
     #[test]
@@ -1085,6 +1118,14 @@ mod tests {
             },
             RefineOptions {
                 sub_steps: 0,
+                ..Default::default()
+            },
+            RefineOptions {
+                neighbour_radius_steps: 3,
+                ..Default::default()
+            },
+            RefineOptions {
+                wide_stride: 0,
                 ..Default::default()
             },
             RefineOptions {

@@ -62,6 +62,9 @@ pub struct PipelineArgs {
     /// The sparse refiner's search radius around each candidate depth, in coarse planes.
     #[arg(long)]
     pub refine_radius: Option<usize>,
+    /// ... and around the neighbouring cells' depths (at most --refine-radius).
+    #[arg(long)]
+    pub refine_neighbour_radius: Option<usize>,
     /// The sparse refiner's ZNCC window side at full resolution (odd).
     #[arg(long)]
     pub refine_window: Option<usize>,
@@ -75,6 +78,9 @@ pub struct PipelineArgs {
     /// ... and only where the reference window's intensity std is at least this (grey in [0, 1]).
     #[arg(long)]
     pub wide_search_min_std: Option<f32>,
+    /// The wide search scores every n-th coarse plane, then searches around the best.
+    #[arg(long)]
+    pub wide_stride: Option<usize>,
     /// Voxel size in metres for downsampling the fused cloud.
     #[arg(long)]
     pub voxel: Option<f64>,
@@ -155,6 +161,10 @@ impl PipelineArgs {
         }
         if let Some(r) = self.refine_radius {
             o.refine.radius_steps = r;
+            o.refine.neighbour_radius_steps = o.refine.neighbour_radius_steps.min(r);
+        }
+        if let Some(r) = self.refine_neighbour_radius {
+            o.refine.neighbour_radius_steps = r;
         }
         if let Some(w) = self.refine_window {
             o.refine.window = w;
@@ -167,6 +177,9 @@ impl PipelineArgs {
         }
         if let Some(t) = self.wide_search_min_std {
             o.refine.wide_search_min_std = t;
+        }
+        if let Some(k) = self.wide_stride {
+            o.refine.wide_stride = k;
         }
         if let Some(v) = self.voxel {
             o.fuse.voxel_size = Some(v);

@@ -86,6 +86,17 @@ fn normalized(v: [f64; 3]) -> Option<[f64; 3]> {
 }
 
 impl Disc {
+    /// A disc of radius and thickness 0 at centre `c` with normal `n` (rounded to f32); the
+    /// caller grows `r` and `t` to hold its points.
+    fn frame(c: &[f64; 3], n: &[f64; 3]) -> Disc {
+        Disc {
+            c: c.map(|v| v as f32),
+            n: n.map(|v| v as f32),
+            r: 0.0,
+            t: 0.0,
+        }
+    }
+
     /// The disc of a leaf's points: their mean, the normal of their best-fit plane, and the
     /// radii that hold every point.
     fn of_points(pts: &[[f32; 3]]) -> Disc {
@@ -120,13 +131,7 @@ impl Disc {
                 col = *c;
             }
         }
-        let n = normalized(col).unwrap_or([0.0, 0.0, 1.0]);
-        let mut disc = Disc {
-            c: [m[0] as f32, m[1] as f32, m[2] as f32],
-            n: [n[0] as f32, n[1] as f32, n[2] as f32],
-            r: 0.0,
-            t: 0.0,
-        };
+        let mut disc = Disc::frame(&m, &normalized(col).unwrap_or([0.0, 0.0, 1.0]));
         let (mut r, mut t) = (0.0f64, 0.0f64);
         for p in pts {
             let (h, rho) = disc.coords(&f64s(p));
@@ -148,12 +153,7 @@ impl Disc {
         let c: [f64; 3] = std::array::from_fn(|k| (wa * ca[k] + wb * cb[k]) / (wa + wb));
         let sign = if dot(&ma, &mb) < 0.0 { -1.0 } else { 1.0 };
         let n = normalized(std::array::from_fn(|k| wa * ma[k] + sign * wb * mb[k])).unwrap_or(ma);
-        let mut disc = Disc {
-            c: [c[0] as f32, c[1] as f32, c[2] as f32],
-            n: [n[0] as f32, n[1] as f32, n[2] as f32],
-            r: 0.0,
-            t: 0.0,
-        };
+        let mut disc = Disc::frame(&c, &n);
         let (mut r, mut t) = (0.0f64, 0.0f64);
         for (ch, cc, mc) in [(a, ca, ma), (b, cb, mb)] {
             // A child point is cc + h·mc + v with |h| <= ch.t, v ⊥ mc, |v| <= ch.r.

@@ -7,8 +7,9 @@
 //! holds its points.
 //!
 //! - The search is depth-first and iterative: the near child by the split plane first, each
-//!   far child only if its plane, its box and (for far queries) its disc are within the best
-//!   distance so far.
+//!   far child only if its plane and its box are within the best distance so far. A far query
+//!   (its first leaf is far away) restarts with the children in the order of their box-and-disc
+//!   bounds.
 //! - Tight boxes make pruning exact on flat structures (walls, floors), axis-aligned or not.
 //! - Discs make far queries (outliers, points over holes) cheap on surfaces tilted against
 //!   the axes, where every box is as thick as the surface is tilted.
@@ -46,7 +47,7 @@ pub struct KdTree {
     /// Leaf `j` (node `first_leaf + j`) holds `points[leaf_start[j]..leaf_start[j + 1]]`.
     leaf_start: Vec<u32>,
     /// Queries whose first leaf leaves them farther than this (squared; twice the mean leaf
-    /// disc radius) are far, and prune by the discs too.
+    /// disc radius) are far, and finish in [`KdTree::search_far`].
     far_d2: f64,
     first_leaf: usize,
 }
@@ -402,15 +403,7 @@ impl KdTree {
                 (node.lo, node.hi) = bbox(leaf);
                 node.disc = Disc::of_points(leaf);
             });
-        // the number of points under node k
-        let count = |k: usize| {
-            let (mut a, mut b) = (k, k);
-            while a < first_leaf {
-                a = 2 * a + 1;
-                b = 2 * b + 2;
-            }
-            (leaf_start[b - first_leaf + 1] - leaf_start[a - first_leaf]) as usize
-        };
+        let count = |k: usize| node_points(k, first_leaf, &leaf_start).len();
         // Level by level upwards: nodes `parent_start..level_start` from their children.
         let mut level_start = first_leaf;
         while level_start > 0 {
@@ -542,8 +535,8 @@ impl KdTree {
 
     /// Depth-first search from the root, iterative: the near child by the split plane first;
     /// each far child is pushed with the plane's squared distance as its lower bound and
-    /// visited only if that, its tight box and, for a far query, its disc are within the best
-    /// distance when popped. A query is far when its first leaf leaves it beyond `far_d2`.
+    /// visited only if that and its tight box are within the best distance when popped. A
+    /// query whose first leaf leaves it beyond `far_d2` finishes in [`KdTree::search_far`].
     fn search(&self, q: &[f64; 3], best: &mut Best) {
         // One entry per level of the current path: the depth is at most 27 (u32 points).
         let mut stack = [(0usize, 0.0f64); 32];
@@ -636,6 +629,17 @@ impl KdTree {
             }
         }
     }
+}
+
+/// The range of tree-ordered points under node `k`: from its leftmost leaf's start to its
+/// rightmost leaf's end.
+fn node_points(k: usize, first_leaf: usize, leaf_start: &[u32]) -> std::ops::Range<usize> {
+    let (mut a, mut b) = (k, k);
+    while a < first_leaf {
+        a = 2 * a + 1;
+        b = 2 * b + 2;
+    }
+    leaf_start[a - first_leaf] as usize..leaf_start[b - first_leaf + 1] as usize
 }
 
 /// Reorders finite `points` in place into the order a tree over them would hold (median
@@ -901,14 +905,7 @@ mod tests {
             let tree = KdTree::new(&pts).expect("tree");
             // every disc's lower bound is at most the true distance to its node's points
             for (k, d) in tree.nodes.iter().map(|n| &n.disc).enumerate() {
-                let (mut a, mut b) = (k, k);
-                while a < tree.first_leaf {
-                    a = 2 * a + 1;
-                    b = 2 * b + 2;
-                }
-                let s = tree.leaf_start[a - tree.first_leaf] as usize;
-                let e = tree.leaf_start[b - tree.first_leaf + 1] as usize;
-                let node = &tree.points[s..e];
+                let node = &tree.points[node_points(k, tree.first_leaf, &tree.leaf_start)];
                 for _ in 0..20 {
                     let q: [f32; 3] = std::array::from_fn(|_| rng.random_range(-4.0f32..4.0));
                     let lb = d.d2_lower(&f64s(&q));

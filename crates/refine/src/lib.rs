@@ -355,8 +355,7 @@ struct Scratch {
     costs: Vec<f32>,
     /// Softmax buffer.
     q: Vec<f32>,
-    /// One pixel's merged (candidate, cost) list of the coarse-to-fine search.
-    merged: Vec<(u32, f32)>,
+    /// One pixel's merged candidates and costs of the coarse-to-fine search.
     merged_cands: Vec<u32>,
     merged_costs: Vec<f32>,
 }
@@ -593,10 +592,9 @@ impl Refiner<'_> {
             .enumerate()
             .map(|(pi, &(lo, hi))| {
                 // every index of [lo, hi] is in the sorted union: a contiguous range
-                let s = union.partition_point(|&x| x < lo);
-                let e = union.partition_point(|&x| x <= hi);
+                let r = within(&union, lo, hi);
                 let row = &costs[pi * nc..(pi + 1) * nc];
-                self.decide(&mut q, &row[s..e], &union[s..e])
+                self.decide(&mut q, &row[r.clone()], &union[r])
             })
             .collect();
         sc.costs = costs;
@@ -646,41 +644,38 @@ impl Refiner<'_> {
         let c2 = std::mem::take(&mut sc.costs);
         let n2 = union.len();
         let mut q = std::mem::take(&mut sc.q);
-        let (mut merged, mut mc, mut mk) = (
-            std::mem::take(&mut sc.merged),
-            std::mem::take(&mut sc.merged_costs),
+        let (mut mk, mut mc) = (
             std::mem::take(&mut sc.merged_cands),
+            std::mem::take(&mut sc.merged_costs),
         );
         for (pi, res) in results.iter_mut().enumerate() {
             let Some((lo, hi)) = fine[pi] else {
                 continue;
             };
-            merged.clear();
-            merged.extend(
-                grid.iter()
-                    .copied()
-                    .zip(c1[pi * n1..(pi + 1) * n1].iter().copied()),
-            );
-            let s = union.partition_point(|&x| x < lo);
-            let e = union.partition_point(|&x| x <= hi);
-            merged.extend(
-                union[s..e]
-                    .iter()
-                    .copied()
-                    .zip(c2[pi * n2 + s..pi * n2 + e].iter().copied()),
-            );
-            merged.sort_unstable_by_key(|m| m.0);
+            // merge the grid and the pixel's fine steps (both sorted, disjoint) by index
+            let r = within(&union, lo, hi);
+            let (fk, fc) = (&union[r.clone()], &c2[pi * n2 + r.start..pi * n2 + r.end]);
+            let gc = &c1[pi * n1..(pi + 1) * n1];
             mk.clear();
             mc.clear();
-            mk.extend(merged.iter().map(|m| m.0));
-            mc.extend(merged.iter().map(|m| m.1));
+            let (mut i, mut j) = (0, 0);
+            while i < grid.len() || j < fk.len() {
+                if j == fk.len() || (i < grid.len() && grid[i] < fk[j]) {
+                    mk.push(grid[i]);
+                    mc.push(gc[i]);
+                    i += 1;
+                } else {
+                    mk.push(fk[j]);
+                    mc.push(fc[j]);
+                    j += 1;
+                }
+            }
             *res = self.decide(&mut q, &mc, &mk);
         }
         sc.costs = c2;
         sc.q = q;
-        sc.merged = merged;
-        sc.merged_costs = mc;
         sc.merged_cands = mk;
+        sc.merged_costs = mc;
     }
 
     /// The window `k ± r`, clipped to the lattice.
@@ -807,6 +802,11 @@ impl Refiner<'_> {
         }
         (members.iter().map(|m| m.0).zip(results).collect(), counts)
     }
+}
+
+/// The positions of `sorted` holding values in `[lo, hi]`.
+fn within(sorted: &[u32], lo: u32, hi: u32) -> std::ops::Range<usize> {
+    sorted.partition_point(|&x| x < lo)..sorted.partition_point(|&x| x <= hi)
 }
 
 /// Warps the inside part (`rows` × `cols`, patch coordinates) of the patch whose top-left

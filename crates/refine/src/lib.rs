@@ -30,8 +30,12 @@
 //!
 //! **Tiled kernel.** All selected pixels of one low-resolution cell share the same candidate set,
 //! so per candidate plane and source view the cell's selected pixels share one warped patch (the
-//! bounding box of those pixels grown by half a window) and separable box sums over it. The cost
-//! grows with the number of selected pixels (and cells touched), not with the image area.
+//! bounding box of those pixels grown by half a window) and separable box sums over it. Cells are
+//! worked in tiles of `tile_cells × tile_cells`: a plane that several cells of a tile need is
+//! warped once over their common box (a 4×4-pixel cell with a 7×7 window warps 100 samples for
+//! 16 pixels alone, a 2×2 tile of them 196 for 64), and each pixel is only summed at its own
+//! candidates. The cost grows with the number of selected pixels (and cells touched), not with
+//! the image area.
 //! The warp is evaluated at absolute reference coordinates and window sums are added in a fixed
 //! order, so a pixel's result does not depend on which other pixels are selected: refining a
 //! subset gives exactly the results of refining every pixel, restricted to the subset.
@@ -98,6 +102,10 @@ pub struct RefineOptions {
     /// candidates), then each pixel searches the `coarse_stride − 1` steps on either side of
     /// its best. 1 evaluates every lattice step (exhaustive); 1..=`sub_steps`.
     pub coarse_stride: usize,
+    /// Work tiles of `tile_cells × tile_cells` low-resolution cells: the cells of a tile that
+    /// need the same candidate plane share one warped patch of it. Changes only the speed,
+    /// never a result; 1..=8.
+    pub tile_cells: usize,
 }
 
 impl Default for RefineOptions {
@@ -115,6 +123,7 @@ impl Default for RefineOptions {
             max_recentre: 2,
             temperature: 0.05,
             coarse_stride: 2,
+            tile_cells: 2,
         }
     }
 }
@@ -136,6 +145,9 @@ impl RefineOptions {
                 "neighbour_radius_steps = {} > radius_steps = {}",
                 self.neighbour_radius_steps, self.radius_steps
             ));
+        }
+        if !(1..=8).contains(&self.tile_cells) {
+            return bad(format!("tile_cells = {} not in 1..=8", self.tile_cells));
         }
         if !(1..=8).contains(&self.wide_stride) {
             return bad(format!("wide_stride = {} not in 1..=8", self.wide_stride));
@@ -570,9 +582,81 @@ impl Refiner<'_> {
         }
     }
 
+    /// The aggregated cost of every pixel at every candidate of its own list, aligned with
+    /// `lists.cands`.
+    ///
+    /// The candidates needed by the same pixels go through one [`Self::costs`] call: per
+    /// candidate and source one warped patch over those pixels' box. So the cells of a tile
+    /// that need the same plane warp it once, and a pixel is only summed at its own
+    /// candidates. A pixel's costs do not depend on the other pixels (see [`Self::costs`]).
+    fn costs_lists(
+        &self,
+        sc: &mut Scratch,
+        pixels: &[(usize, usize)],
+        stats: &[RefStats],
+        lists: &Lists,
+    ) -> Vec<f32> {
+        let mut out = vec![f32::NAN; lists.cands.len()];
+        // (candidate, pixel, slot in `out`), by candidate then pixel
+        let mut entries: Vec<(u32, u32, u32)> = (0..lists.len())
+            .flat_map(|p| lists.range(p).map(move |slot| (p, slot)))
+            .map(|(p, slot)| (lists.cands[slot], p as u32, slot as u32))
+            .collect();
+        entries.sort_unstable();
+        // one run of entries per candidate, ordered by its pixel set (then candidate)
+        let mut runs: Vec<std::ops::Range<usize>> = Vec::new();
+        for (i, e) in entries.iter().enumerate() {
+            match runs.last_mut() {
+                Some(r) if entries[r.start].0 == e.0 => r.end = i + 1,
+                _ => runs.push(i..i + 1),
+            }
+        }
+        let pixel_set = |r: &std::ops::Range<usize>| entries[r.clone()].iter().map(|e| e.1);
+        runs.sort_by(|a, b| {
+            pixel_set(a)
+                .cmp(pixel_set(b))
+                .then(entries[a.start].0.cmp(&entries[b.start].0))
+        });
+        let (mut gp, mut gs, mut ks) = (Vec::new(), Vec::new(), Vec::new());
+        let mut g0 = 0;
+        while g0 < runs.len() {
+            let mut g1 = g0 + 1;
+            while g1 < runs.len() && pixel_set(&runs[g1]).eq(pixel_set(&runs[g0])) {
+                g1 += 1;
+            }
+            gp.clear();
+            gs.clear();
+            ks.clear();
+            for p in pixel_set(&runs[g0]) {
+                gp.push(pixels[p as usize]);
+                gs.push(stats[p as usize]);
+            }
+            ks.extend(runs[g0..g1].iter().map(|r| entries[r.start].0));
+            self.costs(sc, &gp, &gs, &ks);
+            let nk = ks.len();
+            for (ki, r) in runs[g0..g1].iter().enumerate() {
+                for (pi, e) in entries[r.clone()].iter().enumerate() {
+                    out[e.2 as usize] = sc.costs[pi * nk + ki];
+                }
+            }
+            g0 = g1;
+        }
+        out
+    }
+
+    /// Decides every pixel over its own list and costs.
+    fn decide_lists(&self, sc: &mut Scratch, lists: &Lists, costs: &[f32]) -> Vec<PixelResult> {
+        let mut q = std::mem::take(&mut sc.q);
+        let out = (0..lists.len())
+            .map(|p| self.decide(&mut q, &costs[lists.range(p)], lists.get(p)))
+            .collect();
+        sc.q = q;
+        out
+    }
+
     /// Searches each pixel `pixels[i]` over its own window `windows[i] = [lo, hi]` of lattice
-    /// indices, evaluating the union of the windows once for all of them, and returns the
-    /// per-pixel results (each as if the pixel had been searched alone).
+    /// indices and returns the per-pixel results (each as if the pixel had been searched
+    /// alone).
     fn search_windows(
         &self,
         sc: &mut Scratch,
@@ -580,88 +664,73 @@ impl Refiner<'_> {
         stats: &[RefStats],
         windows: &[(u32, u32)],
     ) -> Vec<PixelResult> {
-        let mut union: Vec<u32> = windows.iter().flat_map(|&(lo, hi)| lo..=hi).collect();
-        union.sort_unstable();
-        union.dedup();
-        self.costs(sc, pixels, stats, &union);
-        let nc = union.len();
-        let costs = std::mem::take(&mut sc.costs);
-        let mut q = std::mem::take(&mut sc.q);
-        let out = windows
-            .iter()
-            .enumerate()
-            .map(|(pi, &(lo, hi))| {
-                // every index of [lo, hi] is in the sorted union: a contiguous range
-                let r = within(&union, lo, hi);
-                let row = &costs[pi * nc..(pi + 1) * nc];
-                self.decide(&mut q, &row[r.clone()], &union[r])
-            })
-            .collect();
-        sc.costs = costs;
-        sc.q = q;
-        out
+        let mut lists = Lists::default();
+        for &(lo, hi) in windows {
+            lists.push(lo..=hi);
+        }
+        let costs = self.costs_lists(sc, pixels, stats, &lists);
+        self.decide_lists(sc, &lists, &costs)
     }
 
-    /// The coarse-to-fine local search of a cell's `pixels`: the centres' windows every
-    /// `coarse_stride` steps (shared by the cell), then per pixel the steps between its best
-    /// and the next grid candidates. Each pixel decides over the union of the two (sorted), so
-    /// its result depends only on the pixel and the cell's centres.
+    /// The coarse-to-fine local search: each pixel's grid candidates (`grids[cell_of[i]]`,
+    /// every `coarse_stride` steps over its cell's centre windows, shared by the cell), then
+    /// the steps between its best and the next grid candidates. Each pixel decides over the
+    /// union of the two (sorted), so its result depends only on the pixel and its cell's
+    /// centres.
     fn coarse_to_fine(
         &self,
         sc: &mut Scratch,
         pixels: &[(usize, usize)],
         stats: &[RefStats],
-        centres: &[(usize, usize)],
+        grids: &[Vec<u32>],
+        cell_of: &[usize],
         results: &mut [PixelResult],
     ) {
         let stride = self.opts.coarse_stride;
-        let grid = self.lattice.grid_windows(centres, stride);
-        self.costs(sc, pixels, stats, &grid);
-        let c1 = std::mem::take(&mut sc.costs);
-        let n1 = grid.len();
-        // each pixel's best grid candidate and its fine window (the grid points excluded)
-        let fine: Vec<Option<(u32, u32)>> = (0..pixels.len())
-            .map(|pi| {
-                let row = &c1[pi * n1..(pi + 1) * n1];
-                let mut best = None;
-                for (i, &c) in row.iter().enumerate() {
-                    if c.is_finite() && best.is_none_or(|(_, b)| c < b) {
-                        best = Some((i, c));
-                    }
+        let mut l1 = Lists::default();
+        for &c in cell_of {
+            l1.push(grids[c].iter().copied());
+        }
+        let c1 = self.costs_lists(sc, pixels, stats, &l1);
+        // each pixel's best grid candidate and its fine steps (the grid points excluded)
+        let mut l2 = Lists::default();
+        let mut has_best = Vec::with_capacity(pixels.len());
+        for (p, &c) in cell_of.iter().enumerate() {
+            let (grid, row) = (&grids[c], &c1[l1.range(p)]);
+            let mut best = None;
+            for (i, &cost) in row.iter().enumerate() {
+                if cost.is_finite() && best.is_none_or(|(_, b)| cost < b) {
+                    best = Some((i, cost));
                 }
-                best.map(|(i, _)| self.window_around(grid[i], stride - 1))
-            })
-            .collect();
-        let mut union: Vec<u32> = fine
-            .iter()
-            .flatten()
-            .flat_map(|&(lo, hi)| lo..=hi)
-            .filter(|k| grid.binary_search(k).is_err())
-            .collect();
-        union.sort_unstable();
-        union.dedup();
-        self.costs(sc, pixels, stats, &union);
-        let c2 = std::mem::take(&mut sc.costs);
-        let n2 = union.len();
+            }
+            has_best.push(best.is_some());
+            match best {
+                Some((i, _)) => {
+                    let (lo, hi) = self.window_around(grid[i], stride - 1);
+                    l2.push((lo..=hi).filter(|k| grid.binary_search(k).is_err()));
+                }
+                None => l2.push(std::iter::empty()),
+            }
+        }
+        let c2 = self.costs_lists(sc, pixels, stats, &l2);
         let mut q = std::mem::take(&mut sc.q);
         let (mut mk, mut mc) = (
             std::mem::take(&mut sc.merged_cands),
             std::mem::take(&mut sc.merged_costs),
         );
-        for (pi, res) in results.iter_mut().enumerate() {
-            let Some((lo, hi)) = fine[pi] else {
+        for (p, res) in results.iter_mut().enumerate() {
+            if !has_best[p] {
                 continue;
-            };
+            }
             // merge the grid and the pixel's fine steps (both sorted, disjoint) by index
-            let r = within(&union, lo, hi);
-            let (fk, fc) = (&union[r.clone()], &c2[pi * n2 + r.start..pi * n2 + r.end]);
-            let gc = &c1[pi * n1..(pi + 1) * n1];
+            let (gk, gc) = (l1.get(p), &c1[l1.range(p)]);
+            let (fk, fc) = (l2.get(p), &c2[l2.range(p)]);
             mk.clear();
             mc.clear();
             let (mut i, mut j) = (0, 0);
-            while i < grid.len() || j < fk.len() {
-                if j == fk.len() || (i < grid.len() && grid[i] < fk[j]) {
-                    mk.push(grid[i]);
+            while i < gk.len() || j < fk.len() {
+                if j == fk.len() || (i < gk.len() && gk[i] < fk[j]) {
+                    mk.push(gk[i]);
                     mc.push(gc[i]);
                     i += 1;
                 } else {
@@ -672,7 +741,6 @@ impl Refiner<'_> {
             }
             *res = self.decide(&mut q, &mc, &mk);
         }
-        sc.costs = c2;
         sc.q = q;
         sc.merged_cands = mk;
         sc.merged_costs = mc;
@@ -685,21 +753,14 @@ impl Refiner<'_> {
         (lo as u32, hi as u32)
     }
 
-    /// Refines the pixels of one low-res cell: `(original index, (col, row))`.
-    fn cell(
-        &self,
-        sc: &mut Scratch,
-        cell: (usize, usize),
-        members: &[(usize, (usize, usize))],
-    ) -> (Vec<(usize, PixelResult)>, Counts) {
+    /// `(lattice index, search radius)` of the cell's own coarse depth and its neighbours'.
+    fn centres(&self, cell: Cell) -> Vec<(usize, usize)> {
         let opts = self.opts;
-        let mut counts = Counts::default();
         let coarse = &self.input.coarse.depth;
         let (lw, lh) = (coarse.width(), coarse.height());
         let nb = opts.neighbourhood;
         let radius = opts.radius_steps * opts.sub_steps;
         let neighbour_radius = opts.neighbour_radius_steps * opts.sub_steps;
-        // (lattice index, search radius) of the cell's own depth and its neighbours'
         let mut centres = Vec::new();
         for y in cell.1.saturating_sub(nb)..(cell.1 + nb + 1).min(lh) {
             for x in cell.0.saturating_sub(nb)..(cell.0 + nb + 1).min(lw) {
@@ -709,23 +770,47 @@ impl Refiner<'_> {
                 }
             }
         }
-        let pixels: Vec<(usize, usize)> = members.iter().map(|m| m.1).collect();
+        centres
+    }
+
+    /// Refines the selected pixels of one tile of low-res cells (each cell with its members
+    /// `(original index, (col, row))`). A pixel's result depends only on the pixel and its
+    /// own cell; the tile only shares work between its cells.
+    fn tile(
+        &self,
+        sc: &mut Scratch,
+        cells: &[(Cell, Vec<Member>)],
+    ) -> (Vec<(usize, PixelResult)>, Counts) {
+        let opts = self.opts;
+        let mut counts = Counts::default();
+        let radius = opts.radius_steps * opts.sub_steps;
+        let stride = opts.coarse_stride;
+        let centres: Vec<Vec<(usize, usize)>> =
+            cells.iter().map(|(c, _)| self.centres(*c)).collect();
+        let members = cells.iter().flat_map(|(_, m)| m);
+        let pixels: Vec<(usize, usize)> = members.clone().map(|m| m.1).collect();
+        let cell_of: Vec<usize> = cells
+            .iter()
+            .enumerate()
+            .flat_map(|(c, (_, m))| std::iter::repeat_n(c, m.len()))
+            .collect();
         let stats: Vec<RefStats> = pixels.iter().map(|&(c, r)| self.ref_stats(c, r)).collect();
         let mut results = vec![PixelResult::INVALID; pixels.len()];
-        let stride = opts.coarse_stride;
-        if !centres.is_empty() && stride > 1 {
-            self.coarse_to_fine(sc, &pixels, &stats, &centres, &mut results);
-        } else if !centres.is_empty() {
-            let cands = self.lattice.windows(&centres);
-            self.costs(sc, &pixels, &stats, &cands);
-            let costs = std::mem::take(&mut sc.costs);
-            let mut q = std::mem::take(&mut sc.q);
-            let nc = cands.len();
-            for (pi, res) in results.iter_mut().enumerate() {
-                *res = self.decide(&mut q, &costs[pi * nc..(pi + 1) * nc], &cands);
+        if stride > 1 {
+            let grids: Vec<Vec<u32>> = centres
+                .iter()
+                .map(|c| self.lattice.grid_windows(c, stride))
+                .collect();
+            self.coarse_to_fine(sc, &pixels, &stats, &grids, &cell_of, &mut results);
+        } else {
+            let windows: Vec<Vec<u32>> = centres.iter().map(|c| self.lattice.windows(c)).collect();
+            let mut lists = Lists::default();
+            for &c in &cell_of {
+                lists.push(windows[c].iter().copied());
             }
-            sc.costs = costs;
-            sc.q = q;
+            let costs = self.costs_lists(sc, &pixels, &stats, &lists);
+            // a cell without centres has empty lists: its pixels stay invalid
+            results = self.decide_lists(sc, &lists, &costs);
         }
         // a well-matched minimum at the end of its window: re-centre the window on it (the
         // minimum may lie just outside), at most `max_recentre` times
@@ -756,57 +841,89 @@ impl Refiner<'_> {
                 }
             }
         }
-        // wide search for the pixels whose local best is genuinely poor (or that have none)
-        if opts.wide_search_threshold < 2.0 || centres.is_empty() {
-            let min_var = opts.wide_search_min_std * opts.wide_search_min_std;
-            let poor: Vec<usize> = (0..pixels.len())
-                .filter(|&i| {
-                    (results[i].cost.is_nan() || results[i].cost > opts.wide_search_threshold)
-                        && stats[i].variance() >= min_var
-                })
-                .collect();
-            if !poor.is_empty() {
-                counts.wide += poor.len();
-                let px: Vec<(usize, usize)> = poor.iter().map(|&i| pixels[i]).collect();
-                let st: Vec<RefStats> = poor.iter().map(|&i| stats[i]).collect();
-                let coarse_set = self.lattice.coarse(opts.wide_stride);
-                self.costs(sc, &px, &st, &coarse_set);
-                let nc = coarse_set.len();
-                // each poor pixel's best coarse plane, then a local search around it
-                let mut wins = Vec::with_capacity(px.len());
-                let mut which = Vec::with_capacity(px.len());
-                for (pi, &i) in poor.iter().enumerate() {
-                    let c = &sc.costs[pi * nc..(pi + 1) * nc];
-                    if let Some((bi, _)) = c
-                        .iter()
-                        .enumerate()
-                        .filter(|x| x.1.is_finite())
-                        .min_by(|x, y| x.1.total_cmp(y.1))
-                    {
-                        let r = (opts.sub_steps * opts.wide_stride).max(radius);
-                        wins.push(self.window_around(coarse_set[bi], r));
-                        which.push((pi, i));
-                    }
+        // wide search for the pixels whose local best is genuinely poor (or that have none:
+        // their cell had no usable coarse depth)
+        let min_var = opts.wide_search_min_std * opts.wide_search_min_std;
+        let poor: Vec<usize> = (0..pixels.len())
+            .filter(|&i| {
+                (opts.wide_search_threshold < 2.0 || centres[cell_of[i]].is_empty())
+                    && (results[i].cost.is_nan() || results[i].cost > opts.wide_search_threshold)
+                    && stats[i].variance() >= min_var
+            })
+            .collect();
+        if !poor.is_empty() {
+            counts.wide += poor.len();
+            let px: Vec<(usize, usize)> = poor.iter().map(|&i| pixels[i]).collect();
+            let st: Vec<RefStats> = poor.iter().map(|&i| stats[i]).collect();
+            let coarse_set = self.lattice.coarse(opts.wide_stride);
+            let mut lists = Lists::default();
+            for _ in &poor {
+                lists.push(coarse_set.iter().copied());
+            }
+            let costs = self.costs_lists(sc, &px, &st, &lists);
+            // each poor pixel's best coarse plane, then a local search around it
+            let mut wins = Vec::with_capacity(px.len());
+            let mut which = Vec::with_capacity(px.len());
+            for (pi, &i) in poor.iter().enumerate() {
+                let c = &costs[lists.range(pi)];
+                if let Some((bi, _)) = c
+                    .iter()
+                    .enumerate()
+                    .filter(|x| x.1.is_finite())
+                    .min_by(|x, y| x.1.total_cmp(y.1))
+                {
+                    let r = (opts.sub_steps * opts.wide_stride).max(radius);
+                    wins.push(self.window_around(coarse_set[bi], r));
+                    which.push((pi, i));
                 }
-                if !wins.is_empty() {
-                    let px2: Vec<(usize, usize)> = which.iter().map(|&(pi, _)| px[pi]).collect();
-                    let st2: Vec<RefStats> = which.iter().map(|&(pi, _)| st[pi]).collect();
-                    let rs = self.search_windows(sc, &px2, &st2, &wins);
-                    for (&(_, i), r) in which.iter().zip(rs) {
-                        if r.better_than(&results[i]) {
-                            results[i] = r;
-                        }
+            }
+            if !wins.is_empty() {
+                let px2: Vec<(usize, usize)> = which.iter().map(|&(pi, _)| px[pi]).collect();
+                let st2: Vec<RefStats> = which.iter().map(|&(pi, _)| st[pi]).collect();
+                let rs = self.search_windows(sc, &px2, &st2, &wins);
+                for (&(_, i), r) in which.iter().zip(rs) {
+                    if r.better_than(&results[i]) {
+                        results[i] = r;
                     }
                 }
             }
         }
-        (members.iter().map(|m| m.0).zip(results).collect(), counts)
+        (members.map(|m| m.0).zip(results).collect(), counts)
     }
 }
 
-/// The positions of `sorted` holding values in `[lo, hi]`.
-fn within(sorted: &[u32], lo: u32, hi: u32) -> std::ops::Range<usize> {
-    sorted.partition_point(|&x| x < lo)..sorted.partition_point(|&x| x <= hi)
+/// Per-pixel candidate lists: pixel `p`'s sorted lattice indices are
+/// `cands[off[p]..off[p + 1]]`.
+#[derive(Debug, Clone)]
+struct Lists {
+    off: Vec<usize>,
+    cands: Vec<u32>,
+}
+
+impl Default for Lists {
+    fn default() -> Self {
+        Self {
+            off: vec![0],
+            cands: Vec::new(),
+        }
+    }
+}
+
+impl Lists {
+    /// Appends the next pixel's list (sorted).
+    fn push(&mut self, cands: impl IntoIterator<Item = u32>) {
+        self.cands.extend(cands);
+        self.off.push(self.cands.len());
+    }
+    fn len(&self) -> usize {
+        self.off.len() - 1
+    }
+    fn range(&self, p: usize) -> std::ops::Range<usize> {
+        self.off[p]..self.off[p + 1]
+    }
+    fn get(&self, p: usize) -> &[u32] {
+        &self.cands[self.range(p)]
+    }
 }
 
 /// Warps the inside part (`rows` × `cols`, patch coordinates) of the patch whose top-left
@@ -1055,9 +1172,23 @@ pub fn refine_sparse(
             _ => groups.push((key, vec![(i, (c as usize, r as usize))])),
         }
     }
-    let results: Vec<(Vec<(usize, PixelResult)>, Counts)> = groups
+    // tiles of `tile_cells`² cells, which share the warps of the planes their cells have in
+    // common (the results do not depend on the tiling)
+    let t = opts.tile_cells;
+    groups.sort_by_key(|((x, y), _)| (y / t, x / t, *y, *x));
+    let mut tiles: Vec<&[(Cell, Vec<Member>)]> = Vec::new();
+    let mut rest = &groups[..];
+    while let Some(((x0, y0), _)) = rest.first() {
+        let n = rest
+            .iter()
+            .take_while(|((x, y), _)| (x / t, y / t) == (x0 / t, y0 / t))
+            .count();
+        tiles.push(&rest[..n]);
+        rest = &rest[n..];
+    }
+    let results: Vec<(Vec<(usize, PixelResult)>, Counts)> = tiles
         .par_iter()
-        .map_init(Scratch::default, |sc, (cell, m)| refiner.cell(sc, *cell, m))
+        .map_init(Scratch::default, |sc, cells| refiner.tile(sc, cells))
         .collect();
     let n = input.selected.len();
     let mut out = RefineOutput {

@@ -293,6 +293,67 @@ fn wide_search_fixes_gross_mismatches_and_tiles_match_single_pixels() {
 }
 
 #[test]
+fn tiling_changes_no_result() {
+    let s = build(&edge_scene());
+    // fattened across the edge, 12 coarse steps off in a block of cells (wide search) and 3
+    // steps off in another (re-centring)
+    let q = s.gt_low.map(|&z| quantize(z));
+    let off = |z: f32, steps: f64| (1.0 / (1.0 / f64::from(z) - steps * rho_step())) as f32;
+    let coarse = Map2::from_fn(LW, LH, |c, r| {
+        let fat = (c.saturating_sub(2)..(c + 3).min(LW))
+            .map(|x| *q.get(x, r))
+            .fold(f32::INFINITY, f32::min);
+        if (40..44).contains(&r) && (70..75).contains(&c) {
+            off(fat, 12.0)
+        } else if (44..47).contains(&r) && (66..70).contains(&c) {
+            off(fat, 3.0)
+        } else {
+            fat
+        }
+    });
+    let coarse = coarse_view(&s, coarse);
+    // whole cells at the edge and in the wrong block, and a scattered part of other cells
+    let mut selected: Vec<(u32, u32)> = (150..190u32)
+        .flat_map(|r| (240..300u32).map(move |c| (c, r)))
+        .collect();
+    selected.extend(
+        (100..150u32)
+            .flat_map(|r| (200..320u32).map(move |c| (c, r)))
+            .step_by(7),
+    );
+    for stride in [2, 1] {
+        let opts = |tile_cells| RefineOptions {
+            tile_cells,
+            coarse_stride: stride,
+            ..Default::default()
+        };
+        let one = run(&s, &coarse, &selected, &opts(1)).expect("refine");
+        assert!(
+            one.wide_searched > 0 && one.recentred > 0,
+            "{} {}",
+            one.wide_searched,
+            one.recentred
+        );
+        for t in [2, 3, 5] {
+            let tiled = run(&s, &coarse, &selected, &opts(t)).expect("refine");
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&tiled.depth),
+                bits(&one.depth),
+                "tile {t}, stride {stride}"
+            );
+            assert_eq!(bits(&tiled.entropy), bits(&one.entropy));
+            assert_eq!(bits(&tiled.confidence), bits(&one.confidence));
+            assert_eq!(bits(&tiled.best_cost), bits(&one.best_cost));
+            assert_eq!(
+                (tiled.wide_searched, tiled.recentred, tiled.cells),
+                (one.wide_searched, one.recentred, one.cells)
+            );
+        }
+    }
+}
+
+#[test]
 fn input_errors() {
     let mut p = Plane::z(4.0, 8);
     p.scale = 0.04;

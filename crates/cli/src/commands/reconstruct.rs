@@ -81,6 +81,10 @@ pub struct PipelineArgs {
     /// The wide search scores every n-th coarse plane, then searches around the best.
     #[arg(long)]
     pub wide_stride: Option<usize>,
+    /// The sparse refiner's work tiles, in low-resolution cells per side: a tile's cells share
+    /// the warps of their common candidate planes (speed only, results are unchanged).
+    #[arg(long)]
+    pub refine_tile: Option<usize>,
     /// Voxel size in metres for downsampling the fused cloud.
     #[arg(long)]
     pub voxel: Option<f64>,
@@ -180,6 +184,9 @@ impl PipelineArgs {
         }
         if let Some(k) = self.wide_stride {
             o.refine.wide_stride = k;
+        }
+        if let Some(t) = self.refine_tile {
+            o.refine.tile_cells = t;
         }
         if let Some(v) = self.voxel {
             o.fuse.voxel_size = Some(v);

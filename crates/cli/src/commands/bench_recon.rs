@@ -7,8 +7,9 @@
 //!
 //! - coarse, sparse (the defaults; refinement really run and timed) and dense (the full-
 //!   resolution sweep, prepared once): ETH3D F1, NN accuracy / completeness, the share of
-//!   pixels with relative depth error > 1 %, time per stage, peak memory (VmHWM, reset before
-//!   each mode through `/proc/self/clear_refs`);
+//!   pixels with relative depth error > 1 %, time per stage, the process's CPU time per mode and
+//!   the time the hypervisor stole from the machine meanwhile (`/proc`), peak memory (VmHWM,
+//!   reset before each mode through `/proc/self/clear_refs`);
 //! - the ablations (α sweep, selectors, fusion modes) and the curves against the selection
 //!   fraction reuse one refinement of every pixel ([`retrofit_pipeline::Prepared::refine_all`]):
 //!   a pixel's refinement does not depend on the rest of the selection, so this is
@@ -86,6 +87,44 @@ fn rss_mib() -> Option<f64> {
     let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0)
+}
+
+/// Linux's clock tick of `/proc` CPU times (`USER_HZ`, 100 on every mainstream architecture).
+const USER_HZ: f64 = 100.0;
+
+/// This process's CPU time (user + system, all threads) in seconds, from `/proc/self/stat`.
+fn cpu_s() -> Option<f64> {
+    parse_cpu_s(&std::fs::read_to_string("/proc/self/stat").ok()?)
+}
+
+/// utime + stime of a `/proc/PID/stat` line, in seconds.
+fn parse_cpu_s(stat: &str) -> Option<f64> {
+    // after the ")" of the command name (which may hold spaces and parentheses) come fields
+    // 3.. (state); utime is field 14, stime 15
+    let f: Vec<&str> = stat[stat.rfind(')')? + 1..].split_whitespace().collect();
+    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / USER_HZ)
+}
+
+/// CPU time the hypervisor has stolen from this machine (all CPUs) in seconds, from
+/// `/proc/stat`: on a shared VM it says how much of a slow run was the host's doing.
+fn steal_s() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/stat").ok()?;
+    let line = s.lines().find(|l| l.starts_with("cpu "))?;
+    Some(line.split_whitespace().nth(8)?.parse::<f64>().ok()? / USER_HZ)
+}
+
+/// CPU and stolen seconds since `start` (from [`cpu_and_steal`]).
+fn cpu_since(start: (Option<f64>, Option<f64>)) -> (Option<f64>, Option<f64>) {
+    let (c, st) = cpu_and_steal();
+    (
+        c.zip(start.0).map(|(b, a)| b - a),
+        st.zip(start.1).map(|(b, a)| b - a),
+    )
+}
+
+fn cpu_and_steal() -> (Option<f64>, Option<f64>) {
+    (cpu_s(), steal_s())
 }
 
 /// Reset VmHWM to the current RSS (Linux `clear_refs` 5); false where unsupported.
@@ -298,17 +337,18 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     let bars = crate::progress::Bars::default();
 
     // Dense first: its own (full-resolution) preparation, dropped before the rest.
-    let dense: Option<(Reconstruction, Option<f64>)> = if args.no_dense {
+    let dense: Option<(Reconstruction, Option<f64>, Cpu)> = if args.no_dense {
         None
     } else {
         reset_peak();
+        let c0 = cpu_and_steal();
         let dopts = ReconstructOptions {
             mode: Mode::Dense,
             ..base.clone()
         };
         let dp = retrofit_pipeline::prepare(&scene, &dopts, &bars)?;
         let rec = retrofit_pipeline::finish(&dp, &dopts, &bars, None)?;
-        Some((rec, peak_mib()))
+        Some((rec, peak_mib(), cpu_since(c0)))
     };
     if let Some(dir) = &weights_dir {
         let (m, g) = super::reconstruct::read_weights(dir)?;
@@ -319,13 +359,18 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     // Coarse and sparse share one backbone pass.
     let peak_reset = reset_peak();
     let rss_before_sparse = rss_mib();
+    let c0 = cpu_and_steal();
     let prepared = retrofit_pipeline::prepare(&scene, &base, &bars)?;
+    let cpu_prepare = cpu_since(c0);
     let mut results = json!({
         "scene": scene_dir, "load_average_start": load_start,
         "threads": rayon_threads(), "peak_reset_supported": peak_reset,
         "options": format!("{:?}", base.select),
         "rss_mib_before_coarse_sparse": rss_before_sparse,
     });
+    // each mode's CPU: the shared backbone pass plus its own finish
+    let plus_prepare = |c: Cpu| (add(c.0, cpu_prepare.0), add(c.1, cpu_prepare.1));
+    let c0 = cpu_and_steal();
     let coarse = retrofit_pipeline::finish(
         &prepared,
         &ReconstructOptions {
@@ -335,28 +380,33 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         &bars,
         None,
     )?;
+    let coarse_cpu = plus_prepare(cpu_since(c0));
+    let c0 = cpu_and_steal();
     let sparse = retrofit_pipeline::finish(&prepared, &base, &bars, None)?;
+    let sparse_cpu = plus_prepare(cpu_since(c0));
     let sparse_peak = peak_mib();
     let coarse_depths = full_depths(&coarse);
     let sparse_depths = full_depths(&sparse);
 
     let mut tables = String::new();
     let la = load_average();
-    let main_row = |name: &str, rec: &Reconstruction, peak: Option<f64>| {
+    let main_row = |name: &str, rec: &Reconstruction, peak: Option<f64>, cpu: Cpu| {
         json!({"mode": name, "points": rec.cloud.positions.len(), "times_s": times_json(rec),
+               "cpu_s": cpu.0, "steal_s": cpu.1,
                "peak_mib": peak, "selected_fraction": rec.selected_fraction})
     };
     let mut rows = vec![
-        main_row("coarse", &coarse, None),
-        main_row("sparse", &sparse, sparse_peak),
+        main_row("coarse", &coarse, None, coarse_cpu),
+        main_row("sparse", &sparse, sparse_peak, sparse_cpu),
     ];
 
     let Some(gt) = gt else {
         // Real scene: points3D recall, sparse vs dense.
         drop(prepared);
 
-        if let Some((d, p)) = &dense {
-            rows.push(main_row("dense", d, *p));
+        if let Some((d, p, c)) = &dense {
+            rows.push(main_row("dense", d, *p, *c));
+            add_speedups(&mut rows);
         }
         let pts: Vec<[f32; 3]> = scene
             .model
@@ -388,7 +438,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
                 row["points3d_recall"] = json!(nn(&rec.cloud.positions, &pts)?.recall);
             }
         }
-        if let Some((d, _)) = &dense {
+        if let Some((d, _, _)) = &dense {
             let r = nn(&sparse.cloud.positions, &d.cloud.positions)?;
             results["sparse_within_1cm_of_dense"] = json!(r.precision[0]);
         }
@@ -495,13 +545,13 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     }
     drop(prepared);
 
-    if let Some((d, p)) = &dense {
-        let mut row = main_row("dense", d, *p);
+    if let Some((d, p, c)) = &dense {
+        let mut row = main_row("dense", d, *p, *c);
         let depths = full_depths(d);
         row["cloud"] = cloud_metrics(&d.cloud.positions, &gt)?;
         row["bad_share"] = json!(bad_share(&depths.iter().collect::<Vec<_>>(), &gt.depths));
         rows.push(row);
-        rows[1]["speedup_end_to_end"] = json!(d.times.total_s / sparse.times.total_s);
+        add_speedups(&mut rows);
     }
     results["main"] = json!(rows);
     add_gaps(&mut results);
@@ -512,6 +562,26 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     results["total_s"] = json!(t_all.elapsed().as_secs_f64());
     write!(tables, "{}", synth_tables(&results)).ok();
     finish_output(ctx, &args, &results, &tables)
+}
+
+/// `(CPU seconds, stolen seconds)` of one mode, where `/proc` has them.
+type Cpu = (Option<f64>, Option<f64>);
+
+fn add(a: Option<f64>, b: Option<f64>) -> Option<f64> {
+    a.zip(b).map(|(a, b)| a + b)
+}
+
+/// The sparse row's (`rows[1]`) speed-up over the dense row (`rows[2]`), end to end in wall
+/// time and in this process's CPU time.
+fn add_speedups(rows: &mut [Value]) {
+    let ratio = |key: &dyn Fn(&Value) -> Option<f64>| {
+        let (d, s) = (key(&rows[2])?, key(&rows[1])?);
+        (s > 0.0).then(|| d / s)
+    };
+    let wall = ratio(&|r| r["times_s"]["total_s"].as_f64());
+    let cpu = ratio(&|r| r["cpu_s"].as_f64());
+    rows[1]["speedup_end_to_end"] = json!(wall);
+    rows[1]["speedup_cpu"] = json!(cpu);
 }
 
 /// Gap closed (coarse → dense) on the share of pixels > 1 % and on F1@2cm, for the sparse row
@@ -612,14 +682,14 @@ fn synth_tables(r: &Value) -> String {
     );
     let _ = writeln!(
         s,
-        "| mode | selected | F1 1/2/5 cm | NN acc / comp mean (m) | px > 1 % | points | backbone s | select s | refine s | gate s | fuse s | total s | peak MiB |"
+        "| mode | selected | F1 1/2/5 cm | NN acc / comp mean (m) | px > 1 % | points | backbone s | select s | refine s | gate s | fuse s | total s | CPU s | stolen s | peak MiB |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for m in r["main"].as_array().into_iter().flatten() {
         let t = &m["times_s"];
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} / {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             m["mode"].as_str().unwrap_or(""),
             pct(&m["selected_fraction"]),
             f1s(m),
@@ -633,16 +703,19 @@ fn synth_tables(r: &Value) -> String {
             f(&t["gate_s"], 2),
             f(&t["fuse_s"], 1),
             f(&t["total_s"], 1),
+            f(&m["cpu_s"], 1),
+            f(&m["steal_s"], 1),
             f(&m["peak_mib"], 0),
         );
     }
     if let Some(m) = r["main"].get(1) {
         let _ = writeln!(
             s,
-            "\nsparse: gap closed {} (px > 1 %), {} (F1@2cm); end-to-end speed-up over dense {}×",
+            "\nsparse: gap closed {} (px > 1 %), {} (F1@2cm); end-to-end speed-up over dense {}× wall, {}× CPU",
             pct(&m["gap_closed_bad"]),
             pct(&m["gap_closed_f1_2cm"]),
-            f(&m["speedup_end_to_end"], 1)
+            f(&m["speedup_end_to_end"], 1),
+            f(&m["speedup_cpu"], 1)
         );
     }
     let table = |s: &mut String, title: &str, key: &str, col: &str| {
@@ -746,7 +819,7 @@ fn real_tables(r: &Value) -> String {
     );
     let _ = writeln!(
         s,
-        "| mode | selected | points | points3D recall 1/2/5 cm | backbone s | refine s | fuse s | total s | peak MiB |\n|---|---|---|---|---|---|---|---|---|"
+        "| mode | selected | points | points3D recall 1/2/5 cm | backbone s | refine s | fuse s | total s | CPU s | stolen s | peak MiB |\n|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for m in r["main"].as_array().into_iter().flatten() {
         let t = &m["times_s"];
@@ -756,7 +829,7 @@ fn real_tables(r: &Value) -> String {
             .join(" / ");
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {rec} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {rec} | {} | {} | {} | {} | {} | {} | {} |",
             m["mode"].as_str().unwrap_or(""),
             pct(&m["selected_fraction"]),
             m["points"],
@@ -764,7 +837,17 @@ fn real_tables(r: &Value) -> String {
             f(&t["refine_s"], 1),
             f(&t["fuse_s"], 1),
             f(&t["total_s"], 1),
+            f(&m["cpu_s"], 1),
+            f(&m["steal_s"], 1),
             f(&m["peak_mib"], 0)
+        );
+    }
+    if let Some(m) = r["main"].get(1).filter(|m| !m["speedup_end_to_end"].is_null()) {
+        let _ = writeln!(
+            s,
+            "\nsparse: end-to-end speed-up over dense {}× wall, {}× CPU",
+            f(&m["speedup_end_to_end"], 1),
+            f(&m["speedup_cpu"], 1)
         );
     }
     if !r["sparse_within_1cm_of_dense"].is_null() {
@@ -851,4 +934,30 @@ fn plot_curves(dir: &Path, r: &Value, fractions: &[f64]) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cpu_time_from_proc_stat() {
+        // a command name with a space and a ")" in it; utime 1234, stime 56 ticks
+        let line = "4242 (my (odd) prog) R 1 4242 4242 0 -1 4194304 100 0 0 0 1234 56 0 0 20 0 3 0";
+        assert_eq!(parse_cpu_s(line), Some(12.9));
+        assert_eq!(parse_cpu_s("4242 (short) R 1 2"), None);
+        if std::path::Path::new("/proc/self/stat").exists() {
+            // busy work shows up as CPU time (within 10 s of wall time, however loaded)
+            let before = cpu_s().expect("this process's CPU time");
+            let t = Instant::now();
+            let mut x = 0u64;
+            while cpu_s().expect("cpu") - before < 0.05 && t.elapsed().as_secs() < 10 {
+                for _ in 0..100_000 {
+                    x = x.wrapping_add(std::hint::black_box(1));
+                }
+            }
+            std::hint::black_box(x);
+            assert!(cpu_s().expect("cpu") - before >= 0.05, "no CPU time counted");
+        }
+    }
 }

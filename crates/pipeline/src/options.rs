@@ -61,6 +61,9 @@ pub struct ReconstructOptions {
     pub plane_sweep: retrofit_backbone::PlaneSweepOptions,
     /// Depth hypotheses of the dense baseline at full resolution.
     pub dense_num_depths: usize,
+    /// ZNCC window side of the dense baseline (odd, 3..=31); `None` keeps the backbone's
+    /// window in pixels, as running one model at a higher resolution does.
+    pub dense_window: Option<usize>,
     pub onnx: retrofit_onnx::OnnxOptions,
     /// Align an up-to-scale backbone to the calibration on the prediction at the sparse
     /// keypoints against their `points3D` as well as on the camera centres (default true;
@@ -93,6 +96,7 @@ impl Default for ReconstructOptions {
             num_sources: 4,
             plane_sweep: retrofit_backbone::PlaneSweepOptions::default(),
             dense_num_depths: 192,
+            dense_window: None,
             onnx: retrofit_onnx::OnnxOptions::default(),
             align_keypoints: true,
             select: retrofit_select::SelectOptions::default(),
@@ -148,6 +152,11 @@ impl ReconstructOptions {
         if self.dense_num_depths < 2 {
             return bad("the dense sweep needs at least 2 depth hypotheses".into());
         }
+        if let Some(w) = self.dense_window
+            && (w.is_multiple_of(2) || !(3..=31).contains(&w))
+        {
+            return bad(format!("dense window = {w} must be odd in 3..=31"));
+        }
         self.plane_sweep
             .validate()
             .map_err(|e| PipelineError::InvalidOptions(format!("plane sweep: {e}")))?;
@@ -161,5 +170,24 @@ impl ReconstructOptions {
             .validate()
             .map_err(|e| PipelineError::InvalidOptions(format!("fusion: {e}")))?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dense_window_is_validated() {
+        let ok = |w| {
+            ReconstructOptions {
+                dense_window: w,
+                ..Default::default()
+            }
+            .validate()
+            .is_ok()
+        };
+        assert!(ok(None) && ok(Some(3)) && ok(Some(15)) && ok(Some(31)));
+        assert!(!ok(Some(8)) && !ok(Some(1)) && !ok(Some(33)));
     }
 }

@@ -779,6 +779,7 @@ fn run_backbone(
             let mut ps = opts.plane_sweep.clone();
             if opts.mode == Mode::Dense {
                 ps.num_depths = opts.dense_num_depths;
+                ps.window = opts.dense_window.unwrap_or(ps.window);
             }
             let name = if opts.mode == Mode::Dense {
                 "plane-sweep (dense, full resolution)"

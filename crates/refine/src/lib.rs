@@ -597,12 +597,24 @@ impl Refiner<'_> {
         lists: &Lists,
     ) -> Vec<f32> {
         let mut out = vec![f32::NAN; lists.cands.len()];
-        // (candidate, pixel, slot in `out`), by candidate then pixel
-        let mut entries: Vec<(u32, u32, u32)> = (0..lists.len())
-            .flat_map(|p| lists.range(p).map(move |slot| (p, slot)))
-            .map(|(p, slot)| (lists.cands[slot], p as u32, slot as u32))
-            .collect();
-        entries.sort_unstable();
+        // (candidate, pixel, slot in `out`), by candidate then pixel: a counting sort over the
+        // lattice, filled in pixel order
+        let mut start = vec![0u32; self.lattice.len + 1];
+        for &k in &lists.cands {
+            start[k as usize + 1] += 1;
+        }
+        for k in 0..self.lattice.len {
+            start[k + 1] += start[k];
+        }
+        let mut entries = vec![(0u32, 0u32, 0u32); lists.cands.len()];
+        for p in 0..lists.len() {
+            for slot in lists.range(p) {
+                let k = lists.cands[slot];
+                let at = &mut start[k as usize];
+                entries[*at as usize] = (k, p as u32, slot as u32);
+                *at += 1;
+            }
+        }
         // one run of entries per candidate, ordered by its pixel set (then candidate)
         let mut runs: Vec<std::ops::Range<usize>> = Vec::new();
         for (i, e) in entries.iter().enumerate() {
@@ -991,9 +1003,26 @@ fn warp_patch(
         let vrow = &mut val[i * pw + j0..i * pw + j1];
         let mrow = &mut valid[i * pw + j0..i * pw + j1];
         let cstart = (origin.0 + j0 as isize) as f32;
+        if all {
+            // every sample maps at least a pixel inside the source (corner test): the clamps of
+            // the general path below are no-ops, so this gives the same bits
+            for (j, (v, m)) in vrow.iter_mut().zip(mrow.iter_mut()).enumerate() {
+                let (_, u, w) = at(base, cstart + j as f32);
+                let (sx, sy) = (u - 0.5, w - 0.5);
+                let (x0, y0) = (sx as usize, sy as usize);
+                let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
+                let r0 = y0 * sw + x0;
+                let r1 = r0 + sw;
+                let top = data[r0] + fx * (data[r0 + 1] - data[r0]);
+                let bot = data[r1] + fx * (data[r1 + 1] - data[r1]);
+                *v = top + fy * (bot - top);
+                *m = 1.0;
+            }
+            continue;
+        }
         for (j, (v, m)) in vrow.iter_mut().zip(mrow.iter_mut()).enumerate() {
             let (h2, u, w) = at(base, cstart + j as f32);
-            let inside = all || (h2 > 0.0 && u >= 0.0 && w >= 0.0 && u <= wf && w <= hf);
+            let inside = h2 > 0.0 && u >= 0.0 && w >= 0.0 && u <= wf && w <= hf;
             if inside {
                 let sx = (u - 0.5).clamp(0.0, xmax);
                 let sy = (w - 0.5).clamp(0.0, ymax);
@@ -1257,6 +1286,14 @@ mod tests {
             },
             RefineOptions {
                 wide_stride: 0,
+                ..Default::default()
+            },
+            RefineOptions {
+                tile_cells: 0,
+                ..Default::default()
+            },
+            RefineOptions {
+                tile_cells: 9,
                 ..Default::default()
             },
             RefineOptions {

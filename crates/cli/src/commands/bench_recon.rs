@@ -684,7 +684,10 @@ fn synth_tables(r: &Value) -> String {
         s,
         "| mode | selected | F1 1/2/5 cm | NN acc / comp mean (m) | px > 1 % | points | backbone s | select s | refine s | gate s | fuse s | total s | CPU s | stolen s | peak MiB |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        s,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
     for m in r["main"].as_array().into_iter().flatten() {
         let t = &m["times_s"];
         let _ = writeln!(
@@ -842,7 +845,10 @@ fn real_tables(r: &Value) -> String {
             f(&m["peak_mib"], 0)
         );
     }
-    if let Some(m) = r["main"].get(1).filter(|m| !m["speedup_end_to_end"].is_null()) {
+    if let Some(m) = r["main"]
+        .get(1)
+        .filter(|m| !m["speedup_end_to_end"].is_null())
+    {
         let _ = writeln!(
             s,
             "\nsparse: end-to-end speed-up over dense {}× wall, {}× CPU",
@@ -957,7 +963,10 @@ mod tests {
                 }
             }
             std::hint::black_box(x);
-            assert!(cpu_s().expect("cpu") - before >= 0.05, "no CPU time counted");
+            assert!(
+                cpu_s().expect("cpu") - before >= 0.05,
+                "no CPU time counted"
+            );
         }
     }
 }

@@ -59,6 +59,9 @@ pub struct PipelineArgs {
     /// Depth hypotheses of the backbone's plane sweep.
     #[arg(long)]
     pub num_depths: Option<usize>,
+    /// ZNCC window side of --mode dense (default: the backbone's window in pixels).
+    #[arg(long)]
+    pub dense_window: Option<usize>,
     /// The sparse refiner's search radius around each candidate depth, in coarse planes.
     #[arg(long)]
     pub refine_radius: Option<usize>,
@@ -159,6 +162,9 @@ impl PipelineArgs {
         }
         if let Some(f) = &self.fusion {
             o.fusion = f.parse().map_err(|e| bad(format!("--fusion {f}: {e}")))?;
+        }
+        if let Some(w) = self.dense_window {
+            o.dense_window = Some(w);
         }
         if let Some(d) = self.num_depths {
             o.plane_sweep.num_depths = d;

@@ -867,17 +867,15 @@ impl Refiner<'_> {
             counts.wide += poor.len();
             let px: Vec<(usize, usize)> = poor.iter().map(|&i| pixels[i]).collect();
             let st: Vec<RefStats> = poor.iter().map(|&i| stats[i]).collect();
+            // every poor pixel needs the same planes: one kernel call for all of them
             let coarse_set = self.lattice.coarse(opts.wide_stride);
-            let mut lists = Lists::default();
-            for _ in &poor {
-                lists.push(coarse_set.iter().copied());
-            }
-            let costs = self.costs_lists(sc, &px, &st, &lists);
+            self.costs(sc, &px, &st, &coarse_set);
+            let nc = coarse_set.len();
             // each poor pixel's best coarse plane, then a local search around it
             let mut wins = Vec::with_capacity(px.len());
             let mut which = Vec::with_capacity(px.len());
             for (pi, &i) in poor.iter().enumerate() {
-                let c = &costs[lists.range(pi)];
+                let c = &sc.costs[pi * nc..(pi + 1) * nc];
                 if let Some((bi, _)) = c
                     .iter()
                     .enumerate()
@@ -1182,39 +1180,32 @@ pub fn refine_sparse(
         let y = (((f64::from(r) + 0.5) * lh as f64 / h as f64) as usize).min(lh - 1);
         (x, y)
     };
-    let mut order: Vec<(usize, usize, usize)> = input
+    // ... in tiles of `tile_cells`² cells, which share the warps of the planes their cells have
+    // in common (the results do not depend on the tiling): ordered by tile, cell, pixel
+    let t = opts.tile_cells;
+    let tile_of = |(x, y): Cell| (y / t, x / t);
+    let mut order: Vec<((usize, usize), Cell, usize)> = input
         .selected
         .iter()
         .enumerate()
         .map(|(i, &(c, r))| {
             let (x, y) = cell_of(c, r);
-            (y * lw + x, i, 0)
+            (tile_of((x, y)), (y, x), i)
         })
         .collect();
     order.sort_unstable();
     let mut groups: Vec<(Cell, Vec<Member>)> = Vec::new();
-    for &(cell, i, _) in &order {
+    for &(_, (y, x), i) in &order {
         let (c, r) = input.selected[i];
-        let key = (cell % lw, cell / lw);
+        let member = (i, (c as usize, r as usize));
         match groups.last_mut() {
-            Some((k, m)) if *k == key => m.push((i, (c as usize, r as usize))),
-            _ => groups.push((key, vec![(i, (c as usize, r as usize))])),
+            Some((k, m)) if *k == (x, y) => m.push(member),
+            _ => groups.push(((x, y), vec![member])),
         }
     }
-    // tiles of `tile_cells`² cells, which share the warps of the planes their cells have in
-    // common (the results do not depend on the tiling)
-    let t = opts.tile_cells;
-    groups.sort_by_key(|((x, y), _)| (y / t, x / t, *y, *x));
-    let mut tiles: Vec<&[(Cell, Vec<Member>)]> = Vec::new();
-    let mut rest = &groups[..];
-    while let Some(((x0, y0), _)) = rest.first() {
-        let n = rest
-            .iter()
-            .take_while(|((x, y), _)| (x / t, y / t) == (x0 / t, y0 / t))
-            .count();
-        tiles.push(&rest[..n]);
-        rest = &rest[n..];
-    }
+    let tiles: Vec<&[(Cell, Vec<Member>)]> = groups
+        .chunk_by(|a, b| tile_of(a.0) == tile_of(b.0))
+        .collect();
     let results: Vec<(Vec<(usize, PixelResult)>, Counts)> = tiles
         .par_iter()
         .map_init(Scratch::default, |sc, cells| refiner.tile(sc, cells))

@@ -114,17 +114,38 @@ fn steal_s() -> Option<f64> {
     Some(line.split_whitespace().nth(8)?.parse::<f64>().ok()? / USER_HZ)
 }
 
-/// CPU and stolen seconds since `start` (from [`cpu_and_steal`]).
-fn cpu_since(start: (Option<f64>, Option<f64>)) -> (Option<f64>, Option<f64>) {
-    let (c, st) = cpu_and_steal();
-    (
-        c.zip(start.0).map(|(b, a)| b - a),
-        st.zip(start.1).map(|(b, a)| b - a),
-    )
+/// This process's CPU seconds and the machine's stolen seconds, where `/proc` has them: as
+/// counters ([`Cpu::now`]) or as what a span of work spent ([`Cpu::since`]).
+#[derive(Debug, Clone, Copy)]
+struct Cpu {
+    cpu: Option<f64>,
+    steal: Option<f64>,
 }
 
-fn cpu_and_steal() -> (Option<f64>, Option<f64>) {
-    (cpu_s(), steal_s())
+impl Cpu {
+    fn now() -> Self {
+        Self {
+            cpu: cpu_s(),
+            steal: steal_s(),
+        }
+    }
+
+    /// What was spent from the counters `self` until now.
+    fn since(self) -> Self {
+        self.zip(Self::now(), |start, end| end - start)
+    }
+
+    /// Two spans together.
+    fn plus(self, other: Self) -> Self {
+        self.zip(other, |a, b| a + b)
+    }
+
+    fn zip(self, other: Self, f: impl Fn(f64, f64) -> f64) -> Self {
+        Self {
+            cpu: self.cpu.zip(other.cpu).map(|(a, b)| f(a, b)),
+            steal: self.steal.zip(other.steal).map(|(a, b)| f(a, b)),
+        }
+    }
 }
 
 /// Reset VmHWM to the current RSS (Linux `clear_refs` 5); false where unsupported.
@@ -341,14 +362,14 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         None
     } else {
         reset_peak();
-        let c0 = cpu_and_steal();
+        let c0 = Cpu::now();
         let dopts = ReconstructOptions {
             mode: Mode::Dense,
             ..base.clone()
         };
         let dp = retrofit_pipeline::prepare(&scene, &dopts, &bars)?;
         let rec = retrofit_pipeline::finish(&dp, &dopts, &bars, None)?;
-        Some((rec, peak_mib(), cpu_since(c0)))
+        Some((rec, peak_mib(), c0.since()))
     };
     if let Some(dir) = &weights_dir {
         let (m, g) = super::reconstruct::read_weights(dir)?;
@@ -359,9 +380,9 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     // Coarse and sparse share one backbone pass.
     let peak_reset = reset_peak();
     let rss_before_sparse = rss_mib();
-    let c0 = cpu_and_steal();
+    let c0 = Cpu::now();
     let prepared = retrofit_pipeline::prepare(&scene, &base, &bars)?;
-    let cpu_prepare = cpu_since(c0);
+    let cpu_prepare = c0.since();
     let mut results = json!({
         "scene": scene_dir, "load_average_start": load_start,
         "threads": rayon_threads(), "peak_reset_supported": peak_reset,
@@ -369,8 +390,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         "rss_mib_before_coarse_sparse": rss_before_sparse,
     });
     // each mode's CPU: the shared backbone pass plus its own finish
-    let plus_prepare = |c: Cpu| (add(c.0, cpu_prepare.0), add(c.1, cpu_prepare.1));
-    let c0 = cpu_and_steal();
+    let c0 = Cpu::now();
     let coarse = retrofit_pipeline::finish(
         &prepared,
         &ReconstructOptions {
@@ -380,10 +400,10 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         &bars,
         None,
     )?;
-    let coarse_cpu = plus_prepare(cpu_since(c0));
-    let c0 = cpu_and_steal();
+    let coarse_cpu = cpu_prepare.plus(c0.since());
+    let c0 = Cpu::now();
     let sparse = retrofit_pipeline::finish(&prepared, &base, &bars, None)?;
-    let sparse_cpu = plus_prepare(cpu_since(c0));
+    let sparse_cpu = cpu_prepare.plus(c0.since());
     let sparse_peak = peak_mib();
     let coarse_depths = full_depths(&coarse);
     let sparse_depths = full_depths(&sparse);
@@ -392,7 +412,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     let la = load_average();
     let main_row = |name: &str, rec: &Reconstruction, peak: Option<f64>, cpu: Cpu| {
         json!({"mode": name, "points": rec.cloud.positions.len(), "times_s": times_json(rec),
-               "cpu_s": cpu.0, "steal_s": cpu.1,
+               "cpu_s": cpu.cpu, "steal_s": cpu.steal,
                "peak_mib": peak, "selected_fraction": rec.selected_fraction})
     };
     let mut rows = vec![
@@ -562,13 +582,6 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     results["total_s"] = json!(t_all.elapsed().as_secs_f64());
     write!(tables, "{}", synth_tables(&results)).ok();
     finish_output(ctx, &args, &results, &tables)
-}
-
-/// `(CPU seconds, stolen seconds)` of one mode, where `/proc` has them.
-type Cpu = (Option<f64>, Option<f64>);
-
-fn add(a: Option<f64>, b: Option<f64>) -> Option<f64> {
-    a.zip(b).map(|(a, b)| a + b)
 }
 
 /// The sparse row's (`rows[1]`) speed-up over the dense row (`rows[2]`), end to end in wall

@@ -17,4 +17,6 @@ pub mod umeyama;
 pub use error::AlignError;
 pub use icp::{IcpOptions, icp_point_to_point};
 pub use point::Point3;
-pub use umeyama::{AlignReport, HuberOptions, residual_report, umeyama, umeyama_huber};
+pub use umeyama::{
+    AlignReport, HuberOptions, residual_report, residual_report_weighted, umeyama, umeyama_huber,
+};

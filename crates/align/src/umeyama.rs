@@ -426,8 +426,31 @@ pub fn residual_report<P: Point3>(
     dst_from_src: &Sim3,
     inlier_threshold: f64,
 ) -> Result<AlignReport, AlignError> {
-    check_lengths(src, dst, None)?;
+    residual_report_weighted(src, dst, None, dst_from_src, inlier_threshold)
+}
+
+/// [`residual_report`] of the pairs whose weight is not zero: as in [`umeyama`], a pair of
+/// weight 0 does not count and may hold anything (NaN). Lets a caller mask pairs without
+/// copying the points.
+pub fn residual_report_weighted<P: Point3>(
+    src: &[P],
+    dst: &[P],
+    weights: Option<&[f64]>,
+    dst_from_src: &Sim3,
+    inlier_threshold: f64,
+) -> Result<AlignReport, AlignError> {
+    check_lengths(src, dst, weights)?;
     let mut r = residuals(src, dst, dst_from_src);
+    if let Some(w) = weights {
+        let mut kept = 0;
+        for i in 0..r.len() {
+            if w[i] != 0.0 {
+                r[kept] = r[i];
+                kept += 1;
+            }
+        }
+        r.truncate(kept);
+    }
     Ok(report_from(&mut r, inlier_threshold, 0))
 }
 

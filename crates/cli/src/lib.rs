@@ -4,8 +4,10 @@
 //! for people (`--json` for machines), and mapping errors to exit codes. The work is done by the
 //! library crates.
 
+mod args;
 mod commands;
 mod exit;
+mod output;
 mod plot;
 mod progress;
 
@@ -47,9 +49,20 @@ enum Command {
     BenchRecon(commands::bench_recon::Args),
 }
 
+/// The command-line parser (for the help snapshots of the tests).
+pub fn command() -> clap::Command {
+    <Cli as clap::CommandFactory>::command()
+}
+
 /// Parse the arguments, run the command, report an error once and return the exit code.
+///
+/// Usage errors exit 1 (bad input), `--help` and `--version` 0; a closed stdout ends quietly
+/// (see [`output`]).
 pub fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return exit::usage(&e),
+    };
     progress::init_logging(cli.verbose, cli.quiet);
     let ctx = commands::Context { json: cli.json };
     let result = match cli.command {
@@ -61,6 +74,8 @@ pub fn main() -> ExitCode {
         Command::TrainGate(a) => commands::train::run(&ctx, a),
         Command::BenchRecon(a) => commands::bench_recon::run(&ctx, a),
     };
+    // The command's own error first; else how writing its results went.
+    let result = result.and_then(|()| output::finish().map_err(anyhow::Error::new));
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => exit::report(&err),

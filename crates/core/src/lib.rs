@@ -20,7 +20,7 @@ pub mod scene;
 
 pub use backbone::{Backbone, BackboneInput, BackboneView, UncertaintySource};
 pub use camera::{Camera, CameraModel};
-pub use error::CoreError;
+pub use error::{CoreError, ErrorChain, error_chain};
 pub use map::Map2;
 pub use pose::{Rigid3, Sim3};
 pub use scene::{Image, Point2D, Point3D, SparseModel};

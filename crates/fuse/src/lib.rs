@@ -194,14 +194,14 @@ impl FusedCloud {
 pub enum FuseError {
     #[error("invalid fusion options: {0}")]
     InvalidOptions(String),
-    #[error("view {view} ({name}): {what}: {source}")]
+    #[error("view {view} ({name}): {what}")]
     Size {
         view: usize,
         name: String,
         what: &'static str,
         source: CoreError,
     },
-    #[error("view {view} ({name}): {source}")]
+    #[error("view {view} ({name}): invalid camera")]
     Camera {
         view: usize,
         name: String,

@@ -1,5 +1,7 @@
 //! The one error type of this crate. Its `Display` always names the file and, for text formats,
-//! the 1-based line: `"<path>:<line>: <message>"` or `"<path>: <message>"`.
+//! the 1-based line: `"<path>:<line>: <message>"` or `"<path>: <message>"`. An error caused by
+//! another one (the operating system's, a core constructor's, the image codec's) returns it from
+//! `source()` and does not repeat it in `Display`: print the chain (the CLI does).
 
 use retrofit_core::CoreError;
 use std::fmt;
@@ -22,7 +24,7 @@ impl fmt::Display for Loc<'_> {
 #[derive(Debug, thiserror::Error)]
 pub enum IoError {
     /// The operating system refused (open, read, write, rename...).
-    #[error("{}: {source}", .path.display())]
+    #[error("{}: cannot access the file", .path.display())]
     Io {
         path: PathBuf,
         #[source]
@@ -57,7 +59,7 @@ pub enum IoError {
         message: String,
     },
     /// A value rejected by a `retrofit-core` constructor (camera, pose, rigid matrix).
-    #[error("{}: {source}", Loc(.path, .line))]
+    #[error("{}: invalid value", Loc(.path, .line))]
     Core {
         path: PathBuf,
         line: Option<usize>,
@@ -86,7 +88,7 @@ pub enum IoError {
     #[error("{}: {message}", .path.display())]
     EmptyScene { path: PathBuf, message: String },
     /// The image codec failed.
-    #[error("{}: {source}", .path.display())]
+    #[error("{}: cannot decode or encode the image", .path.display())]
     Image {
         path: PathBuf,
         #[source]

@@ -27,6 +27,7 @@ use crate::chunk::{
 use crate::contract::{ElemType, FEATURES_OUTPUT, ModelContract, TensorDecl, check_contract};
 use crate::decode::{decode_pose_enc, entropy_channel_major, uncertainty_from_confidence};
 use crate::preprocess::{Preprocessor, ResizePlan};
+use crate::provider::ExecutionProvider;
 use crate::runtime::init_runtime;
 use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
@@ -83,6 +84,12 @@ pub struct OnnxOptions {
     pub memory_budget_bytes: u64,
     /// Tokens per view besides the patches (VGGT: 1 camera + 4 register tokens). Default 5.
     pub extra_tokens_per_view: usize,
+    /// Where the model runs. Default [`ExecutionProvider::Cpu`]. A provider the loaded runtime
+    /// lacks falls back to the CPU with a warning, unless `provider_strict`.
+    pub provider: ExecutionProvider,
+    /// Fail ([`OnnxError::ProviderUnavailable`]) instead of falling back to the CPU. Default
+    /// false.
+    pub provider_strict: bool,
 }
 
 impl Default for OnnxOptions {
@@ -98,6 +105,8 @@ impl Default for OnnxOptions {
             chunk_align: ChunkAlignOptions::default(),
             memory_budget_bytes: 16 << 30,
             extra_tokens_per_view: 5,
+            provider: ExecutionProvider::Cpu,
+            provider_strict: false,
         }
     }
 }
@@ -225,11 +234,12 @@ impl OnnxBackbone {
     pub fn new(model_path: impl AsRef<Path>, opts: OnnxOptions) -> Result<Self, OnnxError> {
         opts.validate()?;
         let path = model_path.as_ref();
-        if !path.is_file() {
-            return Err(OnnxError::Input(format!(
-                "model file {} does not exist",
-                path.display()
-            )));
+        // the operating system's reason (missing, not readable) rather than ONNX Runtime's
+        if let Err(source) = std::fs::File::open(path) {
+            return Err(OnnxError::Model {
+                path: path.to_path_buf(),
+                source,
+            });
         }
         let rt = init_runtime()?;
         let ctx = format!("loading {}", path.display());
@@ -246,6 +256,8 @@ impl OnnxBackbone {
                 .with_intra_threads(opts.intra_threads)
                 .map_err(|e| OnnxError::ort(&ctx, e))?;
         }
+        let provider = crate::provider::register(&mut builder, opts.provider, opts.provider_strict)?;
+        tracing::debug!("{}: execution provider {}", path.display(), provider.ort_name());
         let session = builder
             .commit_from_file(path)
             .map_err(|e| OnnxError::ort(&ctx, e))?;

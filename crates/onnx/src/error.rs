@@ -29,6 +29,19 @@ pub enum OnnxError {
         got: Vec<i64>,
         expected: String,
     },
+    /// The model file cannot be read.
+    #[error("model {}", .path.display())]
+    Model {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The requested execution provider cannot be used (and the options ask to be strict).
+    #[error("execution provider {provider} is not available: {reason}")]
+    ProviderUnavailable {
+        provider: &'static str,
+        reason: String,
+    },
     /// Bad input views (none, inconsistent sizes, empty images).
     #[error("invalid input: {0}")]
     Input(String),
@@ -42,7 +55,7 @@ pub enum OnnxError {
     #[error("alignment failed: {0}")]
     Degenerate(String),
     /// An error from retrofit-align.
-    #[error("alignment failed: {0}")]
+    #[error("alignment failed")]
     Align(#[from] retrofit_align::AlignError),
     /// An error from retrofit-core (maps, cameras).
     #[error(transparent)]

@@ -10,9 +10,11 @@
 //!   confidence-derived uncertainty fallback;
 //! - [`chunk`]: window planning, window alignment and [`align_to_calibration`] (pure, no ONNX
 //!   Runtime needed);
+//! - [`provider`]: the execution provider (CPU, CUDA, TensorRT) and its CPU fallback;
 //! - [`backbone`]: [`OnnxBackbone`], the [`retrofit_core::Backbone`] implementation.
 //!
-//! This crate reads only the model file and locates the runtime library; it does no other I/O.
+//! This crate reads only the model file and locates the runtime library (the files listed in
+//! ARCHITECTURE.md's filesystem allow-list); it does no other I/O.
 
 pub mod backbone;
 pub mod chunk;
@@ -20,6 +22,7 @@ pub mod contract;
 pub mod decode;
 pub mod error;
 pub mod preprocess;
+pub mod provider;
 pub mod runtime;
 
 pub use backbone::{
@@ -32,4 +35,5 @@ pub use chunk::{
 pub use contract::ModelContract;
 pub use error::OnnxError;
 pub use preprocess::ResizePlan;
+pub use provider::ExecutionProvider;
 pub use runtime::{RuntimeInfo, find_onnxruntime, init_runtime, init_runtime_from};

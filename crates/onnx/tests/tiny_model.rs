@@ -300,7 +300,13 @@ fn bad_inputs_and_models_are_errors() {
         OnnxOptions::default(),
     )
     .expect_err("missing");
-    assert!(e.to_string().contains("does not exist"), "{e}");
+    match &e {
+        OnnxError::Model { path, source } => {
+            assert_eq!(source.kind(), std::io::ErrorKind::NotFound, "{e}");
+            assert!(path.ends_with("tiny_backbone.missing"), "{e}");
+        }
+        _ => panic!("expected OnnxError::Model, got {e}"),
+    }
     let e = OnnxBackbone::new(
         model("tiny_backbone.onnx"),
         OnnxOptions {

@@ -29,25 +29,40 @@ pub use run::{
 use thiserror::Error;
 
 /// Errors of the pipeline. Per-view problems are warnings (the view is skipped); these are the
-/// ones that stop a run.
+/// ones that stop a run. A stage's error is kept as the `source()` (not flattened into text), so
+/// that callers can classify it and print the whole chain.
 #[derive(Debug, Error)]
 pub enum PipelineError {
     #[error(transparent)]
     Io(#[from] retrofit_io::IoError),
     #[error("invalid options: {0}")]
     InvalidOptions(String),
+    /// A stage's options were rejected by its `validate()`.
+    #[error("invalid {stage} options")]
+    StageOptions {
+        stage: &'static str,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     #[error("no usable view: {0}")]
     NoUsableView(String),
-    #[error("no sparse points bound the depth of any view: give --depth-range NEAR,FAR")]
+    #[error("no sparse points bound the depth of any view: give a depth range (near, far)")]
     NoDepthRange,
-    #[error("backbone: {0}")]
-    Backbone(String),
-    #[error("selector: {0}")]
-    Select(String),
-    #[error("refinement of view {view}: {message}")]
-    Refine { view: String, message: String },
-    #[error("fusion: {0}")]
-    Fuse(String),
-    #[error("alignment to the calibrated frame: {0}")]
-    Align(String),
+    #[error("ONNX backbone")]
+    Backbone(#[source] retrofit_onnx::OnnxError),
+    #[error("selector")]
+    Select(#[source] retrofit_select::SelectError),
+    #[error("the sparse refinement of view {view}")]
+    Refine {
+        view: String,
+        #[source]
+        source: retrofit_refine::RefineError,
+    },
+    #[error("fusion")]
+    Fuse(#[source] retrofit_fuse::FuseError),
+    #[error("alignment to the calibrated frame")]
+    Align(#[source] retrofit_onnx::OnnxError),
+    /// A defect: an invariant of the pipeline does not hold.
+    #[error("internal error: {0}")]
+    Internal(&'static str),
 }

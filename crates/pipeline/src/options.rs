@@ -157,18 +157,18 @@ impl ReconstructOptions {
         {
             return bad(format!("dense window = {w} must be odd in 3..=31"));
         }
-        self.plane_sweep
-            .validate()
-            .map_err(|e| PipelineError::InvalidOptions(format!("plane sweep: {e}")))?;
-        self.select
-            .validate()
-            .map_err(|e| PipelineError::InvalidOptions(format!("selector: {e}")))?;
-        self.refine
-            .validate()
-            .map_err(|e| PipelineError::InvalidOptions(format!("refiner: {e}")))?;
-        self.fuse
-            .validate()
-            .map_err(|e| PipelineError::InvalidOptions(format!("fusion: {e}")))?;
+        fn stage<E: std::error::Error + Send + Sync + 'static>(
+            stage: &'static str,
+        ) -> impl FnOnce(E) -> PipelineError {
+            move |e| PipelineError::StageOptions {
+                stage,
+                source: Box::new(e),
+            }
+        }
+        self.plane_sweep.validate().map_err(stage("plane-sweep"))?;
+        self.select.validate().map_err(stage("selector"))?;
+        self.refine.validate().map_err(stage("refiner"))?;
+        self.fuse.validate().map_err(stage("fusion"))?;
         Ok(())
     }
 }

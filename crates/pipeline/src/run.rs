@@ -354,7 +354,7 @@ pub fn finish(
     let selector = match opts.mode {
         Mode::Sparse => Some(
             opts.selector_with(opts.select.clone())
-                .map_err(|e| PipelineError::Select(e.to_string()))?,
+                .map_err(PipelineError::Select)?,
         ),
         _ => None,
     };
@@ -423,11 +423,11 @@ pub fn finish(
                 let (w, h) = (v.camera.width as usize, v.camera.height as usize);
                 let t = Instant::now();
                 let Some(selector) = selector.as_ref() else {
-                    return Err(PipelineError::Select("no selector".into()));
+                    return Err(PipelineError::Internal("sparse mode without a selector"));
                 };
                 let features = prepared
                     .features(i)
-                    .ok_or_else(|| PipelineError::Select("no features".into()))?;
+                    .ok_or(PipelineError::Internal("a prepared view without features"))?;
                 let score_low = selector.score(&features);
                 let score_full = score_low.resize_nearest(w, h);
                 let selected = selector.select(&score_full);
@@ -554,7 +554,7 @@ pub fn finish(
         .collect();
     let cloud = if opts.fuse_cloud {
         retrofit_fuse::fuse(&fuse_views, &opts.fuse)
-            .map_err(|e| PipelineError::Fuse(e.to_string()))?
+            .map_err(PipelineError::Fuse)?
     } else {
         FusedCloud::default()
     };
@@ -641,12 +641,13 @@ pub(crate) fn refine_view(
         num_coarse_planes: opts.plane_sweep.num_depths,
         selected,
     };
-    let out = retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|e| {
-        PipelineError::Refine {
-            view: v.image.name.clone(),
-            message: e.to_string(),
-        }
-    })?;
+    let out =
+        retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|source| {
+            PipelineError::Refine {
+                view: v.image.name.clone(),
+                source,
+            }
+        })?;
     tracing::debug!(
         "{}: refined {} px in {} cells; wide search {} px, re-centred {}",
         v.image.name,
@@ -702,7 +703,8 @@ pub(crate) fn load_view<'a>(
         .camera_of(image)
         .ok_or_else(|| format!("camera {} is not in cameras.txt", image.camera_id))?;
     let path = scene.image_path(image);
-    let rgb = retrofit_io::eth3d::read_image_rgb(&path).map_err(|e| e.to_string())?;
+    let rgb = retrofit_io::eth3d::read_image_rgb(&path)
+        .map_err(|e| retrofit_core::error_chain(&e).to_string())?;
     if rgb.width() != camera.width as usize || rgb.height() != camera.height as usize {
         return Err(format!(
             "image {} is {}x{} but its calibration says {}x{}",
@@ -800,9 +802,10 @@ fn run_backbone(
                     let r = if inputs[i].source_views.is_empty() {
                         Err("no usable source view".to_string())
                     } else if inputs[i].depth_range.is_none() {
-                        Err("no sparse points bound its depth (give --depth-range)".to_string())
+                        Err("no sparse points bound its depth (give a depth range)".to_string())
                     } else {
-                        retrofit_backbone::sweep_view(i, inputs, &ps).map_err(|e| e.to_string())
+                        retrofit_backbone::sweep_view(i, inputs, &ps)
+                            .map_err(|e| retrofit_core::error_chain(&e).to_string())
                     };
                     progress.advance(1);
                     r
@@ -821,16 +824,14 @@ fn run_backbone(
         BackboneKind::Onnx { model } => {
             if opts.mode == Mode::Dense {
                 return Err(PipelineError::InvalidOptions(
-                    "dense mode is the full-resolution plane sweep; use --backbone plane-sweep"
+                    "dense mode is the full-resolution plane sweep; use the plane-sweep backbone"
                         .into(),
                 ));
             }
             progress.stage("backbone (onnx)", 1);
             let mut bb = retrofit_onnx::OnnxBackbone::new(model, opts.onnx.clone())
-                .map_err(|e| PipelineError::Backbone(e.to_string()))?;
-            let preds = bb
-                .predict(inputs)
-                .map_err(|e| PipelineError::Backbone(e.to_string()))?;
+                .map_err(PipelineError::Backbone)?;
+            let preds = bb.predict(inputs).map_err(PipelineError::Backbone)?;
             progress.advance(1);
             progress.finish();
             let uncertainty = preds.first().map(|p| p.uncertainty_source);
@@ -863,7 +864,7 @@ fn run_backbone(
                 points.map(|p| p.1),
                 &retrofit_onnx::CalibAlignOptions::default(),
             )
-            .map_err(|e| PipelineError::Align(e.to_string()))?;
+            .map_err(PipelineError::Align)?;
             tracing::info!(
                 "aligned the prediction to the calibration on {} camera centres and {} keypoints: scale {:.4}, rms residual {:.4} m",
                 pred_centres.len(),

@@ -57,12 +57,12 @@ pub fn collect_training_samples(
     let sources = &prepared.sources;
     let selector = opts
         .selector_with(opts.select.clone())
-        .map_err(|e| PipelineError::Select(e.to_string()))?;
+        .map_err(PipelineError::Select)?;
     let mut out = TrainingSamples::default();
     for (i, v) in views.iter().enumerate() {
         let bv = prepared
             .prediction(i)
-            .map_err(|e| PipelineError::Backbone(format!("{}: {e}", v.image.name)))?;
+            .map_err(|e| PipelineError::NoUsableView(format!("{}: {e}", v.image.name)))?;
         let (w, h) = (v.camera.width as usize, v.camera.height as usize);
         let gt_v = &gt[i];
         gt_v.check_size(w, h).map_err(|e| {
@@ -71,7 +71,7 @@ pub fn collect_training_samples(
         let (wl, hl) = (bv.depth.width(), bv.depth.height());
         let features = prepared
             .features(i)
-            .ok_or_else(|| PipelineError::Select("no features".into()))?;
+            .ok_or(PipelineError::Internal("a prepared view without features"))?;
         let coarse_full = bv.depth.resize_nearest(w, h);
 
         // Selector samples: a seeded subsample of the full-resolution pixels with GT.

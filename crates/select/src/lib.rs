@@ -45,7 +45,7 @@ pub enum SelectError {
     InvalidOptions(String),
     #[error("invalid weights: {0}")]
     InvalidWeights(String),
-    #[error("weights JSON: {0}")]
+    #[error("weights JSON")]
     Json(#[from] serde_json::Error),
     #[error("training: {0}")]
     Training(String),

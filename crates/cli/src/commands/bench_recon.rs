@@ -23,8 +23,9 @@
 //!
 //! Writes `results.json`, `tables.md` and the plots under `--out`.
 
-use super::reconstruct::PipelineArgs;
+use crate::args::PipelineArgs;
 use super::{Context, out, print_json};
+use crate::args::{PresetArg, parse_number};
 use anyhow::{Context as _, Result};
 use plotters::prelude::*;
 use retrofit_core::Map2;
@@ -46,8 +47,8 @@ pub struct Args {
     #[arg(long)]
     pub scene: Option<PathBuf>,
     /// Synthetic scene preset.
-    #[arg(long, default_value = "thin")]
-    pub preset: String,
+    #[arg(long, default_value_t = PresetArg::Thin, ignore_case = true)]
+    pub preset: PresetArg,
     #[arg(long, default_value_t = 2048)]
     pub width: u32,
     #[arg(long, default_value_t = 1365)]
@@ -64,8 +65,8 @@ pub struct Args {
     #[arg(long)]
     pub main_only: bool,
     /// Selection fractions of the curves.
-    #[arg(long, default_value = "0.02,0.05,0.1,0.15,0.2,0.3")]
-    pub fractions: String,
+    #[arg(long, value_delimiter = ',', default_values_t = [0.02, 0.05, 0.1, 0.15, 0.2, 0.3], value_parser = parse_number)]
+    pub fractions: Vec<f64>,
     /// Also fuse and ETH3D-evaluate every point of the curves (the F1@2cm gap closed).
     #[arg(long)]
     pub f1_curves: bool,
@@ -310,16 +311,6 @@ impl Ctx<'_> {
     }
 }
 
-fn parse_fractions(s: &str) -> Result<Vec<f64>> {
-    s.split(',')
-        .map(|x| {
-            x.trim()
-                .parse::<f64>()
-                .with_context(|| format!("--fractions: {x:?}"))
-        })
-        .collect()
-}
-
 pub fn run(ctx: &Context, args: Args) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -331,7 +322,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
             let dir = args.out.join("scene");
             if !dir.join("dslr_scan_eval").exists() {
                 let sa = super::synth::Args {
-                    preset: args.preset.clone(),
+                    preset: args.preset,
                     out: dir.clone(),
                     width: args.width,
                     height: args.height,
@@ -351,7 +342,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     // The weights are read after the dense run (it does not use them), so that a training run
     // may still be writing them when the benchmark starts.
     let mut pargs = args.pipeline.clone();
-    let weights_dir = pargs.weights.take();
+    let weights_dir = pargs.select.weights.take();
     let mut base = pargs.to_options()?;
     base.mode = Mode::Sparse;
     base.keep_maps = gt.is_some();
@@ -372,7 +363,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         Some((rec, peak_mib(), c0.since()))
     };
     if let Some(dir) = &weights_dir {
-        let (m, g) = super::reconstruct::read_weights(dir)?;
+        let (m, g) = crate::args::read_weights(dir)?;
         base.selector_model = Some(m);
         base.gate = Some(g);
     }
@@ -520,7 +511,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         }
         results["fusion_ablation"] = json!(fus);
         // Curves: recall and gap closed against the selection fraction.
-        let fractions = parse_fractions(&args.fractions)?;
+        let fractions = &args.fractions;
         let err_full: Vec<Map2<f32>> = coarse_depths
             .iter()
             .zip(&gt.depths)
@@ -575,9 +566,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     }
     results["main"] = json!(rows);
     add_gaps(&mut results);
-    if let Ok(fractions) = parse_fractions(&args.fractions) {
-        plot_curves(&args.out, &results, &fractions)?;
-    }
+    plot_curves(&args.out, &results, &args.fractions)?;
     results["load_average_end"] = json!(load_average());
     results["total_s"] = json!(t_all.elapsed().as_secs_f64());
     write!(tables, "{}", synth_tables(&results)).ok();

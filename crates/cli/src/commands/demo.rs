@@ -2,8 +2,10 @@
 //! structures → sparse reconstruction (plane-sweep backbone) → ETH3D evaluation against the
 //! scene's GT scans. Writes the scene, the cloud and the per-view PNGs under `--out`.
 
-use super::reconstruct::{PipelineArgs, print_summary, reconstruct_scene, summary_json};
+use super::reconstruct::{print_summary, reconstruct_scene, summary_json};
+use crate::args::PipelineArgs;
 use super::{Context, out, print_json};
+use crate::args::{PresetArg, parse_length};
 use anyhow::Result;
 use serde_json::json;
 use std::path::PathBuf;
@@ -15,8 +17,8 @@ pub struct Args {
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
     /// Synthetic scene preset.
-    #[arg(long, default_value = "thin")]
-    pub preset: String,
+    #[arg(long, default_value_t = PresetArg::Thin, ignore_case = true)]
+    pub preset: PresetArg,
     /// Image width (the defaults keep the demo within about two minutes on 2 cores; the
     /// benchmarks run at 2048 px and more).
     #[arg(long, default_value_t = 1024)]
@@ -31,8 +33,8 @@ pub struct Args {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// ETH3D tolerances in metres.
-    #[arg(long, default_value = "0.01,0.02,0.05")]
-    pub tolerances: String,
+    #[arg(long, value_delimiter = ',', default_values_t = [0.01, 0.02, 0.05], value_parser = parse_length)]
+    pub tolerances: Vec<f64>,
     #[command(flatten)]
     pub pipeline: PipelineArgs,
 }
@@ -41,7 +43,7 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
     let t0 = Instant::now();
     let scene_dir = args.out.join("scene");
     let synth_args = super::synth::Args {
-        preset: args.preset.clone(),
+        preset: args.preset,
         out: scene_dir.clone(),
         width: args.width,
         height: args.height,
@@ -61,8 +63,8 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
     drop(synth);
     let t_synth = t0.elapsed().as_secs_f64();
 
-    if args.pipeline.dump.is_none() {
-        args.pipeline.dump = Some(args.out.join("dump"));
+    if args.pipeline.output.dump.is_none() {
+        args.pipeline.output.dump = Some(args.out.join("dump"));
     }
     let cloud_path = args.out.join("cloud.ply");
     let (scene, rec) = reconstruct_scene(&scene_dir, None, &args.pipeline, &cloud_path)?;
@@ -70,8 +72,7 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
     let mlp = scene
         .scan_alignment_path()
         .ok_or_else(|| anyhow::anyhow!("the synthetic scene has no GT scans"))?;
-    let tolerances = super::eval::parse_tolerances(&args.tolerances)?;
-    let eth = super::eval::eth3d_on_points(&rec.cloud.positions, &mlp, tolerances)?;
+    let eth = super::eval::eth3d_on_points(&rec.cloud.positions, &mlp, args.tolerances.clone())?;
     let total = t0.elapsed().as_secs_f64();
     if ctx.json {
         return print_json(&json!({

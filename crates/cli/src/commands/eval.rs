@@ -4,6 +4,7 @@
 //! with the same four lines, numbers printed as C++ `std::cout` prints them.
 
 use super::{Context, out, print_json};
+use crate::args::{parse_length, parse_number};
 use crate::exit::{BadInput, WithCode};
 use anyhow::Result;
 use retrofit_eval::{Eth3dOptions, Eth3dResult, GtScan};
@@ -12,9 +13,9 @@ use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// eth3d (official semantics, default), nn (nearest-neighbour distances), depth (depth maps).
-    #[arg(long, default_value = "eth3d")]
-    pub metric: String,
+    /// What to score.
+    #[arg(long, value_enum, default_value_t = Metric::Eth3d)]
+    pub metric: Metric,
     /// The reconstruction, in the global frame.
     #[arg(long = "reconstruction_ply_path", alias = "reconstruction-ply-path")]
     pub reconstruction_ply_path: Option<PathBuf>,
@@ -25,8 +26,13 @@ pub struct Args {
     #[arg(long = "ground_truth_ply_path", alias = "ground-truth-ply-path")]
     pub ground_truth_ply_path: Option<PathBuf>,
     /// Comma-separated tolerances in metres, ascending.
-    #[arg(long, default_value = "0.01,0.02,0.05,0.1,0.2,0.5")]
-    pub tolerances: String,
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_values_t = [0.01, 0.02, 0.05, 0.1, 0.2, 0.5],
+        value_parser = parse_length
+    )]
+    pub tolerances: Vec<f64>,
     /// Voxel size of the ETH3D cell weighting, in metres.
     #[arg(long = "voxel_size", alias = "voxel-size", default_value_t = 0.01)]
     pub voxel_size: f64,
@@ -56,9 +62,9 @@ pub struct Args {
         alias = "accuracy-cloud-output-path"
     )]
     pub accuracy_cloud_output_path: Option<PathBuf>,
-    /// nn mode: align the reconstruction to the GT first (none, sim3).
-    #[arg(long, default_value = "none")]
-    pub align: String,
+    /// nn mode: align the reconstruction to the GT first.
+    #[arg(long, value_enum, default_value_t = Align::None)]
+    pub align: Align,
     /// nn mode, --align sim3: a correspondence file, one "xs ys zs xd yd zd [w]" line each (source = reconstruction).
     #[arg(long)]
     pub correspondences: Option<PathBuf>,
@@ -72,8 +78,8 @@ pub struct Args {
     #[arg(long)]
     pub depth_dir: Option<PathBuf>,
     /// depth mode: comma-separated δ thresholds (default 1.25^0.5,1.25,1.25^2,1.25^3).
-    #[arg(long)]
-    pub taus: Option<String>,
+    #[arg(long, value_delimiter = ',', value_parser = parse_number)]
+    pub taus: Option<Vec<f64>>,
     /// Draw precision / recall / F1 against tolerance into this PNG.
     #[arg(long)]
     pub plot: Option<PathBuf>,
@@ -83,21 +89,26 @@ pub struct Args {
     pub max_memory_gib: Option<f64>,
 }
 
-pub fn parse_tolerances(s: &str) -> Result<Vec<f64>> {
-    let mut v = Vec::new();
-    for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        let t: f64 = part
-            .parse()
-            .map_err(|e| BadInput(format!("--tolerances: {part:?} is not a number ({e})")))?;
-        v.push(t);
-    }
-    if v.is_empty() {
-        return Err(BadInput("--tolerances: the list is empty".into()).into());
-    }
-    if let Some(t) = v.iter().find(|t| !(t.is_finite() && **t > 0.0)) {
-        return Err(BadInput(format!("--tolerances: {t} is not a positive length")).into());
-    }
-    Ok(v)
+/// What `eval` scores.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Metric {
+    /// The official ETH3D semantics (beam model, voxel-weighted), the default.
+    #[value(name = "eth3d")]
+    Eth3d,
+    /// Nearest-neighbour distances both ways.
+    Nn,
+    /// Depth maps against GT depth maps.
+    Depth,
+}
+
+/// How `eval --metric nn` aligns the reconstruction to the GT first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Align {
+    /// No alignment (the clouds share the GT's frame).
+    None,
+    /// A similarity (scale, rotation, translation) fitted by Umeyama on correspondences.
+    #[value(name = "sim3")]
+    Sim3,
 }
 
 fn read_gt_scans(mlp: &Path) -> Result<Vec<GtScan>> {
@@ -155,11 +166,10 @@ pub fn print_eth3d_table(r: &Eth3dResult) {
 }
 
 pub fn run(ctx: &Context, args: Args) -> Result<()> {
-    match args.metric.as_str() {
-        "eth3d" => run_eth3d(ctx, &args),
-        "nn" => run_nn(ctx, &args),
-        "depth" => run_depth(ctx, &args),
-        other => Err(BadInput(format!("unknown --metric {other:?} (eth3d, nn, depth)")).into()),
+    match args.metric {
+        Metric::Eth3d => run_eth3d(ctx, &args),
+        Metric::Nn => run_nn(ctx, &args),
+        Metric::Depth => run_depth(ctx, &args),
     }
 }
 
@@ -218,7 +228,7 @@ fn read_recon(path: &Path) -> Result<Vec<[f32; 3]>> {
 }
 
 fn run_eth3d(ctx: &Context, args: &Args) -> Result<()> {
-    let tolerances = parse_tolerances(&args.tolerances).map_err(|e| e.context(WithCode(1)))?;
+    let tolerances = args.tolerances.clone();
     let recon_path = need(&args.reconstruction_ply_path, "--reconstruction_ply_path")?;
     let mlp = need(&args.ground_truth_mlp_path, "--ground_truth_mlp_path")?;
     let opts = Eth3dOptions {
@@ -338,8 +348,21 @@ fn read_correspondences(path: &Path) -> Result<(Vec<[f64; 3]>, Vec<[f64; 3]>, Op
     Ok((src, dst, weights))
 }
 
+/// Umeyama Sim(3) of `dst_from_src` and its residuals (inliers within `tolerance`).
+fn fit_sim3<P: retrofit_align::Point3>(
+    src: &[P],
+    dst: &[P],
+    weights: Option<&[f64]>,
+    tolerance: f64,
+) -> Result<(retrofit_core::Sim3, retrofit_align::AlignReport)> {
+    let t = retrofit_align::umeyama(src, dst, weights, true)
+        .map_err(|e| anyhow::Error::new(e).context(BadInput("Sim(3) alignment".into())))?;
+    let report = retrofit_align::residual_report_weighted(src, dst, weights, &t, tolerance)?;
+    Ok((t, report))
+}
+
 fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
-    let tolerances = parse_tolerances(&args.tolerances)?;
+    let tolerances = args.tolerances.clone();
     let recon_path = need(&args.reconstruction_ply_path, "--reconstruction_ply_path")?;
     let gt: Vec<[f32; 3]> = match (&args.ground_truth_ply_path, &args.ground_truth_mlp_path) {
         (Some(p), _) => retrofit_io::ply::read_ply_positions(p)?,
@@ -353,23 +376,25 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
     };
     let mut recon = retrofit_io::ply::read_ply_positions(recon_path)?;
     let mut alignment = serde_json::Value::Null;
-    match args.align.as_str() {
-        "none" => {}
-        "sim3" => {
-            let (src, dst, w) = match &args.correspondences {
-                Some(p) => read_correspondences(p)?,
+    match args.align {
+        Align::None => {}
+        Align::Sim3 => {
+            let (mut t, mut report) = match &args.correspondences {
+                Some(p) => {
+                    let (src, dst, w) = read_correspondences(p)?;
+                    fit_sim3(&src, &dst, w.as_deref(), tolerances[0])?
+                }
                 None if recon.len() == gt.len() => {
-                    // Pixel-aligned point maps: the i-th points correspond.
-                    let f = |v: &[[f32; 3]]| v.iter().map(|p| p.map(f64::from)).collect::<Vec<_>>();
-                    let keep: Vec<usize> = (0..recon.len())
-                        .filter(|&i| recon[i].iter().chain(&gt[i]).all(|x| x.is_finite()))
-                        .collect();
-                    let (a, b) = (f(&recon), f(&gt));
-                    (
-                        keep.iter().map(|&i| a[i]).collect(),
-                        keep.iter().map(|&i| b[i]).collect(),
-                        None,
-                    )
+                    // Pixel-aligned point maps: the i-th points correspond. Fitted on the
+                    // clouds themselves; a pair with a non-finite coordinate gets weight 0 (a
+                    // weight per pair is made only when there is one).
+                    let finite = |i: usize| recon[i].iter().chain(&gt[i]).all(|x| x.is_finite());
+                    let weights: Option<Vec<f64>> = (!(0..recon.len()).all(finite)).then(|| {
+                        (0..recon.len())
+                            .map(|i| if finite(i) { 1.0 } else { 0.0 })
+                            .collect()
+                    });
+                    fit_sim3(&recon, &gt, weights.as_deref(), tolerances[0])?
                 }
                 None => {
                     return Err(BadInput(
@@ -378,9 +403,6 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
                     .into());
                 }
             };
-            let mut t = retrofit_align::umeyama(&src, &dst, w.as_deref(), true)
-                .map_err(|e| BadInput(format!("Sim(3) alignment: {e}")))?;
-            let mut report = retrofit_align::residual_report(&src, &dst, &t, tolerances[0])?;
             if args.icp {
                 let (t2, r2) = retrofit_align::icp_point_to_point(
                     &recon,
@@ -388,7 +410,7 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
                     t,
                     &retrofit_align::IcpOptions::default(),
                 )
-                .map_err(|e| BadInput(format!("ICP: {e}")))?;
+                .map_err(|e| anyhow::Error::new(e).context(BadInput("ICP".into())))?;
                 t = t2;
                 report = r2;
             }
@@ -414,7 +436,6 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
                 report.rms_residual
             );
         }
-        other => return Err(BadInput(format!("unknown --align {other:?} (none, sim3)")).into()),
     }
     let opts = retrofit_eval::NnOptions { tolerances };
     check_memory(
@@ -482,14 +503,7 @@ fn run_depth(ctx: &Context, args: &Args) -> Result<()> {
     let depth_dir = need(&args.depth_dir, "--depth-dir")?;
     let mut opts = retrofit_eval::DepthOptions::default();
     if let Some(t) = &args.taus {
-        opts.taus = t
-            .split(',')
-            .map(|s| {
-                s.trim()
-                    .parse::<f64>()
-                    .map_err(|e| BadInput(format!("--taus: {s:?}: {e}")))
-            })
-            .collect::<Result<_, _>>()?;
+        opts.taus.clone_from(t);
     }
     let scene = retrofit_io::eth3d::open_scene(scene_dir, None)?;
     let (mut pred, mut gt, mut names) = (Vec::new(), Vec::new(), Vec::new());

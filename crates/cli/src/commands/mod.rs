@@ -14,18 +14,13 @@ pub struct Context {
     pub json: bool,
 }
 
-/// Print one JSON value on stdout.
+/// Print one JSON value on stdout (through [`crate::output`]).
 pub fn print_json(value: &serde_json::Value) -> anyhow::Result<()> {
-    let s = serde_json::to_string_pretty(value)?;
-    #[allow(clippy::print_stdout)]
-    {
-        println!("{s}");
-    }
+    crate::output::line(serde_json::to_string_pretty(value)?);
     Ok(())
 }
 
-/// Print a line for people on stdout.
-#[allow(clippy::print_stdout)]
+/// Print a line for people on stdout (through [`crate::output`]).
 pub fn out(line: impl std::fmt::Display) {
-    println!("{line}");
+    crate::output::line(line);
 }

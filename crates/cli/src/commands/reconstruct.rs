@@ -1,11 +1,11 @@
 //! `retrofit reconstruct SCENE --out cloud.ply`
 
 use super::{Context, out, print_json};
-use crate::exit::BadInput;
+use crate::args::PipelineArgs;
 use crate::progress::Bars;
 use anyhow::{Context as _, Result};
 use retrofit_core::Map2;
-use retrofit_pipeline::{BackboneKind, Mode, ReconstructOptions, Reconstruction};
+use retrofit_pipeline::Reconstruction;
 use serde_json::json;
 use std::path::{Path, PathBuf};
 
@@ -21,190 +21,6 @@ pub struct Args {
     pub calibration: Option<PathBuf>,
     #[command(flatten)]
     pub opts: PipelineArgs,
-}
-
-/// Pipeline options shared by `reconstruct` and `demo`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct PipelineArgs {
-    /// sparse (backbone + sparse refinement, default), coarse (backbone only) or dense (full-resolution sweep).
-    #[arg(long, default_value = "sparse")]
-    pub mode: String,
-    /// plane-sweep (embedded default) or onnx (needs --model).
-    #[arg(long, default_value = "plane-sweep")]
-    pub backbone: String,
-    /// ONNX model with the VGGT contract (for --backbone onnx).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// Longer image side of the backbone's input.
-    #[arg(long, default_value_t = 512)]
-    pub backbone_resolution: u32,
-    /// Longer side of the output depth maps (default: the images' own resolution).
-    #[arg(long)]
-    pub resolution: Option<u32>,
-    /// Depth range NEAR,FAR in metres (default: from the sparse points).
-    #[arg(long, value_parser = parse_range)]
-    pub depth_range: Option<(f64, f64)>,
-    /// Selector: entropy, mixture-entropy, edge, learned, random, all.
-    #[arg(long)]
-    pub selector: Option<String>,
-    /// Fraction of pixels to refine (top-k by score), e.g. 0.15.
-    #[arg(long)]
-    pub fraction: Option<f64>,
-    /// Threshold α on the calibrated score instead of a fraction (the paper's H > α).
-    #[arg(long, conflicts_with = "fraction")]
-    pub alpha: Option<f32>,
-    /// Fusion of coarse and refined depth: gated (default), direct, entropy.
-    #[arg(long)]
-    pub fusion: Option<String>,
-    /// Depth hypotheses of the backbone's plane sweep.
-    #[arg(long)]
-    pub num_depths: Option<usize>,
-    /// ZNCC window side of --mode dense (default: the backbone's window in pixels).
-    #[arg(long)]
-    pub dense_window: Option<usize>,
-    /// The sparse refiner's search radius around each candidate depth, in coarse planes.
-    #[arg(long)]
-    pub refine_radius: Option<usize>,
-    /// ... and around the neighbouring cells' depths (at most --refine-radius).
-    #[arg(long)]
-    pub refine_neighbour_radius: Option<usize>,
-    /// The sparse refiner's ZNCC window side at full resolution (odd).
-    #[arg(long)]
-    pub refine_window: Option<usize>,
-    /// The sparse refiner's coarse-to-fine stride in lattice steps (1 = every step).
-    #[arg(long)]
-    pub refine_stride: Option<usize>,
-    /// The sparse refiner's wide search: pixels whose best local cost (1 − ZNCC) stays above
-    /// this are searched over every coarse plane too (≥ 2 disables it).
-    #[arg(long)]
-    pub wide_search_threshold: Option<f32>,
-    /// ... and only where the reference window's intensity std is at least this (grey in [0, 1]).
-    #[arg(long)]
-    pub wide_search_min_std: Option<f32>,
-    /// The wide search scores every n-th coarse plane, then searches around the best.
-    #[arg(long)]
-    pub wide_stride: Option<usize>,
-    /// The sparse refiner's work tiles, in low-resolution cells per side: a tile's cells share
-    /// the warps of their common candidate planes (speed only, results are unchanged).
-    #[arg(long)]
-    pub refine_tile: Option<usize>,
-    /// Voxel size in metres for downsampling the fused cloud.
-    #[arg(long)]
-    pub voxel: Option<f64>,
-    /// Write per-view PNGs (image, coarse depth, entropy, selection, refined depth, error vs GT) and PFMs here.
-    #[arg(long)]
-    pub dump: Option<PathBuf>,
-    /// With --backbone onnx, align the prediction to the calibration on the camera centres
-    /// only (by default the sparse keypoints' points3D are used as well).
-    #[arg(long)]
-    pub align_centres_only: bool,
-    /// Folder with selector.json and gate.json to use instead of the committed weights (e.g.
-    /// the output of `retrofit train-gate --out DIR`).
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
-}
-
-/// The selector model and gate of `dir` (selector.json, gate.json).
-pub fn read_weights(dir: &Path) -> Result<(retrofit_select::LearnedModel, retrofit_select::Gate)> {
-    let read = |name: &str| -> Result<String> {
-        let p = dir.join(name);
-        std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))
-    };
-    let model = retrofit_select::load_weights_json(&read("selector.json")?)
-        .with_context(|| format!("{}", dir.join("selector.json").display()))?;
-    let gate = retrofit_select::load_weights_json(&read("gate.json")?)
-        .with_context(|| format!("{}", dir.join("gate.json").display()))?;
-    Ok((model, gate))
-}
-
-fn parse_range(s: &str) -> Result<(f64, f64), String> {
-    let (a, b) = s.split_once(',').ok_or("expected NEAR,FAR")?;
-    let a: f64 = a.trim().parse().map_err(|e| format!("{a}: {e}"))?;
-    let b: f64 = b.trim().parse().map_err(|e| format!("{b}: {e}"))?;
-    Ok((a, b))
-}
-
-impl PipelineArgs {
-    pub fn to_options(&self) -> Result<ReconstructOptions> {
-        let bad = |m: String| anyhow::Error::new(BadInput(m));
-        let mut o = ReconstructOptions {
-            mode: self.mode.parse::<Mode>().map_err(bad)?,
-            backbone_longer_side: self.backbone_resolution,
-            output_longer_side: self.resolution,
-            depth_range: self.depth_range,
-            keep_maps: self.dump.is_some(),
-            align_keypoints: !self.align_centres_only,
-            ..ReconstructOptions::default()
-        };
-        o.backbone = match self.backbone.as_str() {
-            "plane-sweep" | "planesweep" => BackboneKind::PlaneSweep,
-            "onnx" => BackboneKind::Onnx {
-                model: self
-                    .model
-                    .clone()
-                    .ok_or_else(|| bad("--backbone onnx needs --model FILE.onnx".into()))?,
-            },
-            other => {
-                return Err(bad(format!(
-                    "unknown backbone {other:?} (plane-sweep, onnx)"
-                )));
-            }
-        };
-        if let Some(s) = &self.selector {
-            o.select.kind = s.parse().map_err(|e| bad(format!("--selector {s}: {e}")))?;
-        }
-        if let Some(f) = self.fraction {
-            o.select.fraction = Some(f);
-        }
-        if let Some(a) = self.alpha {
-            o.select.fraction = None;
-            o.select.alpha = Some(a);
-        }
-        if let Some(f) = &self.fusion {
-            o.fusion = f.parse().map_err(|e| bad(format!("--fusion {f}: {e}")))?;
-        }
-        if let Some(w) = self.dense_window {
-            o.dense_window = Some(w);
-        }
-        if let Some(d) = self.num_depths {
-            o.plane_sweep.num_depths = d;
-        }
-        if let Some(r) = self.refine_radius {
-            o.refine.radius_steps = r;
-            o.refine.neighbour_radius_steps = o.refine.neighbour_radius_steps.min(r);
-        }
-        if let Some(r) = self.refine_neighbour_radius {
-            o.refine.neighbour_radius_steps = r;
-        }
-        if let Some(w) = self.refine_window {
-            o.refine.window = w;
-        }
-        if let Some(k) = self.refine_stride {
-            o.refine.coarse_stride = k;
-        }
-        if let Some(t) = self.wide_search_threshold {
-            o.refine.wide_search_threshold = t;
-        }
-        if let Some(t) = self.wide_search_min_std {
-            o.refine.wide_search_min_std = t;
-        }
-        if let Some(k) = self.wide_stride {
-            o.refine.wide_stride = k;
-        }
-        if let Some(t) = self.refine_tile {
-            o.refine.tile_cells = t;
-        }
-        if let Some(v) = self.voxel {
-            o.fuse.voxel_size = Some(v);
-        }
-        if let Some(dir) = &self.weights {
-            let (m, g) = read_weights(dir).map_err(|e| bad(format!("--weights: {e:#}")))?;
-            o.selector_model = Some(m);
-            o.gate = Some(g);
-        }
-        o.validate().map_err(|e| bad(e.to_string()))?;
-        Ok(o)
-    }
 }
 
 /// Run the pipeline, write the cloud and the dump; returns the result for the caller's report.
@@ -223,8 +39,13 @@ pub fn reconstruct_scene(
         opts.mode
     );
     let bars = Bars::default();
-    let rec =
-        retrofit_pipeline::reconstruct(&scene, &opts, &bars).context("reconstruction failed")?;
+    let rec = retrofit_pipeline::reconstruct(&scene, &opts, &bars).map_err(|e| {
+        let what = match flag_hint(&e) {
+            Some(hint) => format!("reconstruction failed ({hint})"),
+            None => "reconstruction failed".to_string(),
+        };
+        anyhow::Error::new(e).context(what)
+    })?;
     let cloud = retrofit_io::ply::PointCloud {
         positions: rec.cloud.positions.clone(),
         colors: Some(rec.cloud.colors.clone()),
@@ -232,10 +53,23 @@ pub fn reconstruct_scene(
         confidence: Some(rec.cloud.confidence.clone()),
     };
     retrofit_io::ply::write_ply(out_ply, &cloud)?;
-    if let Some(dir) = &args.dump {
+    if let Some(dir) = &args.output.dump {
         dump(&scene, &rec, dir)?;
     }
     Ok((scene, rec))
+}
+
+/// The flag that addresses a pipeline error, if one does (library messages name no flags).
+fn flag_hint(e: &retrofit_pipeline::PipelineError) -> Option<&'static str> {
+    use retrofit_pipeline::PipelineError as P;
+    match e {
+        P::NoDepthRange => Some("give --depth-range NEAR,FAR"),
+        P::Backbone(retrofit_onnx::OnnxError::Model { .. }) => Some("check --model"),
+        P::Backbone(retrofit_onnx::OnnxError::ProviderUnavailable { .. }) => {
+            Some("see --onnx-provider; without --onnx-provider-strict it falls back to the CPU")
+        }
+        _ => None,
+    }
 }
 
 /// Per-view inspection images.

@@ -1,17 +1,18 @@
 //! `retrofit synth --preset NAME --out DIR`
 
 use super::{Context, out, print_json};
+use crate::args::PresetArg;
 use anyhow::{Context as _, Result};
-use retrofit_synth::{Preset, SynthOptions};
+use retrofit_synth::SynthOptions;
 use serde_json::json;
 use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Scene preset (thin, boxes, planes, …).
-    #[arg(long, default_value = "thin")]
-    pub preset: String,
+    /// Scene preset.
+    #[arg(long, default_value_t = PresetArg::Thin, ignore_case = true)]
+    pub preset: PresetArg,
     /// Output folder (written in ETH3D layout).
     #[arg(long)]
     pub out: PathBuf,
@@ -30,12 +31,8 @@ pub struct Args {
 }
 
 pub fn options(args: &Args) -> Result<SynthOptions> {
-    let preset: Preset = args
-        .preset
-        .parse()
-        .map_err(|e| crate::exit::BadInput(format!("--preset {}: {e}", args.preset)))?;
     let opts = SynthOptions {
-        preset,
+        preset: args.preset.into(),
         width: args.width,
         height: args.height,
         num_views: args.views,
@@ -63,7 +60,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     if ctx.json {
         return print_json(&json!({
             "out": args.out,
-            "preset": args.preset,
+            "preset": args.preset.to_string(),
             "num_views": scene.images.len(),
             "width": opts.width,
             "height": opts.height,

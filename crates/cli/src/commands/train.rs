@@ -2,8 +2,9 @@
 //! and the fusion gate on synthetic scenes with exact GT depth. The small JSON results are
 //! committed under `crates/select/weights/` and loaded by default.
 
-use super::reconstruct::PipelineArgs;
+use crate::args::PipelineArgs;
 use super::{Context, out, print_json};
+use crate::args::PresetArg;
 use anyhow::{Context as _, Result};
 use retrofit_pipeline::training::{TrainingSamples, collect_training_samples};
 use serde_json::json;
@@ -21,8 +22,8 @@ pub struct Args {
     #[arg(long, default_value_t = 3)]
     pub scenes: usize,
     /// Synthetic scene preset.
-    #[arg(long, default_value = "thin")]
-    pub preset: String,
+    #[arg(long, default_value_t = PresetArg::Thin, ignore_case = true)]
+    pub preset: PresetArg,
     #[arg(long, default_value_t = 1536)]
     pub width: u32,
     #[arg(long, default_value_t = 1024)]
@@ -45,7 +46,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     for k in 0..args.scenes {
         let scene_dir = args.work.join(format!("scene{k}"));
         let synth_args = super::synth::Args {
-            preset: args.preset.clone(),
+            preset: args.preset,
             out: scene_dir.clone(),
             width: args.width,
             height: args.height,

@@ -1,0 +1,351 @@
+//! The typed command line: one `clap::ValueEnum` per enumeration (the help lists the values), one
+//! flattened argument group per pipeline stage, and the one place where the groups become
+//! [`ReconstructOptions`] ([`PipelineArgs::to_options`]).
+//!
+//! The libraries do not depend on clap: each value enum here mirrors a library enum and converts
+//! into it. A flag whose option has a plain default takes that default from the library's
+//! `Default` (so `--help` shows it and the two cannot drift); a flag stays an `Option` only where
+//! "not given" means something (`--fraction` against `--alpha`, `--voxel`, `--resolution`).
+
+use crate::exit::BadInput;
+use anyhow::{Context as _, Result};
+use retrofit_pipeline::{BackboneKind, Mode, ReconstructOptions};
+use std::path::{Path, PathBuf};
+
+/// `enum $cli` as a `clap::ValueEnum` mirroring `$lib`, with conversions both ways and a
+/// `Display` that prints the command-line name (used by `default_value_t`).
+macro_rules! value_enum {
+    ($(#[$m:meta])* $cli:ident => $lib:ty { $($(#[$vm:meta])* $v:ident => $lv:path),+ $(,)? }) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+        pub enum $cli { $($(#[$vm])* $v),+ }
+
+        impl From<$cli> for $lib {
+            fn from(v: $cli) -> Self {
+                match v { $($cli::$v => $lv),+ }
+            }
+        }
+
+        impl From<$lib> for $cli {
+            fn from(v: $lib) -> Self {
+                match v { $($lv => $cli::$v),+ }
+            }
+        }
+
+        impl std::fmt::Display for $cli {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                let v = clap::ValueEnum::to_possible_value(self).ok_or(std::fmt::Error)?;
+                f.write_str(v.get_name())
+            }
+        }
+    };
+}
+
+value_enum! {
+    /// What `reconstruct` computes.
+    ModeArg => Mode {
+        /// Backbone at low resolution, sparse full-resolution refinement, gated fusion.
+        Sparse => Mode::Sparse,
+        /// Backbone only, fused at the backbone's resolution.
+        Coarse => Mode::Coarse,
+        /// The plane sweep at full resolution for every pixel (the baseline).
+        Dense => Mode::Dense,
+    }
+}
+
+value_enum! {
+    /// The selector of the pixels to refine.
+    SelectorArg => retrofit_select::SelectorKind {
+        /// The backbone's normalised softmax entropy H(p) (the paper's selector).
+        Entropy => retrofit_select::SelectorKind::Entropy,
+        /// Entropy of the 3×3-neighbourhood mixture of distributions.
+        MixtureEntropy => retrofit_select::SelectorKind::MixtureEntropy,
+        /// Relative gradient of the coarse depth.
+        Edge => retrofit_select::SelectorKind::Edge,
+        /// Logistic regression over every feature (the default).
+        Learned => retrofit_select::SelectorKind::Learned,
+        /// Seeded uniform random scores (ablation baseline).
+        Random => retrofit_select::SelectorKind::Random,
+        /// Every pixel.
+        All => retrofit_select::SelectorKind::All,
+    }
+}
+
+value_enum! {
+    /// How coarse and refined depth are combined.
+    FusionArg => retrofit_select::FusionMode {
+        /// The learned gate w = σ(MLP(…)) (default).
+        Gated => retrofit_select::FusionMode::Gated,
+        /// The refined value replaces the coarse one.
+        Direct => retrofit_select::FusionMode::Direct,
+        /// Weights from the two entropies.
+        Entropy => retrofit_select::FusionMode::Entropy,
+    }
+}
+
+value_enum! {
+    /// A synthetic scene preset.
+    PresetArg => retrofit_synth::Preset {
+        /// Planes, boxes, a sphere, poles, cables and a railing (the paper's case).
+        #[value(alias = "thin-structures", alias = "thin_structures", alias = "thinstructures")]
+        Thin => retrofit_synth::Preset::ThinStructures,
+        /// Ground plane, two walls and four boxes.
+        Boxes => retrofit_synth::Preset::Boxes,
+        /// Ground plane, a back wall and three slanted planes.
+        Planes => retrofit_synth::Preset::Planes,
+    }
+}
+
+value_enum! {
+    /// Where the ONNX model runs (ONNX Runtime's execution provider).
+    ProviderArg => retrofit_onnx::ExecutionProvider {
+        /// ONNX Runtime's CPU provider.
+        Cpu => retrofit_onnx::ExecutionProvider::Cpu,
+        /// CUDA (needs the onnxruntime-gpu wheel and a GPU).
+        Cuda => retrofit_onnx::ExecutionProvider::Cuda,
+        /// TensorRT (needs the onnxruntime-gpu wheel, TensorRT and a GPU).
+        Tensorrt => retrofit_onnx::ExecutionProvider::TensorRt,
+    }
+}
+
+/// Which backbone gives the coarse prediction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BackboneArg {
+    /// The embedded plane-sweep stereo (metric, needs no weights).
+    #[value(alias = "planesweep")]
+    PlaneSweep,
+    /// A VGGT-style ONNX model (needs --model).
+    Onnx,
+}
+
+/// Backbone options (`--mode`, `--backbone`, …).
+#[derive(Debug, Clone, clap::Args)]
+pub struct BackboneArgs {
+    /// What to compute.
+    #[arg(long, default_value_t = ModeArg::Sparse)]
+    pub mode: ModeArg,
+    /// The backbone.
+    #[arg(long, default_value_t = BackboneArg::PlaneSweep, value_enum)]
+    pub backbone: BackboneArg,
+    /// ONNX model with the VGGT contract (needed by --backbone onnx).
+    #[arg(long, required_if_eq("backbone", "onnx"))]
+    pub model: Option<PathBuf>,
+    /// Longer image side of the backbone's input.
+    #[arg(long, default_value_t = defaults().backbone_longer_side)]
+    pub backbone_resolution: u32,
+    /// Depth hypotheses of the backbone's plane sweep.
+    #[arg(long, default_value_t = defaults().plane_sweep.num_depths)]
+    pub num_depths: usize,
+    /// ZNCC window side of --mode dense (default: the backbone's window in pixels).
+    #[arg(long)]
+    pub dense_window: Option<usize>,
+    /// Depth range NEAR,FAR in metres (default: from the sparse points).
+    #[arg(long, value_parser = parse_range)]
+    pub depth_range: Option<(f64, f64)>,
+    /// With --backbone onnx, align the prediction to the calibration on the camera centres
+    /// only (by default the sparse keypoints' points3D are used as well).
+    #[arg(long)]
+    pub align_centres_only: bool,
+    /// With --backbone onnx: where the model runs. A provider the loaded ONNX Runtime lacks
+    /// (the CPU wheel has only the CPU) falls back to the CPU with a warning.
+    #[arg(long, default_value_t = defaults().onnx.provider.into())]
+    pub onnx_provider: ProviderArg,
+    /// Fail (exit 1) instead of falling back to the CPU when --onnx-provider is not available.
+    #[arg(long)]
+    pub onnx_provider_strict: bool,
+}
+
+/// Selection options (`--selector`, `--fraction`, `--alpha`, `--weights`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct SelectArgs {
+    /// The selector.
+    #[arg(long, default_value_t = defaults().select.kind.into())]
+    pub selector: SelectorArg,
+    /// Fraction of pixels to refine (top-k by score) [default: 0.15].
+    #[arg(long)]
+    pub fraction: Option<f64>,
+    /// Threshold α on the calibrated score instead of a fraction (the paper's H > α).
+    #[arg(long, conflicts_with = "fraction")]
+    pub alpha: Option<f32>,
+    /// Folder with selector.json and gate.json to use instead of the committed weights (e.g.
+    /// the output of `retrofit train-gate --out DIR`).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+}
+
+/// Sparse refinement options (`--refine-*`, `--wide-*`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct RefineArgs {
+    /// The sparse refiner's search radius around each candidate depth, in coarse planes.
+    #[arg(long, default_value_t = defaults().refine.radius_steps)]
+    pub refine_radius: usize,
+    /// ... and around the neighbouring cells' depths (at most --refine-radius) [default: 1].
+    #[arg(long)]
+    pub refine_neighbour_radius: Option<usize>,
+    /// The sparse refiner's ZNCC window side at full resolution (odd).
+    #[arg(long, default_value_t = defaults().refine.window)]
+    pub refine_window: usize,
+    /// The sparse refiner's coarse-to-fine stride in lattice steps (1 = every step).
+    #[arg(long, default_value_t = defaults().refine.coarse_stride)]
+    pub refine_stride: usize,
+    /// The sparse refiner's wide search: pixels whose best local cost (1 − ZNCC) stays above
+    /// this are searched over every coarse plane too (≥ 2 disables it).
+    #[arg(long, default_value_t = defaults().refine.wide_search_threshold)]
+    pub wide_search_threshold: f32,
+    /// ... and only where the reference window's intensity std is at least this (grey in [0, 1]).
+    #[arg(long, default_value_t = defaults().refine.wide_search_min_std)]
+    pub wide_search_min_std: f32,
+    /// The wide search scores every n-th coarse plane, then searches around the best.
+    #[arg(long, default_value_t = defaults().refine.wide_stride)]
+    pub wide_stride: usize,
+    /// The sparse refiner's work tiles, in low-resolution cells per side: a tile's cells share
+    /// the warps of their common candidate planes (speed only, results are unchanged).
+    #[arg(long, default_value_t = defaults().refine.tile_cells)]
+    pub refine_tile: usize,
+}
+
+/// Fusion options (`--fusion`, `--voxel`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct FuseArgs {
+    /// Fusion of coarse and refined depth.
+    #[arg(long, default_value_t = defaults().fusion.into())]
+    pub fusion: FusionArg,
+    /// Voxel size in metres for downsampling the fused cloud (default: none).
+    #[arg(long)]
+    pub voxel: Option<f64>,
+}
+
+/// Output options (`--resolution`, `--dump`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct OutputArgs {
+    /// Longer side of the output depth maps (default: the images' own resolution).
+    #[arg(long)]
+    pub resolution: Option<u32>,
+    /// Write per-view PNGs (image, coarse depth, entropy, selection, refined depth, error vs GT) and PFMs here.
+    #[arg(long)]
+    pub dump: Option<PathBuf>,
+}
+
+/// Pipeline options shared by `reconstruct`, `demo`, `train-gate` and `bench-recon`, one group
+/// per stage.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PipelineArgs {
+    #[command(flatten, next_help_heading = "Backbone")]
+    pub backbone: BackboneArgs,
+    #[command(flatten, next_help_heading = "Selection")]
+    pub select: SelectArgs,
+    #[command(flatten, next_help_heading = "Sparse refinement")]
+    pub refine: RefineArgs,
+    #[command(flatten, next_help_heading = "Fusion")]
+    pub fuse: FuseArgs,
+    #[command(flatten, next_help_heading = "Output")]
+    pub output: OutputArgs,
+}
+
+/// The library's defaults, which the flags show and start from.
+fn defaults() -> ReconstructOptions {
+    ReconstructOptions::default()
+}
+
+fn parse_range(s: &str) -> Result<(f64, f64), String> {
+    let (a, b) = s.split_once(',').ok_or("expected NEAR,FAR")?;
+    let a: f64 = a.trim().parse().map_err(|e| format!("{a}: {e}"))?;
+    let b: f64 = b.trim().parse().map_err(|e| format!("{b}: {e}"))?;
+    Ok((a, b))
+}
+
+/// A positive, finite length in metres (one element of `--tolerances`).
+pub fn parse_length(s: &str) -> Result<f64, String> {
+    let t: f64 = s.trim().parse().map_err(|e| format!("{s:?} is not a number ({e})"))?;
+    if !(t.is_finite() && t > 0.0) {
+        return Err(format!("{t} is not a positive length"));
+    }
+    Ok(t)
+}
+
+/// A finite number (one element of a comma-separated list).
+pub fn parse_number(s: &str) -> Result<f64, String> {
+    let t: f64 = s.trim().parse().map_err(|e| format!("{s:?} is not a number ({e})"))?;
+    if !t.is_finite() {
+        return Err(format!("{t} is not finite"));
+    }
+    Ok(t)
+}
+
+/// The selector model and gate of `dir` (selector.json, gate.json).
+pub fn read_weights(dir: &Path) -> Result<(retrofit_select::LearnedModel, retrofit_select::Gate)> {
+    let read = |name: &str| -> Result<String> {
+        let p = dir.join(name);
+        std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))
+    };
+    let model = retrofit_select::load_weights_json(&read("selector.json")?)
+        .with_context(|| format!("{}", dir.join("selector.json").display()))?;
+    let gate = retrofit_select::load_weights_json(&read("gate.json")?)
+        .with_context(|| format!("{}", dir.join("gate.json").display()))?;
+    Ok((model, gate))
+}
+
+impl PipelineArgs {
+    /// The options of every stage, from the defaults and the flags; validated.
+    pub fn to_options(&self) -> Result<ReconstructOptions> {
+        let (b, s, r, f, o) = (
+            &self.backbone,
+            &self.select,
+            &self.refine,
+            &self.fuse,
+            &self.output,
+        );
+        let (selector_model, gate) = match &s.weights {
+            Some(dir) => {
+                let (m, g) = read_weights(dir)
+                    .with_context(|| BadInput(format!("--weights {}", dir.display())))?;
+                (Some(m), Some(g))
+            }
+            None => (None, None),
+        };
+        let mut opts = ReconstructOptions {
+            mode: b.mode.into(),
+            backbone: match b.backbone {
+                BackboneArg::PlaneSweep => BackboneKind::PlaneSweep,
+                BackboneArg::Onnx => BackboneKind::Onnx {
+                    // clap requires --model with --backbone onnx
+                    model: b.model.clone().unwrap_or_default(),
+                },
+            },
+            backbone_longer_side: b.backbone_resolution,
+            output_longer_side: o.resolution,
+            depth_range: b.depth_range,
+            dense_window: b.dense_window,
+            align_keypoints: !b.align_centres_only,
+            fusion: f.fusion.into(),
+            keep_maps: o.dump.is_some(),
+            selector_model,
+            gate,
+            ..defaults()
+        };
+        opts.plane_sweep.num_depths = b.num_depths;
+        opts.onnx.provider = b.onnx_provider.into();
+        opts.onnx.provider_strict = b.onnx_provider_strict;
+        opts.select.kind = s.selector.into();
+        if s.alpha.is_some() {
+            opts.select.fraction = None;
+            opts.select.alpha = s.alpha;
+        } else if s.fraction.is_some() {
+            opts.select.fraction = s.fraction;
+        }
+        let rf = &mut opts.refine;
+        rf.neighbour_radius_steps = r
+            .refine_neighbour_radius
+            .unwrap_or(rf.neighbour_radius_steps.min(r.refine_radius));
+        rf.radius_steps = r.refine_radius;
+        rf.window = r.refine_window;
+        rf.coarse_stride = r.refine_stride;
+        rf.wide_search_threshold = r.wide_search_threshold;
+        rf.wide_search_min_std = r.wide_search_min_std;
+        rf.wide_stride = r.wide_stride;
+        rf.tile_cells = r.refine_tile;
+        opts.fuse.voxel_size = f.voxel.or(opts.fuse.voxel_size);
+        opts.validate()?;
+        Ok(opts)
+    }
+}

@@ -6,7 +6,6 @@
 
 mod commands;
 mod exit;
-mod plot;
 mod progress;
 
 use clap::{Parser, Subcommand};

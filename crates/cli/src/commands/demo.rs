@@ -35,10 +35,14 @@ pub struct Args {
     pub tolerances: String,
     #[command(flatten)]
     pub pipeline: PipelineArgs,
+    #[command(flatten)]
+    pub viz: super::viz::VizArgs,
 }
 
 pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
     let t0 = Instant::now();
+    args.viz.check()?;
+    args.pipeline.keep_maps |= args.viz.keeps_maps();
     let scene_dir = args.out.join("scene");
     let synth_args = super::synth::Args {
         preset: args.preset.clone(),
@@ -72,6 +76,13 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
         .ok_or_else(|| anyhow::anyhow!("the synthetic scene has no GT scans"))?;
     let tolerances = super::eval::parse_tolerances(&args.tolerances)?;
     let eth = super::eval::eth3d_on_points(&rec.cloud.positions, &mlp, tolerances)?;
+    let written = super::viz::write_reconstruction(
+        &args.viz,
+        &scene,
+        &rec,
+        "retrofit demo",
+        vec![super::eval::eth3d_curves(&eth)],
+    )?;
     let total = t0.elapsed().as_secs_f64();
     if ctx.json {
         return print_json(&json!({
@@ -81,6 +92,7 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
             "total_s": total,
             "reconstruction": summary_json(&rec),
             "eth3d": super::eval::eth3d_json(&eth),
+            "written": super::viz::written_json(&written),
         }));
     }
     out(format!(
@@ -90,6 +102,7 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
     print_summary(&rec);
     out(format!("wrote         {}", cloud_path.display()));
     super::eval::print_eth3d_table(&eth);
+    super::viz::print_written(&written);
     out(format!("total         {total:.1} s"));
     Ok(())
 }

@@ -81,6 +81,8 @@ pub struct Args {
     /// evaluation stops before it starts when its estimate exceeds this.
     #[arg(long = "max-memory-gib")]
     pub max_memory_gib: Option<f64>,
+    #[command(flatten)]
+    pub viz: super::viz::VizArgs,
 }
 
 pub fn parse_tolerances(s: &str) -> Result<Vec<f64>> {
@@ -126,6 +128,17 @@ pub fn eth3d_on_points(
     Ok(retrofit_eval::evaluate_eth3d(points, &scans, &opts, false)?)
 }
 
+/// The score curves of an ETH3D result, for the plot and the report.
+pub fn eth3d_curves(r: &Eth3dResult) -> retrofit_viz::plot::Curves {
+    retrofit_viz::plot::Curves {
+        title: "ETH3D".into(),
+        tolerances: r.tolerances.clone(),
+        precision: r.accuracy.clone(),
+        recall: r.completeness.clone(),
+        f1: r.f1.clone(),
+    }
+}
+
 pub fn eth3d_json(r: &Eth3dResult) -> serde_json::Value {
     json!({
         "metric": "eth3d",
@@ -155,6 +168,13 @@ pub fn print_eth3d_table(r: &Eth3dResult) {
 }
 
 pub fn run(ctx: &Context, args: Args) -> Result<()> {
+    args.viz.check().map_err(|e| e.context(WithCode(1)))?;
+    if args.viz.rrd.is_some() && args.metric != "eth3d" {
+        return Err(BadInput("--rrd needs --metric eth3d (its per-point classes)".into()).into());
+    }
+    if args.viz.report.is_some() && args.metric == "depth" {
+        return Err(BadInput("--report is written for --metric eth3d and nn".into()).into());
+    }
     match args.metric.as_str() {
         "eth3d" => run_eth3d(ctx, &args),
         "nn" => run_nn(ctx, &args),
@@ -231,8 +251,9 @@ fn run_eth3d(ctx: &Context, args: &Args) -> Result<()> {
         .map_err(|e| anyhow::Error::new(BadInput(e.to_string())).context(WithCode(1)))?;
     let scans = read_gt_scans(mlp)?;
     let recon = read_recon(recon_path)?;
-    let keep =
-        args.completeness_cloud_output_path.is_some() || args.accuracy_cloud_output_path.is_some();
+    let keep = args.completeness_cloud_output_path.is_some()
+        || args.accuracy_cloud_output_path.is_some()
+        || args.viz.rrd.is_some();
     let num_gt: usize = scans.iter().map(|s| s.points_in_scan.len()).sum();
     let r = if keep {
         // The coloured clouds need the inputs afterwards: evaluate on copies.
@@ -242,24 +263,43 @@ fn run_eth3d(ctx: &Context, args: &Args) -> Result<()> {
         check_memory(args, extra, "ETH3D evaluation with coloured clouds")?;
         let r = retrofit_eval::evaluate_eth3d(&recon, &scans, &opts, true)?;
         write_eth3d_clouds(args, &recon, &scans, &r)?;
-        r
+        (r, Some(recon))
     } else {
         let extra = retrofit_eval::eth3d_memory_bytes(recon.len(), num_gt);
         check_memory(args, extra, "ETH3D evaluation")?;
-        retrofit_eval::evaluate_eth3d_owned(recon, scans, &opts, false)?
+        (
+            retrofit_eval::evaluate_eth3d_owned(recon, scans, &opts, false)?,
+            None,
+        )
     };
+    let (r, recon) = r;
+    let curves = eth3d_curves(&r);
     if let Some(p) = &args.plot {
-        crate::plot::precision_recall(
-            p,
-            &r.tolerances,
-            &r.accuracy,
-            &r.completeness,
-            &r.f1,
-            "ETH3D",
-        )?;
+        retrofit_viz::plot::png(p, &curves)?;
     }
+    let summary = vec![
+        (
+            "reconstruction".to_string(),
+            recon_path.display().to_string(),
+        ),
+        ("ground truth".to_string(), mlp.display().to_string()),
+        (
+            "reconstruction points".to_string(),
+            r.num_recon_points.to_string(),
+        ),
+        (
+            "observed for accuracy".to_string(),
+            r.num_observed_recon_points.to_string(),
+        ),
+        ("GT points".to_string(), r.num_gt_points.to_string()),
+    ];
+    let classes = recon.as_deref().zip(r.recon_classes.as_deref());
+    let written =
+        super::viz::write_eval(&args.viz, "retrofit eval (ETH3D)", summary, curves, classes)?;
     if ctx.json {
-        return print_json(&eth3d_json(&r));
+        let mut v = eth3d_json(&r);
+        v["written"] = super::viz::written_json(&written);
+        return print_json(&v);
     }
     out(format!(
         "Reconstruction points: {} ({} observed for accuracy)",
@@ -268,6 +308,7 @@ fn run_eth3d(ctx: &Context, args: &Args) -> Result<()> {
     out(format!("Ground truth points: {}", r.num_gt_points));
     print_eth3d_table(&r);
     out(retrofit_eval::eth3d_official_stdout_tail(&r).trim_end());
+    super::viz::print_written(&written);
     Ok(())
 }
 
@@ -422,19 +463,48 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
         retrofit_eval::nn_memory_bytes(recon.len(), gt.len()),
         "NN evaluation",
     )?;
+    let num_recon = recon.len();
+    let num_gt = gt.len();
     let r = retrofit_eval::evaluate_nn_owned(recon, gt, &opts)?;
+    let curves = retrofit_viz::plot::Curves {
+        title: "nearest neighbour".into(),
+        tolerances: r.tolerances.clone(),
+        precision: r.precision.clone(),
+        recall: r.recall.clone(),
+        f1: r.f1.clone(),
+    };
     if let Some(p) = &args.plot {
-        crate::plot::precision_recall(
-            p,
-            &r.tolerances,
-            &r.precision,
-            &r.recall,
-            &r.f1,
-            "nearest neighbour",
-        )?;
+        retrofit_viz::plot::png(p, &curves)?;
     }
+    let summary = vec![
+        (
+            "reconstruction".to_string(),
+            recon_path.display().to_string(),
+        ),
+        ("reconstruction points".to_string(), num_recon.to_string()),
+        ("GT points".to_string(), num_gt.to_string()),
+        (
+            "accuracy mean / median".to_string(),
+            format!("{:.5} / {:.5} m", r.accuracy_mean, r.accuracy_median),
+        ),
+        (
+            "completeness mean / median".to_string(),
+            format!(
+                "{:.5} / {:.5} m",
+                r.completeness_mean, r.completeness_median
+            ),
+        ),
+    ];
+    let written = super::viz::write_eval(
+        &args.viz,
+        "retrofit eval (nearest neighbour)",
+        summary,
+        curves,
+        None,
+    )?;
     if ctx.json {
         return print_json(&json!({
+            "written": super::viz::written_json(&written),
             "metric": "nn",
             "tolerances": r.tolerances,
             "precision": r.precision,
@@ -474,6 +544,7 @@ fn run_nn(ctx: &Context, args: &Args) -> Result<()> {
             r.tolerances[i], r.precision[i], r.recall[i], r.f1[i]
         ));
     }
+    super::viz::print_written(&written);
     Ok(())
 }
 

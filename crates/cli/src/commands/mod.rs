@@ -7,6 +7,7 @@ pub mod info;
 pub mod reconstruct;
 pub mod synth;
 pub mod train;
+pub mod viz;
 
 /// Options shared by every command.
 #[derive(Debug, Clone, Copy)]

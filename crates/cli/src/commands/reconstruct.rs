@@ -21,6 +21,8 @@ pub struct Args {
     pub calibration: Option<PathBuf>,
     #[command(flatten)]
     pub opts: PipelineArgs,
+    #[command(flatten)]
+    pub viz: super::viz::VizArgs,
 }
 
 /// Pipeline options shared by `reconstruct` and `demo`.
@@ -102,6 +104,9 @@ pub struct PipelineArgs {
     /// the output of `retrofit train-gate --out DIR`).
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// Keep the per-view maps even without --dump (set by --rrd / --report).
+    #[arg(skip)]
+    pub keep_maps: bool,
 }
 
 /// The selector model and gate of `dir` (selector.json, gate.json).
@@ -132,7 +137,7 @@ impl PipelineArgs {
             backbone_longer_side: self.backbone_resolution,
             output_longer_side: self.resolution,
             depth_range: self.depth_range,
-            keep_maps: self.dump.is_some(),
+            keep_maps: self.dump.is_some() || self.keep_maps,
             align_keypoints: !self.align_centres_only,
             ..ReconstructOptions::default()
         };
@@ -350,19 +355,25 @@ pub fn print_summary(rec: &Reconstruction) {
     }
 }
 
-pub fn run(ctx: &Context, args: Args) -> Result<()> {
-    let (_, rec) = reconstruct_scene(
+pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
+    args.viz.check()?;
+    args.opts.keep_maps |= args.viz.keeps_maps();
+    let (scene, rec) = reconstruct_scene(
         &args.scene,
         args.calibration.as_deref(),
         &args.opts,
         &args.out,
     )?;
+    let title = format!("retrofit reconstruct {}", args.scene.display());
+    let written = super::viz::write_reconstruction(&args.viz, &scene, &rec, &title, Vec::new())?;
     if ctx.json {
         let mut v = summary_json(&rec);
         v["out"] = json!(args.out);
+        v["written"] = super::viz::written_json(&written);
         return print_json(&v);
     }
     print_summary(&rec);
     out(format!("wrote         {}", args.out.display()));
+    super::viz::print_written(&written);
     Ok(())
 }

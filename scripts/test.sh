@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The one test command: sets up everything a fresh machine needs, then runs every test.
 #
-#   bash scripts/test.sh            # venv + ONNX Runtime wheel + cargo test --workspace
+#   bash scripts/test.sh            # venv + ONNX Runtime and rerun-sdk wheels + chromium + cargo test --workspace
 #   bash scripts/test.sh -- <args>  # extra arguments go to `cargo test`
 #
 # ONNX Runtime is not a Rust dependency: it comes from the PyPI wheel onnxruntime==1.31.1,
@@ -11,6 +11,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 ORT_VERSION=1.31.1
+RERUN_VERSION=0.36.3
 PYTHON=${PYTHON:-python3}
 
 if [ ! -x .venv/bin/python ]; then
@@ -28,6 +29,29 @@ if [ -z "$lib" ]; then
 fi
 export ORT_DYLIB_PATH="$PWD/$lib"
 echo "==> ONNX Runtime: $ORT_DYLIB_PATH"
+
+# The Rerun CLI of the rerun-sdk wheel reads the recordings in the tests (`rerun rrd verify` /
+# `rrd print`); its version matches the re_sdk crate (Cargo.toml). The tests run it with CI=1, which keeps it from sending usage data.
+if ! .venv/bin/python -c "import rerun, sys; sys.exit(rerun.__version__ != '$RERUN_VERSION')" 2>/dev/null; then
+  echo "==> installing rerun-sdk==$RERUN_VERSION into .venv"
+  .venv/bin/python -m pip install --quiet --disable-pip-version-check "rerun-sdk==$RERUN_VERSION"
+fi
+if [ ! -x .venv/bin/rerun ]; then
+  echo "error: .venv/bin/rerun not found after installing rerun-sdk==$RERUN_VERSION" >&2
+  exit 1
+fi
+
+# Headless Chromium renders the HTML report in the tests (Debian's package; CI runs as root).
+if [ ! -x /usr/bin/chromium ]; then
+  echo "==> installing chromium"
+  if [ "$(id -u)" = 0 ]; then
+    DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends chromium \
+      || { apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends chromium; }
+  else
+    echo "error: /usr/bin/chromium is missing and this is not root: install Debian's chromium package" >&2
+    exit 1
+  fi
+fi
 
 if [ ! -d ../shared ]; then
   echo "warning: ../shared (reference data) is missing next to the repository: tests that need it will fail" >&2

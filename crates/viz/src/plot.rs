@@ -224,7 +224,7 @@ mod tests {
             .skip(1)
             .filter_map(|s| {
                 let body = &s[s.find('>')? + 1..];
-                Some(body[..body.find("</text>")?].to_string())
+                Some(body[..body.find("</text>")?].trim().to_string())
             })
             .collect()
     }

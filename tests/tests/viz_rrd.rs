@@ -1,0 +1,305 @@
+//! `--rrd`, checked by a real client: the `rerun` CLI of the `rerun-sdk` wheel (its version
+//! matches the `re_sdk` crate) in the repo-local `.venv`, which `scripts/test.sh` installs. These
+//! tests fail (never skip) without it. They are compiled with the `rerun` feature only
+//! (`cargo test -p retrofit-tests --features rerun --test viz_rrd`), like `--rrd` itself.
+#![cfg(feature = "rerun")]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+fn retrofit() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_retrofit-e2e"))
+}
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn ok(o: &Output, what: &str) {
+    assert!(
+        o.status.success(),
+        "{what} failed ({:?}):\nstdout: {}\nstderr: {}",
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+fn scratch() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| tempfile::tempdir().expect("tempdir"))
+        .path()
+}
+
+/// `.venv/bin/rerun`, the CLI of the `rerun-sdk` wheel, run with analytics off and its
+/// configuration in a scratch folder.
+fn rerun() -> Command {
+    let exe = repo_root().join(".venv/bin/rerun");
+    assert!(
+        exe.is_file(),
+        "{} is missing: run `bash scripts/test.sh` (it installs the rerun-sdk wheel whose version matches the re_sdk crate into .venv)",
+        exe.display()
+    );
+    let home = scratch().join("rerun-home");
+    std::fs::create_dir_all(&home).expect("rerun home");
+    let mut c = Command::new(exe);
+    // The CLI sends no usage data on CI (CI set) and keeps its config under our scratch folder.
+    c.env("CI", "1")
+        .env("HOME", &home)
+        .env("XDG_CONFIG_HOME", home.join("config"))
+        .env("XDG_DATA_HOME", home.join("data"))
+        .env("XDG_CACHE_HOME", home.join("cache"));
+    c
+}
+
+/// `rerun rrd verify` passes and `rerun rrd print -v` lists the recording's contents.
+fn rrd_print(path: &Path) -> String {
+    let v = rerun()
+        .args(["rrd", "verify"])
+        .arg(path)
+        .output()
+        .expect("rerun runs");
+    ok(&v, "rerun rrd verify");
+    let p = rerun()
+        .args(["rrd", "print", "-v"])
+        .arg(path)
+        .output()
+        .expect("rerun runs");
+    ok(&p, "rerun rrd print -v");
+    String::from_utf8_lossy(&p.stdout).into_owned()
+}
+
+struct Demo {
+    dir: PathBuf,
+    rrd: PathBuf,
+}
+
+/// One small demo with `--rrd`, shared by the tests below.
+fn demo() -> &'static Demo {
+    static DEMO: OnceLock<Demo> = OnceLock::new();
+    DEMO.get_or_init(|| {
+        let dir = scratch().join("demo");
+        let rrd = scratch().join("demo.rrd");
+        let o = retrofit()
+            .args([
+                "-q", "--json", "demo", "--width", "320", "--height", "214", "--views", "3",
+            ])
+            .args([
+                "--backbone-resolution",
+                "128",
+                "--num-depths",
+                "48",
+                "--out",
+            ])
+            .arg(&dir)
+            .arg("--rrd")
+            .arg(&rrd)
+            .output()
+            .expect("runs");
+        ok(&o, "retrofit demo --rrd");
+        let json: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+        assert_eq!(
+            json["written"]["recording"]["path"],
+            rrd.to_str().expect("utf-8")
+        );
+        Demo { dir, rrd }
+    })
+}
+
+#[test]
+fn the_demo_recording_verifies_and_holds_pinholes_depth_images_and_points() {
+    let d = demo();
+    let s = rrd_print(&d.rrd);
+    for want in [
+        "Pinhole",
+        "DepthImage",
+        "SegmentationImage",
+        "Points3D:positions",
+        "Points3D:colors",
+        "Transform3D",
+        "world/cloud",
+        "world/points3d",
+    ] {
+        assert!(
+            s.contains(want),
+            "{want} missing from `rerun rrd print -v`:\n{s}"
+        );
+    }
+    // Three cameras, each with its image pinhole and its backbone pinhole, its final depth and
+    // (the synthetic scene has GT depth) its error layer.
+    for view in ["0000", "0001", "0002"] {
+        for part in [
+            "image",
+            "image/depth",
+            "image/error",
+            "backbone/coarse_depth",
+        ] {
+            let e = format!("world/cameras/{view}/{part}");
+            assert!(s.contains(&e), "{e} missing:\n{s}");
+        }
+    }
+}
+
+/// The numbers of every `[[…]]` group on the data row of `entity`'s chunk in
+/// `rerun rrd print -vvv` output.
+fn row_groups(print: &str, entity: &str) -> Vec<Vec<f64>> {
+    let head = format!("- /{entity} - ");
+    let at = print
+        .find(&head)
+        .unwrap_or_else(|| panic!("no chunk of /{entity} in the print"));
+    let row = print[at..]
+        .lines()
+        .find(|l| l.contains("row_"))
+        .unwrap_or_else(|| panic!("no data row for /{entity}"));
+    row.split("[[")
+        .skip(1)
+        .filter_map(|g| g.split("]]").next())
+        .map(|g| {
+            g.split(',')
+                .filter_map(|x| x.trim().parse::<f64>().ok())
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn camera_poses_read_back_as_camera_to_world() {
+    let d = demo();
+    let p = rerun()
+        .args(["rrd", "print", "-vvv"])
+        .arg(&d.rrd)
+        .output()
+        .expect("rerun runs");
+    ok(&p, "rerun rrd print -vvv");
+    let s = String::from_utf8_lossy(&p.stdout);
+    let model = retrofit_io::colmap::read_model(&d.dir.join("scene/dslr_calibration_undistorted"))
+        .expect("model");
+    assert_eq!(model.images.len(), 3);
+    for im in model.images.values() {
+        let stem = Path::new(&im.name)
+            .file_stem()
+            .expect("stem")
+            .to_string_lossy()
+            .into_owned();
+        let entity = format!("world/cameras/{stem}");
+        let groups = row_groups(&s, &entity);
+        let t = groups.iter().find(|g| g.len() == 3).expect("a translation");
+        let q = groups
+            .iter()
+            .find(|g| g.len() == 4)
+            .expect("a quaternion (xyzw)");
+        // Rerun's parent-from-child: the translation is the camera centre in world ...
+        let c = im.center_in_world();
+        for (k, want) in [c.x, c.y, c.z].into_iter().enumerate() {
+            assert!(
+                (t[k] - want).abs() < 1e-4 * (1.0 + want.abs()),
+                "{entity}: {t:?} vs centre {c:?}"
+            );
+        }
+        // ... and the rotation is R_cam_from_worldᵀ: it maps the camera's optical axis to the
+        // world direction the camera looks along.
+        let w = im.cam_from_world.inverse();
+        let r = w.rotation.quaternion();
+        let want = [r.i, r.j, r.k, r.w];
+        let dot: f64 = (0..4).map(|k| q[k] * want[k]).sum();
+        assert!(
+            dot.abs() > 1.0 - 1e-5,
+            "{entity}: quaternion {q:?} vs world_from_cam {want:?}"
+        );
+        let z_world = im.cam_from_world.rotation.inverse() * retrofit_core::Vec3::z();
+        let z_rec = nalgebra_free_rotate(q, [0.0, 0.0, 1.0]);
+        for k in 0..3 {
+            assert!(
+                (z_rec[k] - z_world[k]).abs() < 1e-4,
+                "{entity}: axis {z_rec:?} vs {z_world:?}"
+            );
+        }
+    }
+}
+
+/// Rotates `v` by the unit quaternion `q` (xyzw), written out so that the check does not reuse
+/// the code under test.
+fn nalgebra_free_rotate(q: &[f64], v: [f64; 3]) -> [f64; 3] {
+    let (x, y, z, w) = (q[0], q[1], q[2], q[3]);
+    // v' = v + 2w (u × v) + 2 u × (u × v), u = (x, y, z)
+    let u = [x, y, z];
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let uv = cross(u, v);
+    let uuv = cross(u, uv);
+    [0, 1, 2].map(|k| v[k] + 2.0 * w * uv[k] + 2.0 * uuv[k])
+}
+
+#[test]
+fn a_scene_without_gt_depth_records_no_error_layers() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scene = dir.path().join("scene");
+    let s = retrofit()
+        .args([
+            "-q", "synth", "--preset", "thin", "--width", "320", "--height", "214",
+        ])
+        .args(["--views", "3", "--seed", "3", "--out"])
+        .arg(&scene)
+        .output()
+        .expect("runs");
+    ok(&s, "synth");
+    std::fs::remove_dir_all(scene.join("ground_truth_depth")).expect("remove GT depth");
+    let rrd = dir.path().join("r.rrd");
+    let o = retrofit()
+        .args(["-q", "reconstruct"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(dir.path().join("c.ply"))
+        .args([
+            "--backbone-resolution",
+            "128",
+            "--num-depths",
+            "48",
+            "--rrd-max-points",
+            "1000",
+        ])
+        .arg("--rrd")
+        .arg(&rrd)
+        .output()
+        .expect("runs");
+    ok(&o, "reconstruct --rrd without GT depth");
+    let s = rrd_print(&rrd);
+    assert!(s.contains("world/cameras/0000/image/depth"), "{s}");
+    assert!(!s.contains("/error"), "an error layer without GT:\n{s}");
+}
+
+#[test]
+fn eval_records_accurate_inaccurate_and_unobserved_points() {
+    let d = demo();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let rrd = dir.path().join("e.rrd");
+    let o = retrofit()
+        .args([
+            "-q",
+            "eval",
+            "--tolerances",
+            "0.01,0.05",
+            "--reconstruction_ply_path",
+        ])
+        .arg(d.dir.join("cloud.ply"))
+        .arg("--ground_truth_mlp_path")
+        .arg(d.dir.join("scene/dslr_scan_eval/scan_alignment.mlp"))
+        .arg("--rrd")
+        .arg(&rrd)
+        .output()
+        .expect("runs");
+    ok(&o, "eval --rrd");
+    let s = rrd_print(&rrd);
+    for t in ["0.010", "0.050"] {
+        for class in ["accurate", "inaccurate", "unobserved"] {
+            let e = format!("world/eval/{t}/{class}");
+            assert!(s.contains(&e), "{e} missing:\n{s}");
+        }
+    }
+}

@@ -106,13 +106,16 @@ pub fn write_reconstruction(
     Ok(written)
 }
 
+/// An ETH3D evaluation's points and their per-tolerance classes.
+pub type EvalClasses<'a> = (&'a [[f32; 3]], &'a [Vec<retrofit_eval::AccuracyClass>]);
+
 /// The recording (ETH3D classes) and the report (curves) of an evaluation.
 pub fn write_eval(
     viz: &VizArgs,
     title: &str,
     summary: Vec<(String, String)>,
     curves: Curves,
-    #[allow(unused_variables)] classes: Option<(&[[f32; 3]], &[Vec<retrofit_eval::AccuracyClass>])>,
+    #[allow(unused_variables)] classes: Option<EvalClasses<'_>>,
 ) -> Result<Written> {
     let mut written = Written::new();
     #[cfg(feature = "rerun")]

@@ -224,6 +224,9 @@ pub struct OutputArgs {
     /// Write per-view PNGs (image, coarse depth, entropy, selection, refined depth, error vs GT) and PFMs here.
     #[arg(long)]
     pub dump: Option<PathBuf>,
+    /// Keep the per-view maps even without --dump (set by --rrd / --report).
+    #[arg(skip)]
+    pub keep_maps: bool,
 }
 
 /// Pipeline options shared by `reconstruct`, `demo`, `train-gate` and `bench-recon`, one group
@@ -318,7 +321,7 @@ impl PipelineArgs {
             dense_window: b.dense_window,
             align_keypoints: !b.align_centres_only,
             fusion: f.fusion.into(),
-            keep_maps: o.dump.is_some(),
+            keep_maps: o.dump.is_some() || o.keep_maps,
             selector_model,
             gate,
             ..defaults()

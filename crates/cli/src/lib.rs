@@ -8,7 +8,6 @@ mod args;
 mod commands;
 mod exit;
 mod output;
-mod plot;
 mod progress;
 
 use clap::{Parser, Subcommand};

@@ -37,10 +37,14 @@ pub struct Args {
     pub tolerances: Vec<f64>,
     #[command(flatten)]
     pub pipeline: PipelineArgs,
+    #[command(flatten)]
+    pub viz: super::viz::VizArgs,
 }
 
 pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
     let t0 = Instant::now();
+    args.viz.check()?;
+    args.pipeline.output.keep_maps |= args.viz.keeps_maps();
     let scene_dir = args.out.join("scene");
     let synth_args = super::synth::Args {
         preset: args.preset,
@@ -73,6 +77,13 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
         .scan_alignment_path()
         .ok_or_else(|| anyhow::anyhow!("the synthetic scene has no GT scans"))?;
     let eth = super::eval::eth3d_on_points(&rec.cloud.positions, &mlp, args.tolerances.clone())?;
+    let written = super::viz::write_reconstruction(
+        &args.viz,
+        &scene,
+        &rec,
+        "retrofit demo",
+        vec![super::eval::eth3d_curves(&eth)],
+    )?;
     let total = t0.elapsed().as_secs_f64();
     if ctx.json {
         return print_json(&json!({
@@ -82,6 +93,7 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
             "total_s": total,
             "reconstruction": summary_json(&rec),
             "eth3d": super::eval::eth3d_json(&eth),
+            "written": super::viz::written_json(&written),
         }));
     }
     out(format!(
@@ -91,6 +103,7 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
     print_summary(&rec);
     out(format!("wrote         {}", cloud_path.display()));
     super::eval::print_eth3d_table(&eth);
+    super::viz::print_written(&written);
     out(format!("total         {total:.1} s"));
     Ok(())
 }

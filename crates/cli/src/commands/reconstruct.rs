@@ -21,6 +21,8 @@ pub struct Args {
     pub calibration: Option<PathBuf>,
     #[command(flatten)]
     pub opts: PipelineArgs,
+    #[command(flatten)]
+    pub viz: super::viz::VizArgs,
 }
 
 /// Run the pipeline, write the cloud and the dump; returns the result for the caller's report.
@@ -184,19 +186,25 @@ pub fn print_summary(rec: &Reconstruction) {
     }
 }
 
-pub fn run(ctx: &Context, args: Args) -> Result<()> {
-    let (_, rec) = reconstruct_scene(
+pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
+    args.viz.check()?;
+    args.opts.output.keep_maps |= args.viz.keeps_maps();
+    let (scene, rec) = reconstruct_scene(
         &args.scene,
         args.calibration.as_deref(),
         &args.opts,
         &args.out,
     )?;
+    let title = format!("retrofit reconstruct {}", args.scene.display());
+    let written = super::viz::write_reconstruction(&args.viz, &scene, &rec, &title, Vec::new())?;
     if ctx.json {
         let mut v = summary_json(&rec);
         v["out"] = json!(args.out);
+        v["written"] = super::viz::written_json(&written);
         return print_json(&v);
     }
     print_summary(&rec);
     out(format!("wrote         {}", args.out.display()));
+    super::viz::print_written(&written);
     Ok(())
 }

@@ -79,6 +79,7 @@ pub fn loads(items: &[Item], shard_of: &[usize], count: usize) -> Vec<u128> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -401,6 +401,7 @@ impl Leaderboard {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::Manifest;

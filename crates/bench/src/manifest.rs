@@ -429,6 +429,7 @@ fn convert(v: &toml::Value) -> std::result::Result<OptionValue, String> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

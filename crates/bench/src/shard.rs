@@ -262,6 +262,7 @@ fn slurm(env: &Env, id: i64) -> Result<Shard> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

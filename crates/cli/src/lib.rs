@@ -45,6 +45,9 @@ enum Command {
     TrainGate(commands::train::Args),
     /// The reconstruction benchmark: coarse / sparse / dense, ablations and selector curves.
     BenchRecon(commands::bench_recon::Args),
+    /// Run a manifest of scenes × configurations (sharded: --shard I/N|auto); `bench merge DIR`
+    /// writes the leaderboard.
+    Bench(commands::bench::Args),
 }
 
 /// Parse the arguments, run the command, report an error once and return the exit code.
@@ -60,6 +63,7 @@ pub fn main() -> ExitCode {
         Command::Demo(a) => commands::demo::run(&ctx, a),
         Command::TrainGate(a) => commands::train::run(&ctx, a),
         Command::BenchRecon(a) => commands::bench_recon::run(&ctx, a),
+        Command::Bench(a) => commands::bench::run(&ctx, a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

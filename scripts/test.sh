@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The one test command: sets up everything a fresh machine needs, then runs every test.
 #
-#   bash scripts/test.sh            # venv + ONNX Runtime wheel + cargo test --workspace
+#   bash scripts/test.sh            # venv + ONNX Runtime wheel + cargo test --workspace,
+#                                   # then the scheduler scripts (k8s check, Slurm end-to-end)
 #   bash scripts/test.sh -- <args>  # extra arguments go to `cargo test`
 #
 # ONNX Runtime is not a Rust dependency: it comes from the PyPI wheel onnxruntime==1.31.1,
@@ -21,6 +22,11 @@ if ! .venv/bin/python -c "import onnxruntime, sys; sys.exit(onnxruntime.__versio
   echo "==> installing onnxruntime==$ORT_VERSION into .venv"
   .venv/bin/python -m pip install --quiet --disable-pip-version-check "onnxruntime==$ORT_VERSION" numpy
 fi
+# PyYAML checks the Kubernetes manifests (scripts/k8s/check.py)
+if ! .venv/bin/python -c "import yaml" 2>/dev/null; then
+  echo "==> installing pyyaml into .venv"
+  .venv/bin/python -m pip install --quiet --disable-pip-version-check pyyaml
+fi
 lib=$(ls .venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so."$ORT_VERSION" 2>/dev/null | head -n 1)
 if [ -z "$lib" ]; then
   echo "error: libonnxruntime.so.$ORT_VERSION not found in .venv after installing onnxruntime==$ORT_VERSION" >&2
@@ -37,3 +43,14 @@ args=()
 if [ "${1:-}" = "--" ]; then shift; args=("$@"); fi
 echo "==> cargo test --workspace"
 cargo test --workspace --locked "${args[@]}"
+
+echo "==> scheduler scripts: shell syntax, Kubernetes manifests"
+for f in scripts/slurm/*.sh scripts/slurm/*.sbatch scripts/k8s/*.sh; do
+  bash -n "$f"
+done
+.venv/bin/python scripts/k8s/check.py
+# a one-node Slurm cluster runs a sharded benchmark (installs slurm-wlm and munge if missing)
+# with the CLI binary `cargo test` built (a no-op build when it is fresh)
+echo "==> Slurm end-to-end (scripts/slurm/e2e.sh)"
+cargo build --locked -q -p retrofit-tests --bin retrofit-e2e
+RETROFIT=target/debug/retrofit-e2e bash scripts/slurm/e2e.sh

@@ -182,7 +182,7 @@ impl Manifest {
         };
         let at = |span: std::ops::Range<usize>| line_of(text, span.start);
         let raw: RawManifest = toml::from_str(text).map_err(|e| {
-            let line = e.span().map_or(1, |s| at(s));
+            let line = e.span().map_or(1, &at);
             err(line, e.message().trim().to_string())
         })?;
         let base = path.parent().unwrap_or(Path::new(""));

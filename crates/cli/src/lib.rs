@@ -46,6 +46,9 @@ enum Command {
     TrainGate(commands::train::Args),
     /// The reconstruction benchmark: coarse / sparse / dense, ablations and selector curves.
     BenchRecon(commands::bench_recon::Args),
+    /// Run a manifest of scenes × configurations (sharded: --shard I/N|auto); `bench merge DIR`
+    /// writes the leaderboard.
+    Bench(commands::bench::Args),
 }
 
 /// The command-line parser (for the help snapshots of the tests).
@@ -72,6 +75,7 @@ pub fn main() -> ExitCode {
         Command::Demo(a) => commands::demo::run(&ctx, a),
         Command::TrainGate(a) => commands::train::run(&ctx, a),
         Command::BenchRecon(a) => commands::bench_recon::run(&ctx, a),
+        Command::Bench(a) => commands::bench::run(&ctx, a),
     };
     // The command's own error first; else how writing its results went.
     let result = result.and_then(|()| output::finish().map_err(anyhow::Error::new));

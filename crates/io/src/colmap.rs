@@ -72,6 +72,7 @@ pub(crate) fn read_model_text_with_lines(
 /// The file's lines as (1-based number, text without the line ending). Non-UTF-8 lines are an
 /// error naming the line.
 fn text_lines(bytes: &[u8], path: &Path) -> Result<Vec<(usize, String)>> {
+    crate::text::check_line_lengths(bytes, path, 1, crate::text::MAX_LINE)?;
     let mut out = Vec::new();
     let mut body: &[u8] = bytes;
     if body.last() == Some(&b'\n') {
@@ -542,8 +543,17 @@ impl<'a> Cursor<'a> {
     }
 }
 
+/// A whole model file: text files through the bounded line reader
+/// ([`crate::text::read_text_file`]), binary ones whole; a directory, FIFO or symlink loop is
+/// named as such.
 fn read_file(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| IoError::io(path, e))
+    if path.extension().is_some_and(|e| e == "txt") {
+        return crate::text::read_text_file(path);
+    }
+    let mut bytes = Vec::new();
+    std::io::Read::read_to_end(&mut crate::paths::open_input(path)?, &mut bytes)
+        .map_err(|e| IoError::io(path, e))?;
+    Ok(bytes)
 }
 
 /// Read `cameras.bin`, `images.bin` and `points3D.bin` from `dir` (COLMAP's little-endian layout).

@@ -125,12 +125,68 @@ impl Eth3dScene {
     }
 }
 
-/// Read an image (JPEG or PNG, by content) as 8-bit RGB.
+/// Where a complete JPEG's end-of-image marker ends, walking its marker segments (lengths
+/// skipped, entropy-coded data scanned for the next marker); `None` if the data ends first.
+/// Bytes after the marker (some cameras append data) are allowed; an embedded EXIF thumbnail's
+/// marker is inside its APP1 segment and so skipped.
+pub fn jpeg_end(bytes: &[u8]) -> Option<usize> {
+    let n = bytes.len();
+    let mut i = 2usize; // after SOI
+    loop {
+        // the next marker: 0xFF (and any fill 0xFF) then its code
+        while i < n && bytes[i] != 0xFF {
+            i += 1;
+        }
+        while i < n && bytes[i] == 0xFF {
+            i += 1;
+        }
+        let &m = bytes.get(i)?;
+        i += 1;
+        match m {
+            0xD9 => return Some(i),
+            0x00 | 0x01 | 0xD0..=0xD7 => {}
+            _ => {
+                let len = u16::from_be_bytes([*bytes.get(i)?, *bytes.get(i + 1)?]) as usize;
+                if len < 2 || i + len > n {
+                    return None;
+                }
+                i += len;
+                if m == 0xDA {
+                    // entropy-coded data up to the next marker (not a stuffed 0xFF00 or RSTn)
+                    loop {
+                        i += bytes.get(i..)?.iter().position(|&b| b == 0xFF)?;
+                        match bytes.get(i + 1)? {
+                            0x00 | 0xD0..=0xD7 | 0xFF => i += 1,
+                            _ => break,
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Read an image (JPEG or PNG, by content) as 8-bit RGB. A JPEG that ends before its
+/// end-of-image marker is an error (the decoder would fill the missing part with grey and
+/// say nothing), as a truncated PNG is.
 pub fn read_image_rgb(path: &Path) -> Result<Map2<[u8; 3]>> {
-    let img = image::ImageReader::open(path)
-        .map_err(|e| IoError::io(path, e))?
+    let mut bytes = Vec::new();
+    std::io::Read::read_to_end(&mut crate::paths::open_input(path)?, &mut bytes)
+        .map_err(|e| IoError::io(path, e))?;
+    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
         .with_guessed_format()
-        .map_err(|e| IoError::io(path, e))?
+        .map_err(|e| IoError::io(path, e))?;
+    if reader.format() == Some(image::ImageFormat::Jpeg) && jpeg_end(&bytes).is_none() {
+        return Err(IoError::truncated(
+            path,
+            None,
+            format!(
+                "the JPEG ends before its end-of-image marker ({} bytes; truncated file?)",
+                bytes.len()
+            ),
+        ));
+    }
+    let img = reader
         .decode()
         .map_err(|e| IoError::Image {
             path: path.to_path_buf(),

@@ -11,7 +11,10 @@ pub mod depth;
 pub mod error;
 pub mod eth3d;
 pub mod mlp;
+pub mod paths;
 pub mod ply;
+pub mod sysmem;
+pub mod text;
 
 pub use error::{IoError, IoErrorKind, Result};
 pub use eth3d::Eth3dScene;

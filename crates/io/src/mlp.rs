@@ -107,7 +107,7 @@ fn attribute(tag: &str, name: &str) -> Option<String> {
 /// The scans of a MeshLab project (the first `<MeshGroup>`). Errors name the .mlp and the line; a
 /// scan whose PLY does not exist is a [`IoError::MissingFile`] naming it.
 pub fn read_mlp(path: &Path) -> Result<Vec<ScanRef>> {
-    let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
+    let bytes = crate::text::read_text_file(path)?;
     parse_mlp_with(&bytes, path, |p| p.is_file())
 }
 
@@ -124,6 +124,7 @@ fn parse_mlp_with(
     path: &Path,
     exists: impl Fn(&Path) -> bool,
 ) -> Result<Vec<ScanRef>> {
+    crate::text::check_line_lengths(bytes, path, 1, crate::text::MAX_LINE)?;
     let text = std::str::from_utf8(bytes).map_err(|e| {
         let pos = e.valid_up_to();
         let line = bytes[..pos].iter().filter(|&&b| b == b'\n').count() + 1;

@@ -264,7 +264,16 @@ fn parse_header(path: &Path, head: &[u8]) -> Result<Header> {
         pos += nl + 1;
         line_no += 1;
         let line = std::str::from_utf8(raw)
-            .map_err(|_| IoError::parse(path, Some(line_no), "header line is not valid UTF-8"))?
+            .map_err(|_| {
+                // binary data with no end_header line after it: the header was never closed
+                let closed = head[pos..].windows(10).any(|w| w == b"end_header");
+                let message = if closed {
+                    "header line is not valid UTF-8"
+                } else {
+                    "the header has no end_header line before binary data (not valid UTF-8)"
+                };
+                IoError::parse(path, Some(line_no), message)
+            })?
             .trim_end_matches('\r');
         if line_no == 1 {
             if line.trim() != "ply" {
@@ -468,6 +477,18 @@ impl Sink {
 }
 
 /// Read a PLY point cloud with its optional colour, normals and confidence.
+/// The number of vertices `path`'s header declares, reading the header only: for budgeting
+/// memory before reading the points.
+pub fn read_ply_vertex_count(path: &Path) -> Result<u64> {
+    let mut file = crate::paths::open_input(path)?;
+    let header = parse_header(path, &read_head(path, &mut file)?)?;
+    Ok(header
+        .elements
+        .iter()
+        .find(|e| e.name == "vertex")
+        .map_or(0, |e| e.count))
+}
+
 pub fn read_ply(path: &Path) -> Result<PointCloud> {
     read_impl(path, true)
 }
@@ -511,7 +532,7 @@ fn prepare(
 }
 
 fn read_impl(path: &Path, want_attrs: bool) -> Result<PointCloud> {
-    let mut file = File::open(path).map_err(|e| IoError::io(path, e))?;
+    let mut file = crate::paths::open_input(path)?;
     let file_len = file.metadata().map_err(|e| IoError::io(path, e))?.len();
     let header = parse_header(path, &read_head(path, &mut file)?)?;
     let (vertex_idx, targets) = prepare(path, &header, file_len, want_attrs)?;
@@ -519,9 +540,8 @@ fn read_impl(path: &Path, want_attrs: bool) -> Result<PointCloud> {
         .map_err(|e| IoError::io(path, e))?;
     let cloud = match header.format {
         PlyFormat::Ascii => {
-            let mut body = Vec::new();
-            file.read_to_end(&mut body)
-                .map_err(|e| IoError::io(path, e))?;
+            let body =
+                crate::text::read_text_bounded(file, path, header.lines + 1, crate::text::MAX_LINE)?;
             read_ascii_body(path, &body, &header, vertex_idx, targets)?
         }
         PlyFormat::BinaryLittleEndian | PlyFormat::BinaryBigEndian => {
@@ -540,7 +560,10 @@ fn parse_impl(bytes: &[u8], path: &Path, want_attrs: bool) -> Result<PointCloud>
     let (vertex_idx, targets) = prepare(path, &header, bytes.len() as u64, want_attrs)?;
     let body = &bytes[header.len..];
     let cloud = match header.format {
-        PlyFormat::Ascii => read_ascii_body(path, body, &header, vertex_idx, targets)?,
+        PlyFormat::Ascii => {
+            crate::text::check_line_lengths(body, path, header.lines + 1, crate::text::MAX_LINE)?;
+            read_ascii_body(path, body, &header, vertex_idx, targets)?
+        }
         PlyFormat::BinaryLittleEndian | PlyFormat::BinaryBigEndian => {
             let big = header.format == PlyFormat::BinaryBigEndian;
             read_binary_body(path, body, &header, vertex_idx, targets, big)?

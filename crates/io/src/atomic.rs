@@ -77,7 +77,9 @@ fn write_in_place(
         .open(path)
         .map_err(|e| IoError::io(path, e))?;
     let mut w = BufWriter::with_capacity(BUFFER, file);
-    f(&mut w).and_then(|()| w.flush()).map_err(|e| IoError::io(path, e))
+    f(&mut w)
+        .and_then(|()| w.flush())
+        .map_err(|e| IoError::io(path, e))
 }
 
 /// An anonymous file in `dir` (`O_TMPFILE`), or `None` where the filesystem has none.
@@ -321,12 +323,22 @@ mod tests {
         let link = dir.path().join("null.ply");
         std::os::unix::fs::symlink("/dev/null", &link).expect("link");
         write_bytes_atomic(&link, b"x").expect("write");
-        assert!(std::fs::symlink_metadata(&link).expect("meta").file_type().is_symlink());
+        assert!(
+            std::fs::symlink_metadata(&link)
+                .expect("meta")
+                .file_type()
+                .is_symlink()
+        );
         // /dev/full: the full device is an error naming it
         if Path::new("/dev/full").exists() {
             let err = write_bytes_atomic(Path::new("/dev/full"), &[0u8; 10]).expect_err("full");
             assert!(err.to_string().contains("/dev/full"), "{err}");
-            assert!(std::fs::metadata("/dev/full").expect("meta").file_type().is_char_device());
+            assert!(
+                std::fs::metadata("/dev/full")
+                    .expect("meta")
+                    .file_type()
+                    .is_char_device()
+            );
         }
         // a directory and a FIFO are refused and left as they are
         let sub = dir.path().join("sub");
@@ -359,7 +371,10 @@ mod tests {
         assert!(entries(dir.path()).is_empty());
         sa.commit().expect("commit");
         sb.commit().expect("commit");
-        assert_eq!(entries(dir.path()), vec!["a.ply".to_string(), "b.ply".to_string()]);
+        assert_eq!(
+            entries(dir.path()),
+            vec!["a.ply".to_string(), "b.ply".to_string()]
+        );
         // a group that is dropped leaves nothing, and the old files stay
         let s = stage(&a, |w| w.write_all(b"new")).expect("stage");
         drop(s);

@@ -179,7 +179,10 @@ mod tests {
             gt.clone(),
         ] {
             let err = check_output_path(&out, &inputs).expect_err("refused");
-            assert!(err.to_string().contains("overwrite an input"), "{out:?}: {err}");
+            assert!(
+                err.to_string().contains("overwrite an input"),
+                "{out:?}: {err}"
+            );
         }
         std::os::unix::fs::symlink(&gt, d.join("link.ply")).expect("link");
         assert!(check_output_path(&d.join("link.ply"), &inputs).is_err());

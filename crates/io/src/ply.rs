@@ -540,8 +540,12 @@ fn read_impl(path: &Path, want_attrs: bool) -> Result<PointCloud> {
         .map_err(|e| IoError::io(path, e))?;
     let cloud = match header.format {
         PlyFormat::Ascii => {
-            let body =
-                crate::text::read_text_bounded(file, path, header.lines + 1, crate::text::MAX_LINE)?;
+            let body = crate::text::read_text_bounded(
+                file,
+                path,
+                header.lines + 1,
+                crate::text::MAX_LINE,
+            )?;
             read_ascii_body(path, &body, &header, vertex_idx, targets)?
         }
         PlyFormat::BinaryLittleEndian | PlyFormat::BinaryBigEndian => {

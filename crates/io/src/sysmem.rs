@@ -167,7 +167,8 @@ mod tests {
 
     #[test]
     fn parses_proc_and_cgroup_files() {
-        let meminfo = "MemTotal:       24576000 kB\nMemFree:  100 kB\nMemAvailable:   21600000 kB\n";
+        let meminfo =
+            "MemTotal:       24576000 kB\nMemFree:  100 kB\nMemAvailable:   21600000 kB\n";
         assert_eq!(
             parse_kib_field(meminfo, "MemAvailable"),
             Some(21_600_000 * 1024)
@@ -186,7 +187,9 @@ mod tests {
             (Some("/user.slice/session-3.scope".into()), None)
         );
         assert_eq!(
-            parse_proc_cgroup("12:pids:/a\n4:cpu,cpuacct:/b\n3:memory:/docker/abc\n1:name=systemd:/c\n"),
+            parse_proc_cgroup(
+                "12:pids:/a\n4:cpu,cpuacct:/b\n3:memory:/docker/abc\n1:name=systemd:/c\n"
+            ),
             (None, Some("/docker/abc".into()))
         );
         assert_eq!(headroom(Some(100), Some(30)), Some(70));

@@ -120,7 +120,10 @@ mod tests {
         let mut bytes = vec![b'x'; 100];
         bytes.push(b'\n');
         bytes.extend([b'y'; 100]);
-        assert_eq!(read_text_bounded(&bytes[..], path, 1, 100).expect("ok"), bytes);
+        assert_eq!(
+            read_text_bounded(&bytes[..], path, 1, 100).expect("ok"),
+            bytes
+        );
         check_line_lengths(&bytes, path, 1, 100).expect("ok");
         let err = read_text_bounded(&bytes[..], path, 1, 99).expect_err("refused");
         assert!(err.to_string().starts_with("t.txt:1: "), "{err}");
@@ -128,7 +131,12 @@ mod tests {
         let err = check_line_lengths(&bytes, path, 1, 100).expect_err("refused");
         assert!(err.to_string().starts_with("t.txt:2: "), "{err}");
         // a small buffer boundary inside a line changes nothing
-        let long: Vec<u8> = (0..200_000).map(|i| if i % 999 == 0 { b'\n' } else { b'a' }).collect();
-        assert_eq!(read_text_bounded(&long[..], path, 1, 1000).expect("ok"), long);
+        let long: Vec<u8> = (0..200_000)
+            .map(|i| if i % 999 == 0 { b'\n' } else { b'a' })
+            .collect();
+        assert_eq!(
+            read_text_bounded(&long[..], path, 1, 1000).expect("ok"),
+            long
+        );
     }
 }

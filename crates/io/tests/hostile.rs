@@ -20,11 +20,7 @@ fn small_model(dir: &Path) {
         "# c\n1 PINHOLE 100 80 50 50 50 40\n",
     )
     .expect("write");
-    std::fs::write(
-        dir.join("images.txt"),
-        "# i\n1 1 0 0 0 0 0 0 1 a.png\n\n",
-    )
-    .expect("write");
+    std::fs::write(dir.join("images.txt"), "# i\n1 1 0 0 0 0 0 0 1 a.png\n\n").expect("write");
     std::fs::write(dir.join("points3D.txt"), "# p\n").expect("write");
 }
 

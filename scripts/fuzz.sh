@@ -8,7 +8,8 @@
 #               limit comes first
 #   -j JOBS     targets run at once, one process each (default 1)
 #   -s          only (re)generate the seed corpora
-#   TARGET      any of: ply colmap_text colmap_binary mlp depth_raw pfm (default: all)
+#   TARGET      any of: ply colmap_text colmap_binary mlp depth_raw pfm text_lines
+#               kdtree_duplicates (default: all)
 #
 # Needs a nightly toolchain and cargo-fuzz (`cargo install cargo-fuzz --locked`). Fuzzers run
 # under `nice -n 19`, so they only take idle CPU. Seed corpora are generated into fuzz/corpus/
@@ -34,11 +35,11 @@ while getopts "t:r:j:sh" opt; do
     r) runs=$OPTARG ;;
     j) jobs=$OPTARG ;;
     s) seeds_only=1 ;;
-    *) sed -n '2,21p' "$0"; exit 2 ;;
+    *) sed -n '2,22p' "$0"; exit 2 ;;
     esac
 done
 shift $((OPTIND - 1))
-all=(ply colmap_text colmap_binary mlp depth_raw pfm)
+all=(ply colmap_text colmap_binary mlp depth_raw pfm text_lines kdtree_duplicates)
 targets=("$@")
 [ ${#targets[@]} -eq 0 ] && targets=("${all[@]}")
 
@@ -230,6 +231,15 @@ if "pfm" in targets:
     put("pfm", "3x2-be.pfm", b"Pf\n3 2\n1.0\n" + struct.pack(">6f", *vals))
     for p in sorted(glob.glob(os.path.join(root, "tests", "corpus", "**", "*.pfm"), recursive=True)):
         put("pfm", "corpus-" + os.path.relpath(p, root), read(p))
+
+if "text_lines" in targets:
+    # first byte: the line cap - 1
+    put("text_lines", "short-lines", b"\x07# a\n1 2 3\n\n")
+    put("text_lines", "long-line", b"\x03ab\n" + b"x" * 40 + b"\nz")
+if "kdtree_duplicates" in targets:
+    # first byte: points / 16; then points on the lattice, queries from the tail
+    put("kdtree_duplicates", "one-spot", b"\x01" + b"\x00\x00\x00" * 30 + b"\x01\x02\x03")
+    put("kdtree_duplicates", "clusters", b"\x02" + bytes(range(96)))
 
 # ---- earlier crashes
 for t in targets:

@@ -24,6 +24,11 @@ use rayon::prelude::*;
 /// with half the nodes).
 pub const LEAF_SIZE: usize = 32;
 const PAR_BUILD: usize = 32_768;
+/// `split_dim` of a node whose points are all the same point (its tight box is a point): the
+/// search reads it as that one point at the node's first position, whatever its size, so
+/// coincident points (invalid pixels written as (0,0,0), duplicated scans) cost one distance,
+/// not one per copy.
+const PURE: u8 = 3;
 
 /// One nearest-neighbour answer.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -265,8 +270,23 @@ fn split_rec<T: HasPoint>(items: &mut [T], levels_left: usize, lo: [f32; 3], hi:
             dim = k;
         }
     }
+    if lo == hi {
+        // every point is the same point: any order is a tree order
+        return;
+    }
     let mid = items.len() / 2;
-    items.select_nth_unstable_by(mid, |a, b| a.p()[dim].total_cmp(&b.p()[dim]));
+    // Lexicographic from the split axis on: identical points compare equal only to each
+    // other, so a run of coincident points is cut only where it holds the median itself
+    // (at most two children of a node hold it); the tree collapses each run into
+    // [`PURE`] nodes that the search reads as one point.
+    let (d1, d2) = ((dim + 1) % 3, (dim + 2) % 3);
+    items.select_nth_unstable_by(mid, |a, b| {
+        let (a, b) = (a.p(), b.p());
+        a[dim]
+            .total_cmp(&b[dim])
+            .then(a[d1].total_cmp(&b[d1]))
+            .then(a[d2].total_cmp(&b[d2]))
+    });
     let m = items[mid].p()[dim];
     let (mut lo_r, mut hi_l) = (lo, hi);
     hi_l[dim] = m;
@@ -402,6 +422,9 @@ impl KdTree {
                 let leaf = &pts[w[0] as usize..w[1] as usize];
                 (node.lo, node.hi) = bbox(leaf);
                 node.disc = Disc::of_points(leaf);
+                if node.lo == node.hi {
+                    node.split_dim = PURE;
+                }
             });
         let count = |k: usize| node_points(k, first_leaf, &leaf_start).len();
         // Level by level upwards: nodes `parent_start..level_start` from their children.
@@ -426,6 +449,9 @@ impl KdTree {
                         return false;
                     };
                     (node.split_val, node.split_dim) = (val, dim);
+                    if node.lo == node.hi {
+                        node.split_dim = PURE;
+                    }
                     true
                 })
                 .all(|ok| ok);
@@ -516,13 +542,24 @@ impl KdTree {
 
     /// As [`KdTree::nearest`], for an f64 query.
     pub fn nearest_f64(&self, q: &[f64; 3], max_d2: f64) -> Option<NnHit> {
+        self.nearest_with_work(q, max_d2).0
+    }
+
+    /// [`KdTree::nearest_f64`] and the number of points whose distance it computed.
+    fn nearest_with_work(&self, q: &[f64; 3], max_d2: f64) -> (Option<NnHit>, usize) {
         let mut best = Best {
             d2: max_d2,
             pos: usize::MAX,
+            evals: 0,
         };
         if self.box_d2(0, q) <= best.d2 {
             self.search(q, &mut best);
         }
+        let evals = best.evals;
+        (self.hit(&best), evals)
+    }
+
+    fn hit(&self, best: &Best) -> Option<NnHit> {
         if best.pos == usize::MAX {
             return None;
         }
@@ -546,6 +583,9 @@ impl KdTree {
         loop {
             while k < self.first_leaf {
                 let node = &self.nodes[k];
+                if node.split_dim == PURE {
+                    break;
+                }
                 let diff = q[node.split_dim as usize] - node.split_val as f64;
                 let (near, far_child) = if diff <= 0.0 {
                     (2 * k + 1, 2 * k + 2)
@@ -556,7 +596,7 @@ impl KdTree {
                 top += 1;
                 k = near;
             }
-            self.scan_leaf(k - self.first_leaf, q, best);
+            self.visit(k, q, best);
             if first && best.d2 > self.far_d2 {
                 return self.search_far(q, best);
             }
@@ -589,7 +629,11 @@ impl KdTree {
             if lb > best.d2 {
                 continue;
             }
-            while k < self.first_leaf {
+            loop {
+                if k >= self.first_leaf || self.nodes[k].split_dim == PURE {
+                    self.visit(k, q, best);
+                    break;
+                }
                 let (a, b) = (2 * k + 1, 2 * k + 2);
                 let (la, lb) = (bound(a), bound(b));
                 let (near, ln, far, lf) = if la <= lb {
@@ -606,9 +650,24 @@ impl KdTree {
                 }
                 k = near;
             }
-            if k >= self.first_leaf {
-                self.scan_leaf(k - self.first_leaf, q, best);
-            }
+        }
+    }
+
+    /// Reads node `k`, a leaf or a [`PURE`] node: a pure node is one point, at its first
+    /// position (which wins the tie against its copies).
+    #[inline(always)]
+    fn visit(&self, k: usize, q: &[f64; 3], best: &mut Best) {
+        if self.nodes[k].split_dim != PURE {
+            return self.scan_leaf(k - self.first_leaf, q, best);
+        }
+        let s = node_points(k, self.first_leaf, &self.leaf_start).start;
+        let p = &self.points[s];
+        let (dx, dy, dz) = (q[0] - p[0] as f64, q[1] - p[1] as f64, q[2] - p[2] as f64);
+        let d2 = dx * dx + dy * dy + dz * dz;
+        best.evals += 1;
+        if d2 < best.d2 || (d2 == best.d2 && s < best.pos) {
+            best.d2 = d2;
+            best.pos = s;
         }
     }
 
@@ -616,6 +675,7 @@ impl KdTree {
     fn scan_leaf(&self, j: usize, q: &[f64; 3], best: &mut Best) {
         let s = self.leaf_start[j] as usize;
         let e = self.leaf_start[j + 1] as usize;
+        best.evals += e - s;
         for (j, p) in self.points[s..e].iter().enumerate() {
             let dx = q[0] - p[0] as f64;
             let dy = q[1] - p[1] as f64;
@@ -673,6 +733,8 @@ fn separating_plane(left_hi: &[f32; 3], right_lo: &[f32; 3]) -> Option<(f32, u8)
 struct Best {
     d2: f64,
     pos: usize,
+    /// Points whose distance was computed (the work of a query, for the tests).
+    evals: usize,
 }
 
 #[inline(always)]
@@ -921,6 +983,67 @@ mod tests {
                 let hit = tree.nearest(&q, f64::INFINITY).expect("hit");
                 assert_eq!(hit.d2, brute(&pts, &q).0, "n = {n}, q = {q:?}");
             }
+        }
+    }
+
+    /// 90 % of the points at one location, the rest in a few clusters of coincident points
+    /// and some scattered ones: every answer equals brute force, and a query costs a few
+    /// leaves, not one distance per copy (before the pure nodes, a query near the big
+    /// cluster computed the distance to every copy: the ties had to be resolved by position).
+    #[test]
+    fn heavy_duplicates_match_brute_force_in_logarithmic_work() {
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let clusters = [[1.0f32, 2.0, 3.0], [-0.5, 0.25, 0.0], [0.0, 0.0, 0.0]];
+        for &n in &[1usize, 40, 1000, 20_000] {
+            let pts: Vec<[f32; 3]> = (0..n)
+                .map(|i| match i % 20 {
+                    0 => [
+                        rng.random_range(-2.0f32..2.0),
+                        rng.random_range(-2.0f32..2.0),
+                        rng.random_range(-2.0f32..2.0),
+                    ],
+                    1 => clusters[i / 20 % 3],
+                    _ => [0.5, -0.5, 0.125],
+                })
+                .collect();
+            let tree = KdTree::new_with_indices(&pts).expect("tree");
+            let mut max_work = 0;
+            for t in 0..400 {
+                let q: [f32; 3] = if t % 2 == 0 {
+                    // near (or at) the big cluster and the small ones
+                    let c = [[0.5f32, -0.5, 0.125], clusters[t / 2 % 3]][t / 2 % 2];
+                    std::array::from_fn(|k| {
+                        c[k] + rng.random_range(-0.01f32..0.01) * (t % 3) as f32
+                    })
+                } else {
+                    std::array::from_fn(|_| rng.random_range(-3.0f32..3.0))
+                };
+                let (bd, _) = brute(&pts, &q);
+                let (hit, work) = tree.nearest_with_work(&f64s(&q), f64::INFINITY);
+                let hit = hit.expect("hit");
+                assert_eq!(hit.d2, bd, "n = {n}, q = {q:?}");
+                assert_eq!(pts[hit.index.expect("index") as usize], hit.point);
+                assert_eq!(pts_d2(&hit.point, &q), bd);
+                // bounded queries agree
+                assert_eq!(tree.nearest(&q, bd).map(|h| h.d2), Some(bd));
+                max_work = max_work.max(work);
+            }
+            // 20 000 points: 1024 leaves, depth 10; the big cluster alone is 18 000 copies
+            assert!(
+                max_work <= 40 * LEAF_SIZE,
+                "n = {n}: {max_work} distances for one query"
+            );
+        }
+        // all points coincident: the root is one point
+        let same = vec![[0.0f32; 3]; 100_000];
+        for tree in [
+            KdTree::new(&same).expect("tree"),
+            KdTree::from_sorted_points(same.clone()).expect("tree"),
+        ] {
+            let (hit, work) = tree.nearest_with_work(&[1.0, 0.0, 0.0], f64::INFINITY);
+            assert_eq!(hit.expect("hit").d2, 1.0);
+            // the root once, and once more by the far search (the discs have radius 0)
+            assert!(work <= 2, "{work} distances");
         }
     }
 

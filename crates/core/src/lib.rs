@@ -14,9 +14,11 @@ pub mod backbone;
 pub mod camera;
 pub mod error;
 pub mod map;
+pub mod memory;
 pub mod pose;
 pub mod prob;
 pub mod scene;
+pub mod spill;
 
 pub use backbone::{Backbone, BackboneInput, BackboneView, UncertaintySource};
 pub use camera::{Camera, CameraModel};
@@ -24,6 +26,7 @@ pub use error::CoreError;
 pub use map::Map2;
 pub use pose::{Rigid3, Sim3};
 pub use scene::{Image, Point2D, Point3D, SparseModel};
+pub use spill::{MemorySpill, SpillError, SpillStore};
 
 /// Re-exported so that every crate uses the same nalgebra.
 pub use nalgebra;

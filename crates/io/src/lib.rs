@@ -8,10 +8,13 @@
 pub mod atomic;
 pub mod colmap;
 pub mod depth;
+pub mod depthdir;
 pub mod error;
 pub mod eth3d;
 pub mod mlp;
 pub mod ply;
+pub mod ply_stream;
+pub mod spill;
 
 pub use error::{IoError, IoErrorKind, Result};
 pub use eth3d::Eth3dScene;

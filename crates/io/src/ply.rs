@@ -14,6 +14,7 @@
 //! confidence`, `float nx ny nz` for the attributes present, atomically.
 
 use crate::atomic::write_atomic;
+use crate::ply_stream::{PlyLayout, PointBatch, write_records};
 use crate::{IoError, Result};
 use std::collections::HashSet;
 use std::fs::File;
@@ -1021,66 +1022,20 @@ fn read_ascii_body(
 
 /// The PLY header for `cloud` in `format`.
 fn header_text(cloud: &PointCloud, format: &str) -> String {
-    let mut h = format!(
-        "ply\nformat {format} 1.0\nelement vertex {}\n",
-        cloud.positions.len()
-    );
-    h.push_str("property float x\nproperty float y\nproperty float z\n");
-    if cloud.colors.is_some() {
-        h.push_str("property uchar red\nproperty uchar green\nproperty uchar blue\n");
-    }
-    if cloud.confidence.is_some() {
-        h.push_str("property float confidence\n");
-    }
-    if cloud.normals.is_some() {
-        h.push_str("property float nx\nproperty float ny\nproperty float nz\n");
-    }
-    h.push_str("end_header\n");
-    h
+    PlyLayout::of(cloud).header(format, &cloud.positions.len().to_string())
 }
 
-/// Bytes per vertex of [`write_ply`]'s layout.
-fn record_size(cloud: &PointCloud) -> usize {
-    12 + 3 * usize::from(cloud.colors.is_some())
-        + 4 * usize::from(cloud.confidence.is_some())
-        + 12 * usize::from(cloud.normals.is_some())
-}
-
-/// Encode `cloud` as binary little-endian PLY into `w` (the layout of [`write_ply`]). The cloud
-/// must be valid ([`PointCloud::validate`]); an invalid one gives an `InvalidInput` error.
+/// Encode `cloud` as binary little-endian PLY into `w` (the layout of [`write_ply`], the same
+/// bytes as [`crate::ply_stream::PlyStreamWriter`] writes). The cloud must be valid
+/// ([`PointCloud::validate`]); an invalid one gives an `InvalidInput` error.
 pub fn write_ply_to<W: Write>(w: &mut W, cloud: &PointCloud) -> std::io::Result<()> {
     cloud
         .validate()
         .map_err(|m| std::io::Error::new(std::io::ErrorKind::InvalidInput, m))?;
     w.write_all(header_text(cloud, "binary_little_endian").as_bytes())?;
-    let plain = cloud.colors.is_none() && cloud.confidence.is_none() && cloud.normals.is_none();
-    if plain && cfg!(target_endian = "little") {
-        return w.write_all(bytemuck::cast_slice(&cloud.positions));
-    }
-    let rec = record_size(cloud);
-    let mut buf = Vec::with_capacity(rec * CHUNK_RECORDS);
-    for start in (0..cloud.positions.len()).step_by(CHUNK_RECORDS) {
-        let end = (start + CHUNK_RECORDS).min(cloud.positions.len());
-        buf.clear();
-        for i in start..end {
-            for v in cloud.positions[i] {
-                buf.extend_from_slice(&v.to_le_bytes());
-            }
-            if let Some(c) = &cloud.colors {
-                buf.extend_from_slice(&c[i]);
-            }
-            if let Some(c) = &cloud.confidence {
-                buf.extend_from_slice(&c[i].to_le_bytes());
-            }
-            if let Some(n) = &cloud.normals {
-                for v in n[i] {
-                    buf.extend_from_slice(&v.to_le_bytes());
-                }
-            }
-        }
-        w.write_all(&buf)?;
-    }
-    Ok(())
+    let layout = PlyLayout::of(cloud);
+    let mut buf = Vec::with_capacity(layout.record_size() * CHUNK_RECORDS);
+    write_records(w, &PointBatch::of(cloud), layout, &mut buf)
 }
 
 /// Encode `cloud` as ascii PLY into `w`; floats are written in their shortest exact form, so they

@@ -34,9 +34,11 @@
 
 mod fuse;
 mod voxel;
+mod voxel_stream;
 
 pub use fuse::{fuse, unproject_view};
 pub use voxel::voxel_downsample;
+pub use voxel_stream::{VoxelStream, VoxelStreamError, VoxelStreamOptions, VoxelStreamStats};
 
 use retrofit_core::{Camera, CoreError, Map2, Rigid3};
 use thiserror::Error;

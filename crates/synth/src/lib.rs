@@ -25,7 +25,7 @@ mod write;
 
 pub use error::SynthError;
 pub use mesh::{ObjectKind, RayHit, SceneMesh, SceneObject};
-pub use options::{ImageFormat, Preset, SynthOptions};
+pub use options::{ImageFormat, MAX_RINGS, Preset, SynthOptions};
 pub use render::NO_OBJECT;
 pub use scan::SynthScan;
 pub use texture::{Material, Pattern};

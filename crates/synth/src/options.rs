@@ -113,7 +113,10 @@ pub struct SynthOptions {
     pub width: u32,
     /// Image height in pixels (8–16384).
     pub height: u32,
-    /// Number of views (2–64), on an arc around the scene centre.
+    /// Number of views (2–128). Up to `⌊300° / view_step_deg⌋ + 1` views (21 at 15°) lie on
+    /// one arc around the scene centre; more are spread over several rings (arcs at rising
+    /// elevations and distances, as real captures add passes at other heights), at most
+    /// [`MAX_RINGS`] of them. See [`SynthOptions::rings`].
     pub num_views: usize,
     /// Seed of every random choice (object jitter, camera jitter, textures, scan noise,
     /// keypoints). The output is bit-identical for a given seed, whatever the thread count.
@@ -166,7 +169,28 @@ impl Default for SynthOptions {
     }
 }
 
+/// The most rings of views (the highest at 70° elevation).
+pub const MAX_RINGS: usize = 7;
+
 impl SynthOptions {
+    /// The most views on one ring: those that fit a 300° arc at `view_step_deg`.
+    pub fn views_per_ring(&self) -> usize {
+        if !(self.view_step_deg.is_finite() && self.view_step_deg > 0.0) {
+            return 1;
+        }
+        // the single-arc rule of old, `step · (n − 1) <= 300`, with a little slack for rounding
+        ((300.0 / self.view_step_deg + 1e-9).floor() as usize + 1).max(1)
+    }
+
+    /// The number of rings the views are spread over (1: one arc).
+    pub fn rings(&self) -> usize {
+        // exactly the old single-arc condition, so that every scene it allowed is unchanged
+        if self.view_step_deg * (self.num_views as f64 - 1.0) <= 300.0 {
+            return 1;
+        }
+        self.num_views.div_ceil(self.views_per_ring()).max(1)
+    }
+
     /// Small, fast settings for tests: `width × height`, few views, a coarse scan.
     pub fn small(width: u32, height: u32) -> Self {
         Self {
@@ -190,8 +214,8 @@ impl SynthOptions {
                 self.width, self.height
             ));
         }
-        if !(2..=64).contains(&self.num_views) {
-            return bad(format!("num_views = {} is outside 2..=64", self.num_views));
+        if !(2..=128).contains(&self.num_views) {
+            return bad(format!("num_views = {} is outside 2..=128", self.num_views));
         }
         if !(1..=2).contains(&self.num_scanners) {
             return bad(format!(
@@ -238,10 +262,13 @@ impl SynthOptions {
                 self.view_step_deg
             ));
         }
-        if self.view_step_deg * (self.num_views as f64 - 1.0) > 300.0 {
+        if self.rings() > MAX_RINGS {
             return bad(format!(
-                "{} views at {}° span more than 300°",
-                self.num_views, self.view_step_deg
+                "{} views at {}° need {} rings of at most {} views (300° each); at most {MAX_RINGS} rings",
+                self.num_views,
+                self.view_step_deg,
+                self.rings(),
+                self.views_per_ring()
             ));
         }
         if !finite_in(self.focal_factor, 0.3, 3.0) {
@@ -298,9 +325,38 @@ mod tests {
             ..SynthOptions::default()
         };
         assert!(o.validate().is_err());
+        // more than one arc of views: rings
         let o = SynthOptions {
             num_views: 40,
             view_step_deg: 20.0,
+            ..SynthOptions::default()
+        };
+        assert_eq!((o.views_per_ring(), o.rings()), (16, 3));
+        assert!(o.validate().is_ok());
+        let o = SynthOptions {
+            num_views: 21,
+            ..SynthOptions::default()
+        };
+        assert_eq!(
+            o.rings(),
+            1,
+            "21 views at 15° span exactly 300°: one arc, as before"
+        );
+        let o = SynthOptions {
+            num_views: 110,
+            ..SynthOptions::default()
+        };
+        assert_eq!(o.rings(), 6);
+        assert!(o.validate().is_ok());
+        let o = SynthOptions {
+            num_views: 128,
+            view_step_deg: 45.0,
+            ..SynthOptions::default()
+        };
+        let e = o.validate().expect_err("19 rings");
+        assert!(e.to_string().contains("at most 7 rings"), "{e}");
+        let o = SynthOptions {
+            num_views: 129,
             ..SynthOptions::default()
         };
         assert!(o.validate().is_err());

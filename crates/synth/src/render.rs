@@ -30,15 +30,36 @@ impl View {
     }
 }
 
-/// The views on an arc around the scene centre (see [`SynthOptions`]).
+/// Ring `r` of `rings`, position `j` of `n` on it, for view `i` of `total`: the views fill the
+/// rings in order, as evenly as possible (the first rings take one more).
+fn ring_of(i: usize, total: usize, rings: usize) -> (usize, usize, usize) {
+    let base = total / rings;
+    let extra = total % rings;
+    let mut start = 0;
+    for r in 0..rings {
+        let n = base + usize::from(r < extra);
+        if i < start + n {
+            return (r, i - start, n);
+        }
+        start += n;
+    }
+    (rings - 1, i - start, base)
+}
+
+/// The views around the scene centre (see [`SynthOptions::num_views`]): one arc at 1.25–1.55 m
+/// height when it fits 300°; otherwise rings, the first that arc and ring `r ≥ 1` at
+/// `10° + 10°·r` elevation, `1 + 0.08·r` times farther, its azimuths shifted by half a step on
+/// odd rings so that they fall between the lower ring's.
 pub(crate) fn make_views(opts: &SynthOptions, world_from_scene: &Rigid3) -> Vec<View> {
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xCA3E_0000_0000_0004);
     let (w, h) = (f64::from(opts.width), f64::from(opts.height));
     let fx = opts.focal_factor * w;
     let t = Vec3::from(TARGET_IN_SCENE);
-    let n = opts.num_views;
-    (0..n)
+    let total = opts.num_views;
+    let rings = opts.rings();
+    (0..total)
         .map(|i| {
+            let (ring, j, n) = ring_of(i, total, rings);
             let camera = Camera::pinhole(
                 (i + 1) as u32,
                 opts.width,
@@ -48,12 +69,25 @@ pub(crate) fn make_views(opts: &SynthOptions, world_from_scene: &Rigid3) -> Vec<
                 0.5 * w * 1.0062,
                 0.5 * h * 0.9954,
             );
+            let shift = if ring % 2 == 1 {
+                0.5 * opts.view_step_deg
+            } else {
+                0.0
+            };
             let az = (-90.0
-                + (i as f64 - (n as f64 - 1.0) / 2.0) * opts.view_step_deg
+                + (j as f64 - (n as f64 - 1.0) / 2.0) * opts.view_step_deg
+                + shift
                 + rng.random_range(-1.5..1.5))
             .to_radians();
             let dist = opts.view_distance_m * (1.0 + rng.random_range(-0.05..0.05));
-            let height = 1.25 + 0.3 * (i % 2) as f64 + rng.random_range(-0.05..0.05);
+            let jitter = rng.random_range(-0.05..0.05);
+            let (dist, height) = if ring == 0 {
+                (dist, 1.25 + 0.3 * (j % 2) as f64 + jitter)
+            } else {
+                let d = dist * (1.0 + 0.08 * ring as f64);
+                let elev = (10.0 + 10.0 * ring as f64).to_radians();
+                (d, t.z + d * elev.sin() + 0.15 * (j % 2) as f64 + jitter)
+            };
             let dz = height - t.z;
             let rho = (dist * dist - dz * dz).max(0.25).sqrt();
             let centre = Vec3::new(t.x + rho * az.cos(), t.y + rho * az.sin(), height);
@@ -325,5 +359,198 @@ pub(crate) fn render_view(
         image: Map2::from_vec(w, h, image).unwrap_or_else(|_| Map2::filled(w, h, [0; 3])),
         depth: Map2::from_vec(w, h, depth).unwrap_or_else(|_| Map2::filled(w, h, f32::INFINITY)),
         object: Map2::from_vec(w, h, object).unwrap_or_else(|_| Map2::filled(w, h, NO_OBJECT)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::world_from_scene;
+
+    /// The placement before rings existed, kept verbatim as the oracle of "N views on one arc
+    /// are unchanged".
+    fn make_views_single_arc_as_before(
+        opts: &SynthOptions,
+        world_from_scene: &Rigid3,
+    ) -> Vec<View> {
+        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xCA3E_0000_0000_0004);
+        let (w, h) = (f64::from(opts.width), f64::from(opts.height));
+        let fx = opts.focal_factor * w;
+        let t = Vec3::from(TARGET_IN_SCENE);
+        let n = opts.num_views;
+        (0..n)
+            .map(|i| {
+                let camera = Camera::pinhole(
+                    (i + 1) as u32,
+                    opts.width,
+                    opts.height,
+                    fx,
+                    fx * 1.0007,
+                    0.5 * w * 1.0062,
+                    0.5 * h * 0.9954,
+                );
+                let az = (-90.0
+                    + (i as f64 - (n as f64 - 1.0) / 2.0) * opts.view_step_deg
+                    + rng.random_range(-1.5..1.5))
+                .to_radians();
+                let dist = opts.view_distance_m * (1.0 + rng.random_range(-0.05..0.05));
+                let height = 1.25 + 0.3 * (i % 2) as f64 + rng.random_range(-0.05..0.05);
+                let dz = height - t.z;
+                let rho = (dist * dist - dz * dz).max(0.25).sqrt();
+                let centre = Vec3::new(t.x + rho * az.cos(), t.y + rho * az.sin(), height);
+                let target = t + Vec3::new(
+                    rng.random_range(-0.1..0.1),
+                    rng.random_range(-0.1..0.1),
+                    rng.random_range(-0.1..0.1),
+                );
+                let roll = rng.random_range(-2.0f64..2.0).to_radians();
+                let f = (target - centre).normalize();
+                let x = f.cross(&Vec3::z()).normalize();
+                let y = f.cross(&x);
+                let scene_from_cam_rot = Matrix3::from_columns(&[x, y, f])
+                    * Rotation3::from_axis_angle(&Vec3::z_axis(), roll).matrix();
+                let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+                    scene_from_cam_rot,
+                ));
+                let world_from_cam = world_from_scene.compose(&Rigid3::new(rot, centre));
+                View {
+                    camera,
+                    cam_from_world: world_from_cam.inverse(),
+                }
+            })
+            .collect()
+    }
+
+    fn bits(v: &View) -> Vec<u64> {
+        let t = &v.cam_from_world;
+        let q = t.rotation.quaternion();
+        [
+            q.i,
+            q.j,
+            q.k,
+            q.w,
+            t.translation.x,
+            t.translation.y,
+            t.translation.z,
+        ]
+        .iter()
+        .chain(&v.camera.params())
+        .map(|x| x.to_bits())
+        .collect()
+    }
+
+    #[test]
+    fn one_arc_is_bit_identical_to_before() {
+        for seed in [0u64, 1, 7] {
+            let wfs = world_from_scene(seed);
+            for step in [15.0, 10.0, 25.0, 45.0] {
+                for n in 2..=24 {
+                    let opts = SynthOptions {
+                        num_views: n,
+                        view_step_deg: step,
+                        seed,
+                        ..SynthOptions::small(320, 200)
+                    };
+                    if step * (n as f64 - 1.0) > 300.0 {
+                        continue;
+                    }
+                    assert_eq!(opts.rings(), 1);
+                    let new = make_views(&opts, &wfs);
+                    let old = make_views_single_arc_as_before(&opts, &wfs);
+                    assert_eq!(new.len(), old.len());
+                    for (a, b) in new.iter().zip(&old) {
+                        assert_eq!(bits(a), bits(b), "seed {seed}, step {step}, {n} views");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rings_of_40_and_110_views_are_valid() {
+        for (n, rings) in [(22usize, 2usize), (40, 2), (64, 4), (110, 6)] {
+            let opts = SynthOptions {
+                num_views: n,
+                seed: 3,
+                ..SynthOptions::small(1024, 683)
+            };
+            assert!(opts.validate().is_ok(), "{n} views");
+            assert_eq!(opts.rings(), rings, "{n} views");
+            let wfs = world_from_scene(opts.seed);
+            let views = make_views(&opts, &wfs);
+            assert_eq!(views.len(), n);
+            let target = wfs.transform_point(&Vec3::from(TARGET_IN_SCENE));
+            let centres: Vec<Vec3> = views
+                .iter()
+                .map(|v| v.cam_from_world.inverse_translation())
+                .collect();
+            for (i, v) in views.iter().enumerate() {
+                // the scene centre is in front, near the image centre
+                let p = v.cam_from_world.transform_point(&target);
+                let px = v.camera.project(&p).expect("in front");
+                let (w, h) = (f64::from(opts.width), f64::from(opts.height));
+                assert!(
+                    (px.x - w / 2.0).abs() < 0.15 * w && (px.y - h / 2.0).abs() < 0.15 * h,
+                    "{n} views: view {i} sees the centre at {px:?}"
+                );
+                // at 3.5-6 m from it, above the ground
+                let d = (centres[i] - target).norm();
+                assert!((3.5..6.0).contains(&d), "{n} views: view {i} at {d} m");
+                let in_scene = wfs.inverse().transform_point(&centres[i]);
+                assert!(in_scene.z > 1.0, "view {i} below 1 m: {in_scene:?}");
+                // its nearest neighbour: no duplicate, a sensible baseline
+                let nn = centres
+                    .iter()
+                    .enumerate()
+                    .filter(|(k, _)| *k != i)
+                    .map(|(_, c)| (c - centres[i]).norm())
+                    .fold(f64::INFINITY, f64::min);
+                assert!(
+                    (0.25..2.0).contains(&nn),
+                    "{n} views: view {i}'s nearest neighbour at {nn} m"
+                );
+                // and the angle it makes at the centre
+                let a = (centres[i] - target).normalize();
+                let nn_angle = centres
+                    .iter()
+                    .enumerate()
+                    .filter(|(k, _)| *k != i)
+                    .map(|(_, c)| a.angle(&(c - target).normalize()).to_degrees())
+                    .fold(f64::INFINITY, f64::min);
+                assert!(
+                    (3.0..25.0).contains(&nn_angle),
+                    "{n} views: view {i}'s nearest neighbour {nn_angle}° away"
+                );
+            }
+            // rings rise: the mean height of each ring is above the previous one's
+            let mut heights = vec![Vec::new(); rings];
+            for (i, c) in centres.iter().enumerate() {
+                let (r, _, _) = ring_of(i, n, rings);
+                heights[r].push(wfs.inverse().transform_point(c).z);
+            }
+            let means: Vec<f64> = heights
+                .iter()
+                .map(|h| h.iter().sum::<f64>() / h.len() as f64)
+                .collect();
+            assert!(means.windows(2).all(|m| m[1] > m[0] + 0.3), "{means:?}");
+            let sizes: Vec<usize> = heights.iter().map(Vec::len).collect();
+            assert!(sizes.iter().max().expect("rings") - sizes.iter().min().expect("rings") <= 1);
+        }
+    }
+
+    #[test]
+    fn ring_assignment_covers_every_view_once() {
+        for (total, rings) in [(40, 2), (110, 6), (43, 3), (7, 1)] {
+            let mut seen = vec![Vec::new(); rings];
+            for i in 0..total {
+                let (r, j, n) = ring_of(i, total, rings);
+                assert!(j < n);
+                seen[r].push(j);
+            }
+            for (r, s) in seen.iter().enumerate() {
+                assert_eq!(*s, (0..s.len()).collect::<Vec<_>>(), "ring {r}");
+            }
+            assert_eq!(seen.iter().map(Vec::len).sum::<usize>(), total);
+        }
     }
 }

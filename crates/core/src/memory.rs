@@ -129,9 +129,15 @@ impl ViewMemory {
     }
 }
 
-/// The model of today's pipeline, which keeps every view's images and final maps until fusion
-/// ends and then holds the whole cloud twice: base + Σ (images + final maps) + the largest
-/// transient + `points × POINT_BYTES_TODAY`. Bytes.
+/// Bytes of one point in the fused cloud (`FusedCloud`: position, colour, confidence, support).
+pub const POINT_BYTES_FUSED: u64 = 21;
+
+/// The model of today's pipeline, which keeps every view's images and final maps (and one
+/// used-mask bit per pixel) until fusion ends: base + the largest of (all resident + the largest
+/// per-view transient) while refining, (all resident + the fused cloud) at the end of fusion, and
+/// the cloud plus the CLI's PLY copy after the maps are dropped (`POINT_BYTES_TODAY` a point).
+/// For fountain-P11 upsampled 2× (11 views of 6144×4096, 63.5 M points) this gives 5.56 GB; the
+/// issue measured 5.7 GB peak RSS. Bytes.
 pub fn peak_bytes_all_resident(views: &[ViewMemory], points: u64) -> u64 {
     let resident: u64 = views
         .iter()
@@ -142,7 +148,10 @@ pub fn peak_bytes_all_resident(views: &[ViewMemory], points: u64) -> u64 {
         .map(ViewMemory::transient_bytes)
         .max()
         .unwrap_or(0);
-    BASE_BYTES + resident + transient + points * POINT_BYTES_TODAY
+    BASE_BYTES
+        + (resident + transient)
+            .max(resident + points * POINT_BYTES_FUSED)
+            .max(points * POINT_BYTES_TODAY)
 }
 
 /// The model of the bounded pipeline of issue 14: base + the `concurrent` largest views'
@@ -201,10 +210,10 @@ mod tests {
             peak_bytes_bounded(&ten, 2, 5),
             peak_bytes_bounded(&forty, 2, 5)
         );
-        assert_eq!(
-            peak_bytes_all_resident(&ten, 1000) - a,
-            1000 * POINT_BYTES_TODAY
-        );
+        // the issue's measurement: fountain-P11 at 2x, 11 views, 63.5 M points, 5.7 GB peak RSS
+        let f = ViewMemory::with_defaults(6144, 4096, 512, 128, 4);
+        let est = peak_bytes_all_resident(&[f; 11], 63_500_000) as f64;
+        assert!((est / 5.7e9 - 1.0).abs() < 0.05, "{est}");
         // the backbone's volume dominates at small output sizes
         let small = ViewMemory::with_defaults(320, 240, 512, 128, 4);
         assert_eq!(

@@ -483,10 +483,11 @@ fn write_map_file(
     })
 }
 
+/// Receives a run of one channel's values.
+type PlaneSink<'a> = dyn FnMut(&[f32]) -> std::io::Result<()> + 'a;
+
 /// The plane producer of a one-channel map.
-fn single(
-    m: &Map2<f32>,
-) -> impl Fn(usize, &mut dyn FnMut(&[f32]) -> std::io::Result<()>) -> std::io::Result<()> + '_ {
+fn single(m: &Map2<f32>) -> impl Fn(usize, &mut PlaneSink<'_>) -> std::io::Result<()> + '_ {
     move |_, out| out(m.as_slice())
 }
 

@@ -8,6 +8,7 @@
 pub mod atomic;
 pub mod colmap;
 pub mod depth;
+pub mod depthdir;
 pub mod error;
 pub mod eth3d;
 pub mod mlp;
@@ -15,6 +16,8 @@ pub mod paths;
 pub mod ply;
 pub mod sysmem;
 pub mod text;
+pub mod ply_stream;
+pub mod spill;
 
 pub use error::{IoError, IoErrorKind, Result};
 pub use eth3d::Eth3dScene;

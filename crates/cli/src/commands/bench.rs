@@ -13,7 +13,8 @@
 //! `bench merge DIR` reads `DIR/plan.json` (written by shard 0) and the results and writes the
 //! leaderboard: `leaderboard.md`, `.csv` and `.json`.
 
-use super::reconstruct::{PipelineArgs, reconstruct_scene};
+use super::reconstruct::reconstruct_scene;
+use crate::args::PipelineArgs;
 use super::{Context, out, print_json};
 use crate::exit::{BadInput, WithCode};
 use anyhow::{Context as _, Result};

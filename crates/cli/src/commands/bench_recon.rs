@@ -180,6 +180,111 @@ fn bad_share(depths: &[&Map2<f32>], gts: &[Map2<f32>]) -> f64 {
     }
 }
 
+/// Where the per-pixel errors are (issue 13): every GT-valid pixel of the fused depth maps,
+/// split by refined or coarse (unselected), by depth edge (a GT depth jump > 5 % within 2 px) or
+/// interior, and by the angle between the viewing ray and the GT surface normal (fronto < 30°,
+/// oblique 30–60°, slanted > 60°). For each class: its share of the pixels and the share of its
+/// pixels whose point lies more than 5 mm / 1 cm / 2 cm off the GT surface along its normal
+/// (|d − g| · cos θ, the offset that the ETH3D beam model sees, amplified on surfaces the
+/// scanner sees at grazing angles).
+fn error_breakdown(maps: &[retrofit_pipeline::ViewMaps], gts: &[Map2<f32>]) -> Value {
+    const CLASSES: [&str; 3] = ["fronto", "oblique", "slanted"];
+    // [refined][edge][angle] -> (n, > 5 mm, > 1 cm, > 2 cm)
+    let mut acc = [[[[0usize; 4]; 3]; 2]; 2];
+    for (m, g) in maps.iter().zip(gts) {
+        let (w, h) = (g.width(), g.height());
+        if m.depth.width() != w || m.depth.height() != h {
+            continue;
+        }
+        let cam = &m.camera;
+        let ray = |c: usize, r: usize| {
+            retrofit_core::Vec3::new(
+                (c as f64 + 0.5 - cam.cx) / cam.fx,
+                (r as f64 + 0.5 - cam.cy) / cam.fy,
+                1.0,
+            )
+        };
+        let ok = |d: f32| d > 0.0 && d < f32::INFINITY;
+        for r in 2..h.saturating_sub(2) {
+            for c in 2..w.saturating_sub(2) {
+                let gd = *g.get(c, r);
+                if !ok(gd) {
+                    continue;
+                }
+                let (gx, gy) = (*g.get(c + 1, r), *g.get(c, r + 1));
+                if !(ok(gx) && ok(gy)) {
+                    continue;
+                }
+                let mut edge = false;
+                'e: for dr in -2i64..=2 {
+                    for dc in -2i64..=2 {
+                        let n = *g.get((c as i64 + dc) as usize, (r as i64 + dr) as usize);
+                        if !ok(n) || (n - gd).abs() > 0.05 * gd {
+                            edge = true;
+                            break 'e;
+                        }
+                    }
+                }
+                let p = ray(c, r) * f64::from(gd);
+                let px = ray(c + 1, r) * f64::from(gx);
+                let py = ray(c, r + 1) * f64::from(gy);
+                let n = (px - p).cross(&(py - p));
+                let cos = if n.norm() > 0.0 {
+                    (n.dot(&p) / (n.norm() * p.norm())).abs()
+                } else {
+                    1.0
+                };
+                let angle = cos.clamp(0.0, 1.0).acos().to_degrees();
+                let a = if angle < 30.0 {
+                    0
+                } else if angle < 60.0 {
+                    1
+                } else {
+                    2
+                };
+                let refined = m.selected.as_ref().is_some_and(|s| *s.get(c, r));
+                let d = *m.depth.get(c, r);
+                let off = if ok(d) {
+                    f64::from((d - gd).abs()) * cos
+                } else {
+                    f64::INFINITY
+                };
+                let cell = &mut acc[usize::from(refined)][usize::from(edge)][a];
+                cell[0] += 1;
+                for (k, t) in [0.005, 0.01, 0.02].into_iter().enumerate() {
+                    if off > t {
+                        cell[k + 1] += 1;
+                    }
+                }
+            }
+        }
+    }
+    let total: usize = acc.iter().flatten().flatten().map(|x| x[0]).sum();
+    let mut rows = Vec::new();
+    for (ri, rname) in ["coarse", "refined"].iter().enumerate() {
+        for (ei, ename) in ["interior", "edge"].iter().enumerate() {
+            for (ai, aname) in CLASSES.iter().enumerate() {
+                let x = acc[ri][ei][ai];
+                let frac = |k: usize| {
+                    if x[0] > 0 {
+                        x[k] as f64 / x[0] as f64
+                    } else {
+                        f64::NAN
+                    }
+                };
+                rows.push(json!({
+                    "pixels": rname, "where": ename, "angle": aname,
+                    "share": x[0] as f64 / total.max(1) as f64,
+                    "off_5mm": frac(1), "off_1cm": frac(2), "off_2cm": frac(3),
+                    // this class's share of all the pixels that are off by more than 1 cm
+                    "count_off_1cm": x[2],
+                }));
+            }
+        }
+    }
+    json!(rows)
+}
+
 /// Stack maps of one width vertically (to pool per-view rankings); None if widths differ.
 fn stack(maps: &[Map2<f32>]) -> Option<Map2<f32>> {
     let w = maps.first()?.width();
@@ -476,6 +581,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         rows[row]["cloud"] = cloud_metrics(&rec.cloud.positions, &gt)?;
         rows[row]["bad_share"] = json!(bad_share(&depths.iter().collect::<Vec<_>>(), &gt.depths));
     }
+    results["error_breakdown"] = error_breakdown(&sparse.maps, &gt.depths);
     results["main"] = json!(rows.clone());
     write_json(&args.out.join("results.json"), &results)?;
 

@@ -3,7 +3,9 @@
 //! 1. load the scene's images (full resolution) and calibration;
 //! 2. run the backbone at low resolution (plane sweep by default, or an ONNX model), giving
 //!    per-view depth, confidence and the normalised entropy H(p);
-//! 3. upsample nearest to full resolution, score and select the uncertain pixels;
+//! 3. upsample to full resolution (the selector's inputs nearest; the depth of the pixels that
+//!    stay unrefined bilinearly in inverse depth within smooth regions), score and select the
+//!    uncertain pixels;
 //! 4. refine only the selected pixels at full resolution, then fuse coarse and refined with the
 //!    gate w = σ(MLP([Ŷ; ΔY; H(Ŷ); H(ΔY)]));
 //! 5. fuse every view into one cloud with a multi-view consistency check.
@@ -18,6 +20,7 @@ mod progress;
 mod run;
 pub mod stats;
 pub mod training;
+mod upsample;
 
 pub use options::{BackboneKind, Mode, ReconstructOptions};
 pub use progress::{NoProgress, Progress};
@@ -25,6 +28,7 @@ pub use run::{
     Prepared, Reconstruction, RefineCache, StageTimes, ViewMaps, ViewReport, finish, prepare,
     reconstruct,
 };
+pub use upsample::upsample_depth_smooth;
 
 use thiserror::Error;
 

@@ -72,6 +72,11 @@ pub struct ReconstructOptions {
     pub select: retrofit_select::SelectOptions,
     pub refine: retrofit_refine::RefineOptions,
     pub fusion: retrofit_select::FusionMode,
+    /// Sparse mode: the unrefined pixels' coarse depth is upsampled bilinearly in inverse depth
+    /// where the four surrounding low-resolution depths agree to within this relative
+    /// tolerance, and nearest elsewhere ([`crate::upsample_depth_smooth`]); `None` upsamples
+    /// nearest everywhere. In [0, 1); default 0.06 (issue 13, `benchmarks/RESULTS.md`).
+    pub coarse_smooth_tolerance: Option<f64>,
     pub fuse: retrofit_fuse::FuseOptions,
     /// Keep the per-view maps in the result (for `--dump` and benchmarks).
     pub keep_maps: bool,
@@ -102,6 +107,7 @@ impl Default for ReconstructOptions {
             select: retrofit_select::SelectOptions::default(),
             refine: retrofit_refine::RefineOptions::default(),
             fusion: retrofit_select::FusionMode::Gated,
+            coarse_smooth_tolerance: Some(0.06),
             fuse: retrofit_fuse::FuseOptions::default(),
             keep_maps: false,
             fuse_cloud: true,
@@ -157,6 +163,13 @@ impl ReconstructOptions {
         {
             return bad(format!("dense window = {w} must be odd in 3..=31"));
         }
+        if let Some(t) = self.coarse_smooth_tolerance
+            && !(t.is_finite() && (0.0..1.0).contains(&t))
+        {
+            return bad(format!(
+                "coarse smoothing tolerance = {t} must be in [0, 1)"
+            ));
+        }
         self.plane_sweep
             .validate()
             .map_err(|e| PipelineError::InvalidOptions(format!("plane sweep: {e}")))?;
@@ -189,5 +202,19 @@ mod tests {
         };
         assert!(ok(None) && ok(Some(3)) && ok(Some(15)) && ok(Some(31)));
         assert!(!ok(Some(8)) && !ok(Some(1)) && !ok(Some(33)));
+    }
+
+    #[test]
+    fn coarse_smooth_tolerance_is_validated() {
+        let ok = |t| {
+            ReconstructOptions {
+                coarse_smooth_tolerance: t,
+                ..Default::default()
+            }
+            .validate()
+            .is_ok()
+        };
+        assert!(ok(None) && ok(Some(0.0)) && ok(Some(0.03)));
+        assert!(!ok(Some(-0.01)) && !ok(Some(1.0)) && !ok(Some(f64::NAN)));
     }
 }

@@ -437,7 +437,10 @@ pub fn finish(
                 let coarse_full = bv.depth.resize_nearest(w, h);
                 let entropy_full = bv.entropy.resize_nearest(w, h);
                 let mut confidence = bv.confidence.resize_nearest(w, h);
-                let mut depth = coarse_full.clone();
+                let mut depth = match opts.coarse_smooth_tolerance {
+                    Some(tol) => crate::upsample_depth_smooth(&bv.depth, w, h, tol),
+                    None => coarse_full.clone(),
+                };
                 let mut refined_map = opts.keep_maps.then(|| Map2::filled(w, h, f32::NAN));
                 let mut selected_map = opts.keep_maps.then(|| Map2::filled(w, h, false));
                 if !selected.is_empty() && !sources[i].is_empty() {

@@ -88,6 +88,11 @@ pub struct PipelineArgs {
     /// the warps of their common candidate planes (speed only, results are unchanged).
     #[arg(long)]
     pub refine_tile: Option<usize>,
+    /// Upsample the unrefined coarse depth bilinearly in inverse depth where the four
+    /// surrounding low-resolution depths agree to within this relative tolerance (nearest
+    /// elsewhere); default 0.06, 0 upsamples nearest everywhere.
+    #[arg(long)]
+    pub coarse_smooth: Option<f64>,
     /// Voxel size in metres for downsampling the fused cloud.
     #[arg(long)]
     pub voxel: Option<f64>,
@@ -193,6 +198,9 @@ impl PipelineArgs {
         }
         if let Some(t) = self.refine_tile {
             o.refine.tile_cells = t;
+        }
+        if let Some(t) = self.coarse_smooth {
+            o.coarse_smooth_tolerance = (t != 0.0).then_some(t);
         }
         if let Some(v) = self.voxel {
             o.fuse.voxel_size = Some(v);

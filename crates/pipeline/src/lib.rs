@@ -3,8 +3,8 @@
 //! 1. load the scene's images (full resolution) and calibration;
 //! 2. run the backbone at low resolution (plane sweep by default, or an ONNX model), giving
 //!    per-view depth, confidence and the normalised entropy H(p);
-//! 3. upsample to full resolution (the selector's inputs nearest; the depth of the pixels that
-//!    stay unrefined bilinearly in inverse depth within smooth regions), score and select the
+//! 3. upsample nearest to full resolution (optionally, the depth of the pixels that stay
+//!    unrefined bilinearly in inverse depth within smooth regions), score and select the
 //!    uncertain pixels;
 //! 4. refine only the selected pixels at full resolution, then fuse coarse and refined with the
 //!    gate w = σ(MLP([Ŷ; ΔY; H(Ŷ); H(ΔY)]));

@@ -75,7 +75,8 @@ pub struct ReconstructOptions {
     /// Sparse mode: the unrefined pixels' coarse depth is upsampled bilinearly in inverse depth
     /// where the four surrounding low-resolution depths agree to within this relative
     /// tolerance, and nearest elsewhere ([`crate::upsample_depth_smooth`]); `None` upsamples
-    /// nearest everywhere. In [0, 1); default 0.06 (issue 13, `benchmarks/RESULTS.md`).
+    /// nearest everywhere. In [0, 1). Default `None`: 0.06 helps the synthetic thin scene but
+    /// costs fountain-P11 1.5 points of points3D recall at 1 cm (issue 13, `benchmarks/RESULTS.md`).
     pub coarse_smooth_tolerance: Option<f64>,
     pub fuse: retrofit_fuse::FuseOptions,
     /// Keep the per-view maps in the result (for `--dump` and benchmarks).
@@ -107,7 +108,7 @@ impl Default for ReconstructOptions {
             select: retrofit_select::SelectOptions::default(),
             refine: retrofit_refine::RefineOptions::default(),
             fusion: retrofit_select::FusionMode::Gated,
-            coarse_smooth_tolerance: Some(0.06),
+            coarse_smooth_tolerance: None,
             fuse: retrofit_fuse::FuseOptions::default(),
             keep_maps: false,
             fuse_cloud: true,

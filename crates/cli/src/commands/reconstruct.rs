@@ -90,7 +90,7 @@ pub struct PipelineArgs {
     pub refine_tile: Option<usize>,
     /// Upsample the unrefined coarse depth bilinearly in inverse depth where the four
     /// surrounding low-resolution depths agree to within this relative tolerance (nearest
-    /// elsewhere); default 0.06, 0 upsamples nearest everywhere.
+    /// elsewhere), e.g. 0.06; default and 0: nearest everywhere.
     #[arg(long)]
     pub coarse_smooth: Option<f64>,
     /// Voxel size in metres for downsampling the fused cloud.

@@ -31,8 +31,12 @@ impl DepthOptions {
     }
 }
 
-/// Metrics over a set of valid pixels (finite and > 0 in both maps). With no valid pixel the
-/// values are NaN and `num_valid` is 0.
+/// Metrics over a set of valid pixels (finite and > 0 in both maps). A pixel whose GT is valid
+/// but whose prediction is not (NaN, 0, negative: nothing predicted) is *missing*: it fails
+/// every δ test (the δ fractions are over valid + missing pixels), so predicting nothing never
+/// improves a score; AbsRel and RMSE are over the valid pixels only. With no valid pixel
+/// AbsRel and RMSE are NaN, and the δ fractions are 0 if pixels are missing (a failed view),
+/// NaN if the GT has no valid pixel either.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DepthMetrics {
     /// Mean of `|p − g| / g`.
@@ -42,6 +46,8 @@ pub struct DepthMetrics {
     /// Fraction with `max(p/g, g/p) < τ`, per τ.
     pub delta: Vec<f64>,
     pub num_valid: usize,
+    /// GT-valid pixels without a valid prediction.
+    pub num_missing: usize,
 }
 
 /// Per-view metrics and the metrics pooled over every valid pixel of every view.
@@ -57,6 +63,7 @@ struct Sums {
     sq: f64,
     delta: Vec<usize>,
     n: usize,
+    missing: usize,
 }
 
 impl Sums {
@@ -66,12 +73,14 @@ impl Sums {
             sq: 0.0,
             delta: vec![0; k],
             n: 0,
+            missing: 0,
         }
     }
     fn merge(mut self, o: &Sums) -> Self {
         self.abs_rel += o.abs_rel;
         self.sq += o.sq;
         self.n += o.n;
+        self.missing += o.missing;
         for (a, b) in self.delta.iter_mut().zip(&o.delta) {
             *a += b;
         }
@@ -79,19 +88,27 @@ impl Sums {
     }
     fn metrics(&self) -> DepthMetrics {
         let n = self.n as f64;
+        let all = (self.n + self.missing) as f64;
+        let delta = if self.n + self.missing == 0 {
+            vec![f64::NAN; self.delta.len()]
+        } else {
+            self.delta.iter().map(|&c| c as f64 / all).collect()
+        };
         if self.n == 0 {
             return DepthMetrics {
                 abs_rel: f64::NAN,
                 rmse: f64::NAN,
-                delta: vec![f64::NAN; self.delta.len()],
+                delta,
                 num_valid: 0,
+                num_missing: self.missing,
             };
         }
         DepthMetrics {
             abs_rel: self.abs_rel / n,
             rmse: (self.sq / n).sqrt(),
-            delta: self.delta.iter().map(|&c| c as f64 / n).collect(),
+            delta,
             num_valid: self.n,
+            num_missing: self.missing,
         }
     }
 }
@@ -99,7 +116,11 @@ impl Sums {
 fn view_sums(p: &[f32], g: &[f32], taus: &[f64]) -> Sums {
     let mut s = Sums::new(taus.len());
     for (&pv, &gv) in p.iter().zip(g) {
-        if !(pv.is_finite() && gv.is_finite() && pv > 0.0 && gv > 0.0) {
+        if !(gv.is_finite() && gv > 0.0) {
+            continue;
+        }
+        if !(pv.is_finite() && pv > 0.0) {
+            s.missing += 1;
             continue;
         }
         let (pv, gv) = (pv as f64, gv as f64);

@@ -80,9 +80,13 @@ impl Eth3dOptions {
                 t.len()
             )));
         }
-        if let Some(v) = t.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+        // positive as the float32 the official code computes in: 1e-50 rounds to 0
+        if let Some(v) = t
+            .iter()
+            .find(|v| !(v.is_finite() && **v > 0.0 && (**v as f32) > 0.0))
+        {
             return Err(EvalError::InvalidOptions(format!(
-                "tolerances must be finite and non-negative, got {v}"
+                "tolerances must be finite and positive (also as float32), got {v}"
             )));
         }
         if let Some(w) = t.windows(2).find(|w| (w[1] as f32) <= (w[0] as f32)) {

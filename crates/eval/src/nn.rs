@@ -35,9 +35,12 @@ impl NnOptions {
                 "the tolerance list is empty".into(),
             ));
         }
-        if let Some(v) = t.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+        if let Some(v) = t
+            .iter()
+            .find(|v| !(v.is_finite() && **v > 0.0 && (**v as f32) > 0.0))
+        {
             return Err(EvalError::InvalidOptions(format!(
-                "tolerances must be finite and > 0, got {v}"
+                "tolerances must be finite and > 0 (also as float32), got {v}"
             )));
         }
         if let Some(w) = t.windows(2).find(|w| w[1] <= w[0]) {

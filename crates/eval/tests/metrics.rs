@@ -38,6 +38,24 @@ fn depth_metrics_by_hand() {
     assert!((d.taus[0] - 1.25f64.sqrt()).abs() < 1e-15 && (d.taus[3] - 1.953125).abs() < 1e-15);
 }
 
+/// A view predicting nothing (all NaN) is a failed view: its GT pixels fail every δ, so it
+/// lowers "overall" instead of being left out of it (which rewarded predicting nothing).
+#[test]
+fn an_all_nan_view_counts_as_failed() {
+    let gt = Map2::filled(4, 2, 2.0f32);
+    let good = Map2::filled(4, 2, 2.1f32);
+    let nothing = Map2::filled(4, 2, f32::NAN);
+    let opts = DepthOptions { taus: vec![1.25] };
+    let one = evaluate_depth(&[good.clone()], &[gt.clone()], &opts).expect("eval");
+    let r = evaluate_depth(&[good, nothing], &[gt.clone(), gt], &opts).expect("eval");
+    assert_eq!(one.overall.delta, vec![1.0]);
+    assert_eq!(r.per_view[1].delta, vec![0.0]);
+    assert_eq!(r.per_view[1].num_missing, 8);
+    assert_eq!(r.overall.delta, vec![0.5]);
+    assert_eq!(r.overall.num_missing, 8);
+    assert_eq!(r.overall.num_valid, 8);
+}
+
 #[test]
 fn depth_errors_name_the_view() {
     let a = Map2::filled(2, 2, 1.0f32);
@@ -80,6 +98,17 @@ fn options_are_validated() {
     assert!(bad(vec![0.1, 0.1]).is_err());
     assert!(bad(vec![-0.1, 0.2]).is_err());
     assert!(bad(vec![f64::NAN]).is_err());
+    // 0, and a tolerance that rounds to 0 in float32, are refused alike
+    assert!(bad(vec![0.0, 0.1]).is_err());
+    assert!(bad(vec![1e-50, 0.1]).is_err());
+    assert!(bad(vec![1e-30, 0.1]).is_ok());
+    assert!(
+        NnOptions {
+            tolerances: vec![1e-50]
+        }
+        .validate()
+        .is_err()
+    );
     assert!(Eth3dOptions::default().validate().is_ok());
     assert!(
         Eth3dOptions {

@@ -171,6 +171,78 @@ impl ReconstructOptions {
             .map_err(|e| PipelineError::InvalidOptions(format!("fusion: {e}")))?;
         Ok(())
     }
+
+    /// Checks the resolutions against the images of a scene whose cameras are `(width,
+    /// height)`, before anything is allocated: the output resolution never exceeds an image's
+    /// longer side (the output is never upsampled), and the backbone resolution not the
+    /// larger of the images' longer side and the default 512 (small images keep running the
+    /// backbone at 512, as they always did; a backbone never needs more than the image).
+    pub fn check_against_images(
+        &self,
+        cameras: impl IntoIterator<Item = (u32, u32)>,
+    ) -> Result<(), PipelineError> {
+        let bad = |m: String| Err(PipelineError::InvalidOptions(m));
+        let longest = cameras
+            .into_iter()
+            .map(|(w, h)| w.max(h))
+            .max()
+            .unwrap_or(0);
+        if longest == 0 {
+            return Ok(());
+        }
+        if let Some(o) = self.output_longer_side
+            && o > longest
+        {
+            return bad(format!(
+                "output resolution {o} is above the images' longer side {longest} px (the \
+                 output is never upsampled)"
+            ));
+        }
+        let cap = longest.max(Self::default().backbone_longer_side);
+        if self.backbone_longer_side > cap {
+            return bad(format!(
+                "backbone resolution {} is above the images' longer side {longest} px (the \
+                 backbone is never run above the image's resolution, nor above 512 for smaller \
+                 images)",
+                self.backbone_longer_side
+            ));
+        }
+        Ok(())
+    }
+
+    /// A lower bound on the heap bytes a reconstruction of views with cameras `(width, height)`
+    /// holds at once: every view's image at the output resolution (RGB and grey: 7 bytes a
+    /// pixel) and every view's backbone prediction (seven f32 maps: 28 bytes a pixel) at the
+    /// backbone resolution, or the output resolution in dense mode. For refusing a run that
+    /// cannot fit before it starts; the real peak is higher.
+    pub fn memory_lower_bound(&self, cameras: &[(u32, u32)]) -> u128 {
+        let px = |(w, h): (u32, u32), side: Option<u32>| -> u128 {
+            let (w, h) = match side {
+                Some(s) => size_with_longer_side(w, h, s),
+                None => (w, h),
+            };
+            u128::from(w) * u128::from(h)
+        };
+        let backbone = if self.mode == Mode::Dense {
+            self.output_longer_side
+        } else {
+            Some(self.backbone_longer_side)
+        };
+        cameras
+            .iter()
+            .map(|&c| 7 * px(c, self.output_longer_side) + 28 * px(c, backbone))
+            .sum()
+    }
+}
+
+/// As [`retrofit_core::Camera::size_with_longer_side`], for a bare size.
+fn size_with_longer_side(w: u32, h: u32, longer: u32) -> (u32, u32) {
+    let (w, h) = (f64::from(w), f64::from(h));
+    let s = f64::from(longer) / w.max(h).max(1.0);
+    (
+        ((w * s).round() as u32).max(1),
+        ((h * s).round() as u32).max(1),
+    )
 }
 
 #[cfg(test)]
@@ -189,5 +261,33 @@ mod tests {
         };
         assert!(ok(None) && ok(Some(3)) && ok(Some(15)) && ok(Some(31)));
         assert!(!ok(Some(8)) && !ok(Some(1)) && !ok(Some(33)));
+    }
+
+    #[test]
+    fn resolutions_are_checked_against_the_images() {
+        let with = |b: u32, o: Option<u32>| ReconstructOptions {
+            backbone_longer_side: b,
+            output_longer_side: o,
+            ..Default::default()
+        };
+        let cams = [(2048, 1365), (1000, 1500)];
+        assert!(with(512, None).check_against_images(cams).is_ok());
+        assert!(with(2048, Some(2048)).check_against_images(cams).is_ok());
+        let e = with(100_000, None)
+            .check_against_images(cams)
+            .expect_err("too big");
+        assert!(e.to_string().contains("backbone resolution 100000"), "{e}");
+        let e = with(512, Some(50_000))
+            .check_against_images(cams)
+            .expect_err("too big");
+        assert!(e.to_string().contains("output resolution 50000"), "{e}");
+        // small images keep the default backbone resolution
+        assert!(with(512, None).check_against_images([(320, 214)]).is_ok());
+        assert!(with(513, None).check_against_images([(320, 214)]).is_err());
+        // the estimate grows with the resolution and the views
+        let small = with(512, None).memory_lower_bound(&cams);
+        assert!(small >= 7 * (2048 * 1365 + 1000 * 1500));
+        assert!(with(2048, None).memory_lower_bound(&cams) > small);
+        assert!(with(512, None).memory_lower_bound(&[(2048, 1365); 10]) > small);
     }
 }

@@ -155,6 +155,10 @@ pub fn print_eth3d_table(r: &Eth3dResult) {
 }
 
 pub fn run(ctx: &Context, args: Args) -> Result<()> {
+    if let Some(g) = args.max_memory_gib {
+        retrofit_io::sysmem::gib_to_bytes(g)
+            .map_err(|m| anyhow::Error::new(BadInput(format!("--max-memory-gib: {m}"))))?;
+    }
     match args.metric.as_str() {
         "eth3d" => run_eth3d(ctx, &args),
         "nn" => run_nn(ctx, &args),
@@ -166,11 +170,24 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
 /// Refuses to start an evaluation whose estimated extra memory exceeds `--max-memory-gib` or,
 /// by default, the memory the system reports available. The inputs are already loaded.
 fn check_memory(args: &Args, extra_bytes: usize, what: &str) -> Result<()> {
+    memory_guard(args.max_memory_gib, extra_bytes as u128, what)
+}
+
+/// Refuses work whose estimated memory exceeds `max_gib` (a `--max-memory-gib`, validated by
+/// [`retrofit_io::sysmem::gib_to_bytes`]) or, by default, what this process may still allocate
+/// ([`retrofit_io::sysmem::available_memory`]: the smallest of `MemAvailable`, `ulimit -v`,
+/// `ulimit -d` and the cgroup's limit). A refusal is a clear error with exit code 1.
+pub(crate) fn memory_guard(max_gib: Option<f64>, extra_bytes: u128, what: &str) -> Result<()> {
     const GIB: f64 = (1u64 << 30) as f64;
-    let (limit, source) = match args.max_memory_gib {
-        Some(g) => (g * GIB, "--max-memory-gib"),
-        None => match available_memory_bytes() {
-            Some(b) => (b as f64, "available memory (/proc/meminfo)"),
+    let (limit, source) = match max_gib {
+        Some(g) => (
+            retrofit_io::sysmem::gib_to_bytes(g)
+                .map_err(|m| anyhow::Error::new(BadInput(format!("--max-memory-gib: {m}"))))?
+                as f64,
+            "--max-memory-gib",
+        ),
+        None => match retrofit_io::sysmem::available_memory() {
+            Some(l) => (l.bytes as f64, l.source),
             None => return Ok(()),
         },
     };
@@ -198,14 +215,6 @@ fn check_memory(args: &Args, extra_bytes: usize, what: &str) -> Result<()> {
     Ok(())
 }
 
-/// `MemAvailable` of `/proc/meminfo`, in bytes (Linux only).
-fn available_memory_bytes() -> Option<u64> {
-    let s = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = s.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024)
-}
-
 fn need<'a>(p: &'a Option<PathBuf>, flag: &str) -> Result<&'a Path> {
     p.as_deref()
         .ok_or_else(|| BadInput(format!("{flag} is required")).into())
@@ -229,6 +238,36 @@ fn run_eth3d(ctx: &Context, args: &Args) -> Result<()> {
     };
     opts.validate()
         .map_err(|e| anyhow::Error::new(BadInput(e.to_string())).context(WithCode(1)))?;
+    let scan_refs =
+        retrofit_io::mlp::read_mlp(mlp).map_err(|e| anyhow::Error::new(e).context(WithCode(1)))?;
+    // Outputs first: none may be an input, and their folders must exist.
+    let mut inputs: Vec<&Path> = vec![recon_path, mlp];
+    inputs.extend(scan_refs.iter().map(|s| s.path.as_path()));
+    for o in eth3d_outputs(args, &opts.tolerances) {
+        retrofit_io::paths::check_output_path(&o, &inputs)
+            .map_err(|e| anyhow::Error::new(e).context(WithCode(1)))?;
+    }
+    // Memory, from the headers, before any point is loaded: a project listing one scan many
+    // times must be refused here, not abort in the middle of reading.
+    let mut declared_gt = 0u128;
+    for s in &scan_refs {
+        declared_gt += u128::from(
+            retrofit_io::ply::read_ply_vertex_count(&s.path)
+                .map_err(|e| anyhow::Error::new(e).context(WithCode(1)))?,
+        );
+    }
+    let declared_rec = u128::from(
+        retrofit_io::ply::read_ply_vertex_count(recon_path)
+            .map_err(|e| anyhow::Error::new(e).context(WithCode(2)))?,
+    );
+    let as_usize = |n: u128| usize::try_from(n).unwrap_or(usize::MAX);
+    let eval_bytes =
+        retrofit_eval::eth3d_memory_bytes(as_usize(declared_rec), as_usize(declared_gt));
+    memory_guard(
+        args.max_memory_gib,
+        12 * (declared_gt + declared_rec) + eval_bytes as u128,
+        "reading the inputs and the ETH3D evaluation",
+    )?;
     let scans = read_gt_scans(mlp)?;
     let recon = read_recon(recon_path)?;
     let keep =
@@ -271,17 +310,38 @@ fn run_eth3d(ctx: &Context, args: &Args) -> Result<()> {
     Ok(())
 }
 
+fn with_suffix(base: &Path, t: f64) -> PathBuf {
+    let mut s = base.as_os_str().to_owned();
+    s.push(retrofit_eval::eth3d_cloud_file_suffix(t));
+    PathBuf::from(s)
+}
+
+/// Every file `eval --metric eth3d` writes: the coloured clouds (one per tolerance) and the plot.
+fn eth3d_outputs(args: &Args, tolerances: &[f64]) -> Vec<PathBuf> {
+    let mut v = Vec::new();
+    for base in [
+        &args.accuracy_cloud_output_path,
+        &args.completeness_cloud_output_path,
+    ]
+    .into_iter()
+    .flatten()
+    {
+        v.extend(tolerances.iter().map(|&t| with_suffix(base, t)));
+    }
+    v.extend(args.plot.clone());
+    v
+}
+
+/// Writes the coloured clouds as one group: each is staged (written and fsynced under a
+/// temporary name) and they are put in place only when all are written, so a full disk leaves
+/// none of them, old or partial.
 fn write_eth3d_clouds(
     args: &Args,
     recon: &[[f32; 3]],
     scans: &[GtScan],
     r: &Eth3dResult,
 ) -> Result<()> {
-    let with_suffix = |base: &Path, t: f64| {
-        let mut s = base.as_os_str().to_owned();
-        s.push(retrofit_eval::eth3d_cloud_file_suffix(t));
-        PathBuf::from(s)
-    };
+    let mut staged = Vec::new();
     if let (Some(base), Some(classes)) = (&args.accuracy_cloud_output_path, &r.recon_classes) {
         for (t, c) in r.tolerances.iter().zip(classes) {
             let cloud = retrofit_io::ply::PointCloud {
@@ -289,7 +349,9 @@ fn write_eth3d_clouds(
                 colors: Some(retrofit_eval::eth3d_accuracy_colors(c)),
                 ..Default::default()
             };
-            retrofit_io::ply::write_ply(&with_suffix(base, *t), &cloud)?;
+            staged.push(retrofit_io::atomic::stage(&with_suffix(base, *t), |w| {
+                retrofit_io::ply::write_ply_to(w, &cloud)
+            })?);
         }
     }
     if let (Some(base), Some(complete)) = (&args.completeness_cloud_output_path, &r.gt_complete) {
@@ -300,8 +362,13 @@ fn write_eth3d_clouds(
                 colors: Some(retrofit_eval::eth3d_completeness_colors(c)),
                 ..Default::default()
             };
-            retrofit_io::ply::write_ply(&with_suffix(base, *t), &cloud)?;
+            staged.push(retrofit_io::atomic::stage(&with_suffix(base, *t), |w| {
+                retrofit_io::ply::write_ply_to(w, &cloud)
+            })?);
         }
+    }
+    for s in staged {
+        s.commit()?;
     }
     Ok(())
 }
@@ -532,7 +599,7 @@ fn run_depth(ctx: &Context, args: &Args) -> Result<()> {
         .into());
     }
     let r = retrofit_eval::evaluate_depth(&pred, &gt, &opts)?;
-    let m = |d: &retrofit_eval::DepthMetrics| json!({"abs_rel": d.abs_rel, "rmse": d.rmse, "delta": d.delta, "num_valid": d.num_valid});
+    let m = |d: &retrofit_eval::DepthMetrics| json!({"abs_rel": d.abs_rel, "rmse": d.rmse, "delta": d.delta, "num_valid": d.num_valid, "num_missing": d.num_missing});
     if ctx.json {
         return print_json(&json!({
             "metric": "depth",

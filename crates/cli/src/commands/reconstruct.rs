@@ -216,6 +216,7 @@ pub fn reconstruct_scene(
 ) -> Result<(retrofit_io::eth3d::Eth3dScene, Reconstruction)> {
     let opts = args.to_options()?;
     let scene = retrofit_io::eth3d::open_scene(scene_dir, calibration)?;
+    check_before_work(&scene, &opts, args, out_ply)?;
     tracing::info!(
         "reconstructing {} views of {} ({} mode)",
         scene.model.images.len(),
@@ -235,7 +236,68 @@ pub fn reconstruct_scene(
     if let Some(dir) = &args.dump {
         dump(&scene, &rec, dir)?;
     }
+    if cloud.positions.is_empty() {
+        // COLMAP's fusion warns and fails on an empty cloud too: the (empty) PLY is written,
+        // and the run exits 1 so that a script notices.
+        tracing::warn!(
+            "the reconstruction has no points: {} written empty",
+            out_ply.display()
+        );
+        return Err(BadInput(format!(
+            "the reconstruction yielded 0 points ({} is empty): check the depth range and the \
+             views' overlap",
+            out_ply.display()
+        ))
+        .into());
+    }
     Ok((scene, rec))
+}
+
+/// Everything that can be refused before the reconstruction runs: the output path (its
+/// folder exists; it is none of the run's inputs: the calibration, images, GT, the ONNX model,
+/// the weights), the resolutions against the images, and the memory the views need against
+/// what this process may allocate.
+fn check_before_work(
+    scene: &retrofit_io::eth3d::Eth3dScene,
+    opts: &ReconstructOptions,
+    args: &PipelineArgs,
+    out_ply: &Path,
+) -> Result<()> {
+    let bad = |m: String| anyhow::Error::new(BadInput(m));
+    let root = &scene.root;
+    let fixed = [
+        root.join("images"),
+        root.join("ground_truth_depth"),
+        root.join("dslr_scan_eval"),
+        scene.calibration_dir.clone(),
+    ];
+    let mut inputs: Vec<&Path> = fixed.iter().map(PathBuf::as_path).collect();
+    if let BackboneKind::Onnx { model } = &opts.backbone {
+        inputs.push(model);
+    }
+    if let Some(w) = &args.weights {
+        inputs.push(w);
+    }
+    let images: Vec<PathBuf> = scene
+        .views()
+        .into_iter()
+        .map(|i| scene.image_path(i))
+        .collect();
+    inputs.extend(images.iter().map(PathBuf::as_path));
+    retrofit_io::paths::check_output_path(out_ply, &inputs)?;
+    let cams: Vec<(u32, u32)> = scene
+        .views()
+        .into_iter()
+        .filter_map(|i| scene.model.camera_of(i))
+        .map(|c| (c.width, c.height))
+        .collect();
+    opts.check_against_images(cams.iter().copied())
+        .map_err(|e| bad(e.to_string()))?;
+    super::eval::memory_guard(
+        None,
+        opts.memory_lower_bound(&cams),
+        "the reconstruction (at the least)",
+    )
 }
 
 /// Per-view inspection images.

@@ -202,6 +202,11 @@ pub struct RefineArgs {
     /// the warps of their common candidate planes (speed only, results are unchanged).
     #[arg(long, default_value_t = defaults().refine.tile_cells)]
     pub refine_tile: usize,
+    /// Upsample the unrefined coarse depth bilinearly in inverse depth where the four
+    /// surrounding low-resolution depths agree to within this relative tolerance (nearest
+    /// elsewhere), e.g. 0.06; default and 0: nearest everywhere.
+    #[arg(long)]
+    pub coarse_smooth: Option<f64>,
 }
 
 /// Fusion options (`--fusion`, `--voxel`).
@@ -347,6 +352,9 @@ impl PipelineArgs {
         rf.wide_search_min_std = r.wide_search_min_std;
         rf.wide_stride = r.wide_stride;
         rf.tile_cells = r.refine_tile;
+        if let Some(t) = r.coarse_smooth {
+            opts.coarse_smooth_tolerance = (t != 0.0).then_some(t);
+        }
         opts.fuse.voxel_size = f.voxel.or(opts.fuse.voxel_size);
         opts.validate()?;
         Ok(opts)

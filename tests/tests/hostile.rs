@@ -48,12 +48,16 @@ fn reconstruct_refuses_outputs_that_are_inputs_or_special() {
     let calib = scene.join("dslr_calibration_undistorted");
     let points = calib.join("points3D.txt");
     let before = std::fs::read(&points).expect("read");
-    let image = std::fs::read_dir(scene.join("images"))
-        .expect("images")
-        .next()
-        .expect("an image")
-        .expect("entry")
-        .path();
+    // the first image file under images/ (synth writes it one folder down)
+    let mut image = scene.join("images");
+    while image.is_dir() {
+        let mut entries: Vec<PathBuf> = std::fs::read_dir(&image)
+            .expect("images")
+            .map(|e| e.expect("entry").path())
+            .collect();
+        entries.sort();
+        image = entries.into_iter().next().expect("an image");
+    }
     let image_before = std::fs::read(&image).expect("read");
     let link = dir.path().join("link.ply");
     std::os::unix::fs::symlink(&image, &link).expect("link");
@@ -120,6 +124,7 @@ fn reconstruct_refuses_impossible_resolutions_before_allocating() {
             "backbone resolution 100000",
         ),
         ("--resolution", "50000", "output resolution 50000"),
+        ("--min-consistent-views", "0", "min_consistent_views"),
     ] {
         let o = retrofit()
             .args(["-q", "reconstruct"])

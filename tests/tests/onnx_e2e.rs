@@ -177,7 +177,13 @@ fn two_views_align_on_the_sparse_keypoints() {
     assert!(err.contains("at least 3 correspondences"), "{err}");
     assert!(!ply.exists());
 
-    let j = reconstruct(&scene, &model("tiny_backbone.onnx"), &ply, &[]);
+    // two views can agree at most in pairs: a point needs 2 consistent views here
+    let j = reconstruct(
+        &scene,
+        &model("tiny_backbone.onnx"),
+        &ply,
+        &["--min-consistent-views", "2"],
+    );
     assert_eq!(j["views"].as_array().expect("views").len(), 2, "{j}");
     let r = j["sim3_residual_rms"].as_f64().expect("residual");
     assert!(r.is_finite() && r >= 0.0, "{j}");

@@ -218,6 +218,9 @@ pub struct FuseArgs {
     /// Voxel size in metres for downsampling the fused cloud (default: none).
     #[arg(long)]
     pub voxel: Option<f64>,
+    /// Views (the seed included) that must agree for a point to be kept (default 3).
+    #[arg(long)]
+    pub min_consistent_views: Option<usize>,
 }
 
 /// Output options (`--resolution`, `--dump`).
@@ -264,7 +267,10 @@ fn parse_range(s: &str) -> Result<(f64, f64), String> {
 
 /// A positive, finite length in metres (one element of `--tolerances`).
 pub fn parse_length(s: &str) -> Result<f64, String> {
-    let t: f64 = s.trim().parse().map_err(|e| format!("{s:?} is not a number ({e})"))?;
+    let t: f64 = s
+        .trim()
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number ({e})"))?;
     if !(t.is_finite() && t > 0.0) {
         return Err(format!("{t} is not a positive length"));
     }
@@ -273,7 +279,10 @@ pub fn parse_length(s: &str) -> Result<f64, String> {
 
 /// A finite number (one element of a comma-separated list).
 pub fn parse_number(s: &str) -> Result<f64, String> {
-    let t: f64 = s.trim().parse().map_err(|e| format!("{s:?} is not a number ({e})"))?;
+    let t: f64 = s
+        .trim()
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number ({e})"))?;
     if !t.is_finite() {
         return Err(format!("{t} is not finite"));
     }
@@ -356,6 +365,9 @@ impl PipelineArgs {
             opts.coarse_smooth_tolerance = (t != 0.0).then_some(t);
         }
         opts.fuse.voxel_size = f.voxel.or(opts.fuse.voxel_size);
+        if let Some(n) = f.min_consistent_views {
+            opts.fuse.min_consistent_views = n;
+        }
         opts.validate()?;
         Ok(opts)
     }

@@ -145,7 +145,6 @@ pub fn usage(e: &clap::Error) -> ExitCode {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use anyhow::Context as _;
 
     fn io_missing() -> retrofit_io::IoError {
         retrofit_io::IoError::Io {

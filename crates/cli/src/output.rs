@@ -21,7 +21,9 @@ pub struct StdoutError(#[source] pub std::io::Error);
 
 /// Print `text` and a newline on stdout.
 pub fn line(text: impl std::fmt::Display) {
-    let mut failed = FAILED.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let mut failed = FAILED
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     if failed.is_some() {
         return;
     }
@@ -33,14 +35,18 @@ pub fn line(text: impl std::fmt::Display) {
 
 /// Record an error of a write to stdout made elsewhere (clap's help).
 pub fn record(e: std::io::Error) {
-    let mut failed = FAILED.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let mut failed = FAILED
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     failed.get_or_insert(e);
 }
 
 /// Flush stdout and say how the output went: `Ok` also when the reader went away (a broken
 /// pipe is how `| head` says "enough").
 pub fn finish() -> Result<(), StdoutError> {
-    let mut failed = FAILED.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let mut failed = FAILED
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     if failed.is_none()
         && let Err(e) = std::io::stdout().lock().flush()
     {

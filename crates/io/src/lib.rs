@@ -14,10 +14,10 @@ pub mod eth3d;
 pub mod mlp;
 pub mod paths;
 pub mod ply;
-pub mod sysmem;
-pub mod text;
 pub mod ply_stream;
 pub mod spill;
+pub mod sysmem;
+pub mod text;
 
 pub use error::{IoError, IoErrorKind, Result};
 pub use eth3d::Eth3dScene;

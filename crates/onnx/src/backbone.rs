@@ -256,8 +256,13 @@ impl OnnxBackbone {
                 .with_intra_threads(opts.intra_threads)
                 .map_err(|e| OnnxError::ort(&ctx, e))?;
         }
-        let provider = crate::provider::register(&mut builder, opts.provider, opts.provider_strict)?;
-        tracing::debug!("{}: execution provider {}", path.display(), provider.ort_name());
+        let provider =
+            crate::provider::register(&mut builder, opts.provider, opts.provider_strict)?;
+        tracing::debug!(
+            "{}: execution provider {}",
+            path.display(),
+            provider.ort_name()
+        );
         let session = builder
             .commit_from_file(path)
             .map_err(|e| OnnxError::ort(&ctx, e))?;

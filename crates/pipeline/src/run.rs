@@ -556,8 +556,7 @@ pub fn finish(
         })
         .collect();
     let cloud = if opts.fuse_cloud {
-        retrofit_fuse::fuse(&fuse_views, &opts.fuse)
-            .map_err(PipelineError::Fuse)?
+        retrofit_fuse::fuse(&fuse_views, &opts.fuse).map_err(PipelineError::Fuse)?
     } else {
         FusedCloud::default()
     };
@@ -644,13 +643,12 @@ pub(crate) fn refine_view(
         num_coarse_planes: opts.plane_sweep.num_depths,
         selected,
     };
-    let out =
-        retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|source| {
-            PipelineError::Refine {
-                view: v.image.name.clone(),
-                source,
-            }
-        })?;
+    let out = retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|source| {
+        PipelineError::Refine {
+            view: v.image.name.clone(),
+            source,
+        }
+    })?;
     tracing::debug!(
         "{}: refined {} px in {} cells; wide search {} px, re-centred {}",
         v.image.name,

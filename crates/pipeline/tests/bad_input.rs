@@ -44,7 +44,7 @@ fn no_sparse_points_requires_a_depth_range() {
     }
     let err = reconstruct(&scene, &small_opts(), &NoProgress).expect_err("no depth range");
     assert!(matches!(err, PipelineError::NoDepthRange), "{err}");
-    assert!(err.to_string().contains("--depth-range"), "{err}");
+    assert!(err.to_string().contains("give a depth range"), "{err}");
     let mut o = small_opts();
     o.depth_range = Some((1.0, 20.0));
     let rec = reconstruct(&scene, &o, &NoProgress).expect("with --depth-range");

@@ -14,8 +14,8 @@
 //! leaderboard: `leaderboard.md`, `.csv` and `.json`.
 
 use super::reconstruct::reconstruct_scene;
-use crate::args::PipelineArgs;
 use super::{Context, out, print_json};
+use crate::args::PipelineArgs;
 use crate::exit::{BadInput, WithCode};
 use anyhow::{Context as _, Result};
 use clap::{CommandFactory as _, FromArgMatches as _};

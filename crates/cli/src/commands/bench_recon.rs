@@ -23,8 +23,8 @@
 //!
 //! Writes `results.json`, `tables.md` and the plots under `--out`.
 
-use crate::args::PipelineArgs;
 use super::{Context, out, print_json};
+use crate::args::PipelineArgs;
 use crate::args::{PresetArg, parse_number};
 use anyhow::{Context as _, Result};
 use plotters::prelude::*;

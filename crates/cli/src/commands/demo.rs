@@ -3,8 +3,8 @@
 //! scene's GT scans. Writes the scene, the cloud and the per-view PNGs under `--out`.
 
 use super::reconstruct::{print_summary, reconstruct_scene, summary_json};
-use crate::args::PipelineArgs;
 use super::{Context, out, print_json};
+use crate::args::PipelineArgs;
 use crate::args::{PresetArg, parse_length};
 use anyhow::Result;
 use serde_json::json;

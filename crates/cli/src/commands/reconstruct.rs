@@ -2,10 +2,11 @@
 
 use super::{Context, out, print_json};
 use crate::args::PipelineArgs;
+use crate::exit::BadInput;
 use crate::progress::Bars;
 use anyhow::{Context as _, Result};
 use retrofit_core::Map2;
-use retrofit_pipeline::Reconstruction;
+use retrofit_pipeline::{BackboneKind, ReconstructOptions, Reconstruction};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 

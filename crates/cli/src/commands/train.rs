@@ -2,8 +2,8 @@
 //! and the fusion gate on synthetic scenes with exact GT depth. The small JSON results are
 //! committed under `crates/select/weights/` and loaded by default.
 
-use crate::args::PipelineArgs;
 use super::{Context, out, print_json};
+use crate::args::PipelineArgs;
 use crate::args::PresetArg;
 use anyhow::{Context as _, Result};
 use retrofit_pipeline::training::{TrainingSamples, collect_training_samples};

@@ -18,5 +18,13 @@ pub fn check(err: IoError, kind: IoErrorKind, file: &Path, line: Option<usize>) 
         msg.starts_with(&prefix),
         "{msg:?} should start with {prefix:?}"
     );
-    msg
+    // the message with its whole source chain, as the CLI prints it (Display names no source)
+    let mut full = msg;
+    let mut source = std::error::Error::source(&err);
+    while let Some(s) = source {
+        full.push_str(": ");
+        full.push_str(&s.to_string());
+        source = s.source();
+    }
+    full
 }

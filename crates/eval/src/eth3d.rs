@@ -591,7 +591,27 @@ struct SphericalGrid {
     points: Vec<ScanPoint>,
     /// With `keep_index`: each point's index in the scan's input list.
     input_index: Option<Vec<u32>>,
+    /// The beam model's view of the cells that hold many coincident points: each such cell's
+    /// distinct points (see [`SphericalGrid::collapse_duplicates`]). Empty for most scans.
+    distinct: Distinct,
 }
+
+/// Cells whose points are mostly coincident, with their distinct points. The accuracy
+/// classification is a minimum and an "any" over a cell's points, so a repeated point changes
+/// nothing but the work: 1 M copies of one GT point would make every query near it visit 1 M
+/// points. Completeness keeps every copy (it counts them); only `classify` reads this.
+#[derive(Default)]
+struct Distinct {
+    /// Per cell, `0` (use the cell as it is) or `1 + k` for `points[start[k]..start[k+1]]`;
+    /// empty when no cell collapsed.
+    slot: Vec<u32>,
+    start: Vec<u32>,
+    points: Vec<ScanPoint>,
+}
+
+/// A cell is collapsed when it holds at least this many points and at most half of them are
+/// distinct: below it the visit is cheap anyway.
+const COLLAPSE_MIN_POINTS: usize = 64;
 
 const NUM_CELLS: usize = (CELLS_AZIMUTH * CELLS_INCLINATION) as usize;
 
@@ -613,6 +633,7 @@ impl SphericalGrid {
             cell_start: Vec::new(),
             points: Vec::new(),
             input_index: None,
+            distinct: Distinct::default(),
         };
         // Bucket of every point; u32::MAX for a non-finite one.
         let cells: Vec<u32> = scan
@@ -674,12 +695,75 @@ impl SphericalGrid {
         g.cell_start = start;
         g.points = pts;
         g.input_index = keep_index.then_some(index);
+        g.collapse_duplicates();
         (g, skipped)
+    }
+
+    /// Fills [`Self::distinct`]: for every cell of at least [`COLLAPSE_MIN_POINTS`] points of
+    /// which at most half are distinct (bitwise), its distinct points in a first-seen order.
+    fn collapse_duplicates(&mut self) {
+        let bits = |s: &ScanPoint| s.p.map(f32::to_bits);
+        let heavy: Vec<usize> = (0..NUM_CELLS)
+            .filter(|&c| self.cell(c).len() >= COLLAPSE_MIN_POINTS)
+            .collect();
+        let collapsed: Vec<(usize, Vec<ScanPoint>)> = heavy
+            .par_iter()
+            .filter_map(|&c| {
+                let cell = self.cell(c);
+                let mut keys: Vec<([u32; 3], u32)> = cell
+                    .iter()
+                    .enumerate()
+                    .map(|(i, s)| (bits(s), i as u32))
+                    .collect();
+                keys.sort_unstable();
+                keys.dedup_by_key(|k| k.0);
+                if keys.len() * 2 > cell.len() {
+                    return None;
+                }
+                let mut first: Vec<u32> = keys.iter().map(|k| k.1).collect();
+                first.sort_unstable();
+                Some((c, first.iter().map(|&i| cell[i as usize]).collect()))
+            })
+            .collect();
+        if collapsed.is_empty() {
+            return;
+        }
+        let mut d = Distinct {
+            slot: vec![0; NUM_CELLS],
+            start: vec![0],
+            points: Vec::new(),
+        };
+        for (k, (c, pts)) in collapsed.into_iter().enumerate() {
+            d.slot[c] = k as u32 + 1;
+            d.points.extend(pts);
+            d.start.push(d.points.len() as u32);
+        }
+        tracing::debug!(
+            "ETH3D accuracy: {} cells of coincident scan points collapsed to {} points",
+            d.start.len() - 1,
+            d.points.len()
+        );
+        self.distinct = d;
+    }
+
+    /// The points of cell `c` that the beam model visits: the cell's distinct points where it
+    /// was collapsed, else the whole cell.
+    #[inline(always)]
+    fn beam_cell(&self, c: usize) -> &[ScanPoint] {
+        match self.distinct.slot.get(c) {
+            Some(&k) if k > 0 => {
+                let k = k as usize - 1;
+                &self.distinct.points
+                    [self.distinct.start[k] as usize..self.distinct.start[k + 1] as usize]
+            }
+            _ => self.cell(c),
+        }
     }
 
     /// Heap bytes of a grid over `n` points.
     fn memory_bytes(n: usize, keep_index: bool) -> usize {
-        (NUM_CELLS + 2) * 4 * 2 + n * (16 + 4 + if keep_index { 4 } else { 0 })
+        // + the collapsed cells at worst: a slot per cell and half of the points again
+        (NUM_CELLS + 2) * 4 * 2 + NUM_CELLS * 4 + n * (16 + 4 + 8 + if keep_index { 4 } else { 0 })
     }
 
     /// The official `CellCoordinatesWithoutWrap`: azimuth floor-like (truncation, −1 for
@@ -749,7 +833,7 @@ fn classify(p: &[f32; 3], grid: &SphericalGrid, par: &Params) -> (usize, bool) {
     for ci in ci0..=ci1 {
         for ca in ca0..=ca1 {
             let c = (imod(ca, CELLS_AZIMUTH) + CELLS_AZIMUTH * ci) as usize;
-            for s in grid.cell(c) {
+            for s in grid.beam_cell(c) {
                 let dir = s.dir();
                 let along = dot3(&dir, p);
                 if along < 0.0 {
@@ -1096,6 +1180,33 @@ pub fn eth3d_cloud_file_suffix(tolerance: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn coincident_scan_points_collapse_for_the_beam_model_only() {
+        let mut scan = vec![[1.0f32, 2.0, 3.0]; 1000];
+        scan.extend((0..40).map(|i| [1.0, 2.0, 3.0 + i as f32 * 1e-6]));
+        scan.extend(vec![[-4.0f32, 0.5, 0.25]; 63]); // under the threshold: kept as it is
+        let n = scan.len();
+        let (g, skipped) = SphericalGrid::new(scan, true);
+        assert_eq!((skipped, g.points.len()), (0, n));
+        let c = |p: [f32; 3]| {
+            let r = dot3(&p, &p).sqrt();
+            let (az, inc) = angles(&p, r);
+            let (ca, ci) = g.coords_without_wrap(az, inc);
+            (imod(ca, CELLS_AZIMUTH) + CELLS_AZIMUTH * ci) as usize
+        };
+        let heavy = c([1.0, 2.0, 3.0]);
+        assert_eq!(g.cell(heavy).len(), 1040);
+        let distinct = g.beam_cell(heavy);
+        assert_eq!(
+            distinct.len(),
+            40,
+            "one copy of the repeated point and 39 others"
+        );
+        assert_eq!(distinct[0].p, [1.0, 2.0, 3.0]);
+        let light = c([-4.0, 0.5, 0.25]);
+        assert_eq!(g.beam_cell(light).len(), 63);
+    }
 
     #[test]
     fn cell_coord_is_floor() {

@@ -8,15 +8,15 @@
 # and the tables are copied into benchmarks/ by hand after a run. Set CARGO_TARGET_DIR as usual.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release -p retrofit-cli
-bin="${CARGO_TARGET_DIR:-target}/release/retrofit"
+cargo build --release -p retrofit-bench-recon
+bin="${CARGO_TARGET_DIR:-target}/release/retrofit-bench-recon"
 echo "uptime: $(uptime)"
 if [[ "${1:-synthetic}" == "real" ]]; then
   data="../shared/data"
-  "$bin" bench-recon --scene "$data/fountain-P11" --out out/bench-recon-fountain ${NO_DENSE:+--no-dense}
-  "$bin" bench-recon --scene "$data/templeSparseRing" --out out/bench-recon-temple ${NO_DENSE:+--no-dense}
+  "$bin" --scene "$data/fountain-P11" --out out/bench-recon-fountain ${NO_DENSE:+--no-dense}
+  "$bin" --scene "$data/templeSparseRing" --out out/bench-recon-temple ${NO_DENSE:+--no-dense}
 else
-  "$bin" bench-recon --out out/bench-recon --width 2048 --height 1365 --views 5 --seed 7 \
+  "$bin" --out out/bench-recon --width 2048 --height 1365 --views 5 --seed 7 \
     ${NO_DENSE:+--no-dense} ${F1_CURVES:+--f1-curves}
 fi
 echo "uptime: $(uptime)"

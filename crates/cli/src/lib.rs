@@ -8,6 +8,7 @@ mod args;
 mod commands;
 mod exit;
 mod output;
+pub mod procstat;
 mod progress;
 
 use clap::{Parser, Subcommand};
@@ -44,8 +45,6 @@ enum Command {
     Demo(commands::demo::Args),
     /// Fit the learned selector and the fusion gate on synthetic scenes with ground truth.
     TrainGate(commands::train::Args),
-    /// The reconstruction benchmark: coarse / sparse / dense, ablations and selector curves.
-    BenchRecon(commands::bench_recon::Args),
     /// Run a manifest of scenes × configurations (sharded: --shard I/N|auto); `bench merge DIR`
     /// writes the leaderboard.
     Bench(commands::bench::Args),
@@ -54,6 +53,60 @@ enum Command {
 /// The command-line parser (for the help snapshots of the tests).
 pub fn command() -> clap::Command {
     <Cli as clap::CommandFactory>::command()
+}
+
+/// What a tool built on this CLI needs (the benchmarks' `retrofit-bench-recon`, which is not part
+/// of the product binary): the typed pipeline arguments, the output and progress helpers, the
+/// `/proc` readers, and [`harness::main`], which gives it the same global flags, logging, exit
+/// codes and stdout handling as `retrofit`.
+pub mod harness {
+    pub use crate::args::{PipelineArgs, PresetArg, parse_number, read_weights};
+    pub use crate::commands::synth::{Args as SynthArgs, options as synth_options};
+    pub use crate::commands::{Context, out, print_json};
+    pub use crate::procstat;
+    pub use crate::progress::Bars;
+    use std::process::ExitCode;
+
+    #[derive(Debug, clap::Parser)]
+    struct Tool<A: clap::Args> {
+        /// Print results as one JSON object on stdout (logs go to stderr).
+        #[arg(long, global = true)]
+        json: bool,
+        /// More logging (-v: debug, -vv: trace). RUST_LOG overrides.
+        #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+        verbose: u8,
+        /// Only warnings and errors, no progress bars.
+        #[arg(short, long, global = true)]
+        quiet: bool,
+        #[command(flatten)]
+        args: A,
+    }
+
+    /// Parse `A` (named `name`, described by `about`) with the global flags of `retrofit`, run
+    /// `run`, report an error once and return the exit code, exactly as `retrofit` does.
+    pub fn main<A: clap::Args>(
+        name: &'static str,
+        about: &'static str,
+        run: impl FnOnce(&Context, A) -> anyhow::Result<()>,
+    ) -> ExitCode {
+        use clap::{CommandFactory, FromArgMatches};
+        let cmd = Tool::<A>::command().name(name).bin_name(name).about(about);
+        let tool = match cmd
+            .try_get_matches()
+            .and_then(|m| Tool::<A>::from_arg_matches(&m))
+        {
+            Ok(t) => t,
+            Err(e) => return crate::exit::usage(&e),
+        };
+        crate::progress::init_logging(tool.verbose, tool.quiet);
+        let ctx = Context { json: tool.json };
+        let result =
+            run(&ctx, tool.args).and_then(|()| crate::output::finish().map_err(anyhow::Error::new));
+        match result {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(err) => crate::exit::report(&err),
+        }
+    }
 }
 
 /// Parse the arguments, run the command, report an error once and return the exit code.
@@ -74,7 +127,6 @@ pub fn main() -> ExitCode {
         Command::Reconstruct(a) => commands::reconstruct::run(&ctx, a),
         Command::Demo(a) => commands::demo::run(&ctx, a),
         Command::TrainGate(a) => commands::train::run(&ctx, a),
-        Command::BenchRecon(a) => commands::bench_recon::run(&ctx, a),
         Command::Bench(a) => commands::bench::run(&ctx, a),
     };
     // The command's own error first; else how writing its results went.

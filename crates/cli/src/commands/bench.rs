@@ -295,7 +295,7 @@ fn run_pair(
     let scene = &m.scenes[p.scene];
     let config = &m.configs[p.config];
     let cloud = clouds_dir.join(format!("{}.ply", p.key));
-    let cpu0 = cpu_s();
+    let cpu0 = crate::procstat::cpu_s();
     let t0 = Instant::now();
     let (_, rec) = reconstruct_scene(&scene.path, scene.calibration.as_deref(), args, &cloud)?;
     let reconstruct_s = t0.elapsed().as_secs_f64();
@@ -303,7 +303,7 @@ fn run_pair(
     let eth = super::eval::eth3d_on_points(&rec.cloud.positions, &checked.gt, m.tolerances.clone())
         .with_context(|| format!("evaluating against {}", checked.gt.display()))?;
     let eval_s = t1.elapsed().as_secs_f64();
-    let cpu = cpu0.zip(cpu_s()).map(|(a, b)| b - a);
+    let cpu = cpu0.zip(crate::procstat::cpu_s()).map(|(a, b)| b - a);
     Ok(PairResult {
         format: RESULT_FORMAT.into(),
         scene: scene.name.clone(),
@@ -323,19 +323,6 @@ fn run_pair(
         host,
         options: flags(m, config)?,
     })
-}
-
-/// This process's CPU time (user + system, all threads) in seconds, from `/proc/self/stat`.
-fn cpu_s() -> Option<f64> {
-    cpu_of_stat(&std::fs::read_to_string("/proc/self/stat").ok()?)
-}
-
-/// utime + stime of a `/proc/PID/stat` line (fields 14 and 15), in seconds (`USER_HZ` = 100).
-fn cpu_of_stat(stat: &str) -> Option<f64> {
-    // the command name (field 2) may hold spaces and parentheses: count from its last ')'
-    let f: Vec<&str> = stat[stat.rfind(')')? + 1..].split_whitespace().collect();
-    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
 }
 
 /// The scene opens, it has GT scans; its pixel count weights its pairs.
@@ -619,13 +606,5 @@ mod tests {
                 p.display()
             );
         }
-    }
-
-    #[test]
-    fn cpu_of_a_stat_line() {
-        // pid (comm) state ppid pgrp session tty tpgid flags minflt cminflt majflt cmajflt utime stime
-        let stat = "42 (a (b) c) R 1 42 42 0 -1 4194304 100 0 0 0 250 50 0 0 20 0 3 0";
-        assert_eq!(cpu_of_stat(stat), Some(3.0));
-        assert_eq!(cpu_of_stat("garbage"), None);
     }
 }

@@ -1,7 +1,6 @@
 //! One module per subcommand.
 
 pub mod bench;
-pub mod bench_recon;
 pub mod demo;
 pub mod eval;
 pub mod info;

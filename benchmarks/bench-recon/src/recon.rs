@@ -1,4 +1,4 @@
-//! `retrofit bench-recon`: the reconstruction benchmark (issue 4), one reproducible harness.
+//! `retrofit-bench-recon`: the reconstruction benchmark (issue 4), one reproducible harness.
 //!
 //! On a scene with GT (by default a synthetic thin-structure scene it generates, ≥ 2048 px
 //! wide): the low-resolution backbone runs **once** and its output is kept in memory
@@ -23,11 +23,15 @@
 //!
 //! Writes `results.json`, `tables.md` and the plots under `--out`.
 
-use super::{Context, out, print_json};
-use crate::args::PipelineArgs;
-use crate::args::{PresetArg, parse_number};
 use anyhow::{Context as _, Result};
 use plotters::prelude::*;
+use retrofit_cli::harness::procstat::{
+    cpu_s, load_average, peak_mib, reset_peak, rss_mib, steal_s,
+};
+use retrofit_cli::harness::{
+    Bars, Context, PipelineArgs, PresetArg, SynthArgs, out, parse_number, print_json, read_weights,
+    synth_options,
+};
 use retrofit_core::Map2;
 use retrofit_eval::{Eth3dOptions, GtScan, NnOptions};
 use retrofit_pipeline::{Mode, NoProgress, Prepared, ReconstructOptions, Reconstruction};
@@ -74,47 +78,6 @@ pub struct Args {
     pub pipeline: PipelineArgs,
 }
 
-/// Peak resident memory of this process (VmHWM) in MiB, if readable.
-fn peak_mib() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
-}
-
-/// Current resident memory (VmRSS) in MiB, if readable.
-fn rss_mib() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmRSS:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
-}
-
-/// Linux's clock tick of `/proc` CPU times (`USER_HZ`, 100 on every mainstream architecture).
-const USER_HZ: f64 = 100.0;
-
-/// This process's CPU time (user + system, all threads) in seconds, from `/proc/self/stat`.
-fn cpu_s() -> Option<f64> {
-    parse_cpu_s(&std::fs::read_to_string("/proc/self/stat").ok()?)
-}
-
-/// utime + stime of a `/proc/PID/stat` line, in seconds.
-fn parse_cpu_s(stat: &str) -> Option<f64> {
-    // after the ")" of the command name (which may hold spaces and parentheses) come fields
-    // 3.. (state); utime is field 14, stime 15
-    let f: Vec<&str> = stat[stat.rfind(')')? + 1..].split_whitespace().collect();
-    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / USER_HZ)
-}
-
-/// CPU time the hypervisor has stolen from this machine (all CPUs) in seconds, from
-/// `/proc/stat`: on a shared VM it says how much of a slow run was the host's doing.
-fn steal_s() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/stat").ok()?;
-    let line = s.lines().find(|l| l.starts_with("cpu "))?;
-    Some(line.split_whitespace().nth(8)?.parse::<f64>().ok()? / USER_HZ)
-}
-
 /// This process's CPU seconds and the machine's stolen seconds, where `/proc` has them: as
 /// counters ([`Cpu::now`]) or as what a span of work spent ([`Cpu::since`]).
 #[derive(Debug, Clone, Copy)]
@@ -147,17 +110,6 @@ impl Cpu {
             steal: self.steal.zip(other.steal).map(|(a, b)| f(a, b)),
         }
     }
-}
-
-/// Reset VmHWM to the current RSS (Linux `clear_refs` 5); false where unsupported.
-fn reset_peak() -> bool {
-    std::fs::write("/proc/self/clear_refs", "5").is_ok()
-}
-
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "unknown".into())
 }
 
 /// Pooled counts of GT-valid pixels and of those with relative error > 1 %.
@@ -426,7 +378,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         None => {
             let dir = args.out.join("scene");
             if !dir.join("dslr_scan_eval").exists() {
-                let sa = super::synth::Args {
+                let sa = SynthArgs {
                     preset: args.preset,
                     out: dir.clone(),
                     width: args.width,
@@ -434,7 +386,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
                     views: args.views,
                     seed: args.seed,
                 };
-                let so = super::synth::options(&sa)?;
+                let so = synth_options(&sa)?;
                 tracing::info!("synthesising {}x{} x {}", so.width, so.height, so.num_views);
                 let synth = retrofit_synth::generate(&so)?;
                 retrofit_synth::write_eth3d(&synth, &dir)?;
@@ -451,7 +403,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     let mut base = pargs.to_options()?;
     base.mode = Mode::Sparse;
     base.keep_maps = gt.is_some();
-    let bars = crate::progress::Bars::default();
+    let bars = Bars::default();
 
     // Dense first: its own (full-resolution) preparation, dropped before the rest.
     let dense: Option<(Reconstruction, Option<f64>, Cpu)> = if args.no_dense {
@@ -468,7 +420,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         Some((rec, peak_mib(), c0.since()))
     };
     if let Some(dir) = &weights_dir {
-        let (m, g) = crate::args::read_weights(dir)?;
+        let (m, g) = read_weights(dir)?;
         base.selector_model = Some(m);
         base.gate = Some(g);
     }
@@ -1048,33 +1000,4 @@ fn plot_curves(dir: &Path, r: &Value, fractions: &[f64]) -> Result<()> {
         }
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn cpu_time_from_proc_stat() {
-        // a command name with a space and a ")" in it; utime 1234, stime 56 ticks
-        let line = "4242 (my (odd) prog) R 1 4242 4242 0 -1 4194304 100 0 0 0 1234 56 0 0 20 0 3 0";
-        assert_eq!(parse_cpu_s(line), Some(12.9));
-        assert_eq!(parse_cpu_s("4242 (short) R 1 2"), None);
-        if std::path::Path::new("/proc/self/stat").exists() {
-            // busy work shows up as CPU time (within 10 s of wall time, however loaded)
-            let before = cpu_s().expect("this process's CPU time");
-            let t = Instant::now();
-            let mut x = 0u64;
-            while cpu_s().expect("cpu") - before < 0.05 && t.elapsed().as_secs() < 10 {
-                for _ in 0..100_000 {
-                    x = x.wrapping_add(std::hint::black_box(1));
-                }
-            }
-            std::hint::black_box(x);
-            assert!(
-                cpu_s().expect("cpu") - before >= 0.05,
-                "no CPU time counted"
-            );
-        }
-    }
 }

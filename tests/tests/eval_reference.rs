@@ -1,7 +1,7 @@
 //! `retrofit eval` against the official ETH3D evaluator's exact output in
 //! ../shared/eth3d-reference, through the binary (flags, output format, exit codes).
 
-use retrofit_tests::shared_dir;
+use retrofit_testkit::shared_dir;
 use std::path::Path;
 use std::process::Command;
 

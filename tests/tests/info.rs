@@ -1,6 +1,6 @@
 //! `retrofit info` on the real scenes in ../shared/data.
 
-use retrofit_tests::shared_dir;
+use retrofit_testkit::shared_dir;
 use std::process::Command;
 
 fn retrofit() -> Command {

@@ -1,11 +1,23 @@
 //! A run killed with SIGKILL (or SIGTERM) while writing a large PLY leaves the old file or none,
 //! never a truncated one, and no temporary file.
+//!
+//! The file has 3M points (57 MB, a fraction of a second to write); `RETROFIT_SLOW_TESTS=1`
+//! makes it 30M points (570 MB, seconds), the size the defect was found at.
 
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 const HELPER: &str = env!("CARGO_BIN_EXE_write-big-ply");
+
+/// Points of the PLY that is killed mid-write.
+fn num_points() -> usize {
+    if std::env::var_os("RETROFIT_SLOW_TESTS").is_some_and(|v| v == "1") {
+        30_000_000
+    } else {
+        3_000_000
+    }
+}
 
 fn temp_files(dir: &Path) -> Vec<String> {
     std::fs::read_dir(dir)
@@ -38,7 +50,7 @@ fn writing(dir: &Path, pid: u32) -> bool {
 fn kill_while_writing(dir: &Path, target: &Path, signal: &str) {
     let mut child = Command::new(HELPER)
         .arg(target)
-        .arg("30000000") // 30M points ≈ 480 MB: seconds to write on this machine
+        .arg(num_points().to_string())
         .spawn()
         .expect("spawn");
     // Wait until the temporary file exists and has grown, then kill.
@@ -74,7 +86,7 @@ fn sigkill_mid_write_never_leaves_a_truncated_ply() {
     kill_while_writing(dir.path(), &target, "KILL");
     if target.exists() {
         let c = retrofit_io::ply::read_ply(&target).expect("a complete file");
-        assert_eq!(c.positions.len(), 30_000_000);
+        assert_eq!(c.positions.len(), num_points());
     }
 
     // An old file: afterwards it is intact (or completely replaced).
@@ -86,7 +98,7 @@ fn sigkill_mid_write_never_leaves_a_truncated_ply() {
     kill_while_writing(dir.path(), &target, "KILL");
     let c = retrofit_io::ply::read_ply(&target).expect("old or new, complete");
     assert!(
-        c.positions.len() == 10 || c.positions.len() == 30_000_000,
+        c.positions.len() == 10 || c.positions.len() == num_points(),
         "{}",
         c.positions.len()
     );
@@ -105,7 +117,7 @@ fn sigterm_mid_write_leaves_no_temporary_file() {
         kill_while_writing(dir.path(), &target, signal);
         if target.exists() {
             let c = retrofit_io::ply::read_ply(&target).expect("a complete file");
-            assert_eq!(c.positions.len(), 30_000_000);
+            assert_eq!(c.positions.len(), num_points());
             std::fs::remove_file(&target).expect("rm");
         }
     }

@@ -190,3 +190,55 @@ fn two_views_align_on_the_sparse_keypoints() {
     let pts = retrofit_io::ply::read_ply_positions(&ply).expect("ply");
     assert!(pts.iter().all(|p| p.iter().all(|v| v.is_finite())));
 }
+
+/// The CPU wheel has no CUDA: `--onnx-provider cuda` warns and gives the CPU's cloud bit for bit;
+/// with `--onnx-provider-strict` it is a clear error (exit 1, no cloud). A missing `--model` file
+/// is bad input (exit 1) that names the file once.
+#[test]
+fn a_missing_provider_falls_back_or_fails_when_strict() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scene = synth(dir.path(), 4);
+    let (cpu, cuda) = (dir.path().join("cpu.ply"), dir.path().join("cuda.ply"));
+    let m = model("tiny_backbone.onnx");
+    reconstruct(&scene, &m, &cpu, &[]);
+    let o = retrofit()
+        .args(["--json", "reconstruct"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(&cuda)
+        .args(["--backbone", "onnx", "--onnx-provider", "cuda", "--model"])
+        .arg(&m)
+        .output()
+        .expect("runs");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("CUDAExecutionProvider is not available") && err.contains("CPU"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(&cpu).expect("cpu ply"),
+        std::fs::read(&cuda).expect("cuda ply")
+    );
+
+    let strict = dir.path().join("strict.ply");
+    let o = run_reconstruct(
+        &scene,
+        &m,
+        &strict,
+        &["--onnx-provider", "tensorrt", "--onnx-provider-strict"],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("TensorrtExecutionProvider is not available"),
+        "{err}"
+    );
+    assert!(!strict.exists());
+
+    let o = run_reconstruct(&scene, &dir.path().join("none.onnx"), &strict, &[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(err.matches("none.onnx").count(), 1, "{err}");
+    assert!(err.contains("No such file or directory"), "{err}");
+}

@@ -6,7 +6,7 @@
 use retrofit_backbone::{PlaneSweepOptions, sweep_view};
 use std::time::Instant;
 
-mod support;
+use retrofit_testkit::bench_views as support;
 
 fn peak_rss_mb() -> Option<f64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;

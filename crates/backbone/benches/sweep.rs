@@ -3,7 +3,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use retrofit_backbone::{PlaneSweepOptions, sweep_view};
 use std::hint::black_box;
 
-mod support;
+use retrofit_testkit::bench_views as support;
 
 fn bench(c: &mut Criterion) {
     let views = support::inputs(512, 341);

@@ -1,6 +1,5 @@
 //! The plane sweep on analytic scenes with exact GT.
-#[path = "../../stereo/tests/support/scene.rs"]
-mod scene;
+use retrofit_testkit::planes as scene;
 
 use retrofit_backbone::{
     BackboneError, PlaneSweep, PlaneSweepOptions, depth_hypotheses, sweep_view,

@@ -80,6 +80,7 @@ mod tests {
     }
 
     proptest! {
+        #![proptest_config(retrofit_testkit::proptest_config(256))]
         #[test]
         fn softmax_entropy_matches_two_step(logits in proptest::collection::vec(-20.0f32..20.0, 2..64), t in 0.05f32..5.0) {
             let mut q = logits.clone();

@@ -14,8 +14,7 @@ use retrofit_eval::{
 };
 use std::hint::black_box;
 
-#[path = "support/room.rs"]
-mod room;
+use retrofit_testkit::room;
 use room::{ROOM, cast};
 
 fn noise(rng: &mut ChaCha8Rng, sigma: f32) -> f32 {

@@ -9,13 +9,7 @@ use retrofit_eval::{
 use std::path::{Path, PathBuf};
 
 fn reference_dir() -> PathBuf {
-    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/eth3d-reference/small");
-    assert!(
-        d.is_dir(),
-        "reference data missing: {} (expected the shared/ folder beside the repo)",
-        d.display()
-    );
-    d
+    retrofit_testkit::shared_dir().join("eth3d-reference/small")
 }
 
 /// Private minimal reader for binary little-endian PLYs whose vertex element starts with

@@ -47,7 +47,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 12, ..ProptestConfig::default() })]
+    #![proptest_config(retrofit_testkit::proptest_config(12))]
 
     #[test]
     fn nn_mode_matches_brute_force(seed in 0u64..1_000_000) {
@@ -350,4 +350,69 @@ fn brute_accuracy(recon: &[[f32; 3]], cls: &[Vec<AccuracyClass>], inv: f32) -> V
             }
         })
         .collect()
+}
+
+/// Scan points repeated hundreds of times (a tool that writes invalid returns as one point, or a
+/// scan concatenated with itself) leave every classification and score as the brute-force
+/// definitions give them: the collapse of coincident points is a shortcut, not an approximation.
+#[test]
+fn eth3d_with_coincident_scan_points_matches_brute_force() {
+    for seed in [3u64, 17, 99] {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (mut scans, mut recon) = scene(&mut rng);
+        for s in &mut scans {
+            let picks: Vec<[f32; 3]> = (0..4)
+                .map(|_| s.points_in_scan[rng.random_range(0..s.points_in_scan.len())])
+                .collect();
+            for p in &picks {
+                s.points_in_scan.extend(std::iter::repeat_n(*p, 700));
+            }
+        }
+        let gt = eth3d_gt_points_global(&scans);
+        // reconstruction points on and around the repeated ones
+        for _ in 0..300 {
+            let g = gt[gt.len() - 1 - rng.random_range(0..2800)];
+            let e = rng.random_range(0.0f32..0.03);
+            recon.push([g[0] + e, g[1] - e * 0.5, g[2] + e * 0.25]);
+        }
+        let opts = Eth3dOptions {
+            tolerances: vec![0.002, 0.005, 0.01, 0.05],
+            voxel_size: 0.02,
+            ..Eth3dOptions::default()
+        };
+        let r = evaluate_eth3d(&recon, &scans, &opts, true).expect("eval");
+        let tol_sq: Vec<f32> = opts
+            .tolerances
+            .iter()
+            .map(|&t| {
+                let t = t as f32;
+                t * t
+            })
+            .collect();
+        let inv = (1.0 / (opts.voxel_size as f32) as f64) as f32;
+        let cls = brute_accuracy_classes(&recon, &scans, &opts, &tol_sq);
+        let rc = r.recon_classes.as_ref().expect("per point");
+        for t in 0..tol_sq.len() {
+            for i in 0..recon.len() {
+                assert_eq!(
+                    rc[t][i], cls[t][i],
+                    "seed {seed}: recon point {i} tolerance {t}"
+                );
+            }
+        }
+        let acc = brute_accuracy(&recon, &cls, inv);
+        for t in 0..tol_sq.len() {
+            assert!(
+                (r.accuracy[t] - acc[t]).abs() < 1e-6,
+                "seed {seed}: accuracy {} vs {}",
+                r.accuracy[t],
+                acc[t]
+            );
+        }
+        assert_eq!(
+            r.num_gt_points,
+            gt.len(),
+            "every copy still counts for completeness"
+        );
+    }
 }

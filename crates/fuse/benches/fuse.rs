@@ -7,8 +7,7 @@
 //! to skip the large case.
 #![allow(clippy::unwrap_used)]
 
-#[path = "../tests/common/mod.rs"]
-mod common;
+use retrofit_testkit::quads as common;
 
 use common::{Quad, Scene, View, arc_views, views_as_fuse};
 use criterion::{Criterion, criterion_group, criterion_main};

@@ -1,6 +1,6 @@
 //! Fusion against exact ground truth: analytic depth maps of planar scenes.
 
-mod common;
+use retrofit_testkit::quads as common;
 
 use common::{View, arc_views, single_plane, two_planes, views_as_fuse};
 use retrofit_core::{Camera, Map2, Vec3};

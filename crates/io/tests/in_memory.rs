@@ -31,14 +31,8 @@ fn same<T: PartialEq + std::fmt::Debug>(a: retrofit_io::Result<T>, b: retrofit_i
 #[test]
 fn ply_parse_equals_read_on_the_corpus_and_real_clouds() {
     let mut paths = files("../../tests/corpus/ply", "ply");
-    paths.push(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../../shared/eth3d-reference/small/recon.ply"),
-    );
-    paths.push(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../../shared/eth3d-reference/small/variants/half.ply"),
-    );
+    paths.push(retrofit_testkit::shared_dir().join("eth3d-reference/small/recon.ply"));
+    paths.push(retrofit_testkit::shared_dir().join("eth3d-reference/small/variants/half.ply"));
     let mut ok = 0;
     for p in &paths {
         let bytes = std::fs::read(p).expect("read");
@@ -86,10 +80,7 @@ fn pfm_and_mlp_parse_equal_read_on_the_corpus() {
         same(depth::parse_pfm(&bytes, &p), depth::read_pfm(&p));
     }
     let mut mlps = files("../../tests/corpus/mlp", "mlp");
-    mlps.push(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../../shared/eth3d-reference/small/gt/scan_alignment.mlp"),
-    );
+    mlps.push(retrofit_testkit::shared_dir().join("eth3d-reference/small/gt/scan_alignment.mlp"));
     for p in mlps {
         let bytes = std::fs::read(&p).expect("read");
         match mlp::read_mlp(&p) {
@@ -104,8 +95,8 @@ fn pfm_and_mlp_parse_equal_read_on_the_corpus() {
 
 #[test]
 fn colmap_parse_equals_read_on_a_real_model_text_and_binary() {
-    let calib = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/data/templeSparseRing/dslr_calibration_undistorted");
+    let calib =
+        retrofit_testkit::shared_dir().join("data/templeSparseRing/dslr_calibration_undistorted");
     let model = colmap::read_model_text(&calib).expect("real model");
     let text = |f: &str| std::fs::read(calib.join(f)).expect("read");
     assert_eq!(

@@ -1,17 +1,8 @@
 //! Loads of the real files in ../shared.
 
 use retrofit_io::{colmap, eth3d, mlp, ply};
-use std::path::{Path, PathBuf};
 
-fn shared() -> PathBuf {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared");
-    assert!(
-        p.is_dir(),
-        "the shared reference folder {} is missing",
-        p.display()
-    );
-    p
-}
+use retrofit_testkit::shared_dir as shared;
 
 #[test]
 fn fountain_scene_loads() {

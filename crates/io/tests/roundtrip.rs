@@ -7,17 +7,8 @@ use retrofit_core::{
     Camera, CameraModel, Image, Map2, Point2D, Point3D, Rigid3, SparseModel, Vec2, Vec3,
 };
 use retrofit_io::{IoErrorKind, colmap, depth, eth3d, mlp};
-use std::path::{Path, PathBuf};
 
-fn shared() -> PathBuf {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared");
-    assert!(
-        p.is_dir(),
-        "the shared reference folder {} is missing",
-        p.display()
-    );
-    p
-}
+use retrofit_testkit::shared_dir as shared;
 
 fn random_rigid(rng: &mut ChaCha8Rng) -> Rigid3 {
     let axis = Vec3::new(

@@ -1,6 +1,5 @@
 //! Sparse refinement on analytic scenes with exact GT.
-#[path = "../../stereo/tests/support/scene.rs"]
-mod scene;
+use retrofit_testkit::planes as scene;
 
 use retrofit_core::{BackboneView, Camera, Map2, Rigid3, UncertaintySource, Vec3};
 use retrofit_refine::{RefineError, RefineInput, RefineOptions, RefineView, refine_sparse};

@@ -250,6 +250,7 @@ mod tests {
     }
 
     proptest! {
+        #![proptest_config(retrofit_testkit::proptest_config(256))]
         #[test]
         fn fitted_calibration_is_monotone_and_in_unit_interval(
             data in proptest::collection::vec((-50.0f32..50.0, any::<bool>()), 1..600),

@@ -438,6 +438,7 @@ mod tests {
     }
 
     proptest::proptest! {
+        #![proptest_config(retrofit_testkit::proptest_config(256))]
         #[test]
         fn radix_top_k_matches_the_sorting_oracle(
             vals in proptest::collection::vec(proptest::prop_oneof![

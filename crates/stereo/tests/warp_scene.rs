@@ -1,6 +1,5 @@
 //! Homography warping against point projection on an analytic scene.
-#[path = "support/scene.rs"]
-mod scene;
+use retrofit_testkit::planes as scene;
 
 use retrofit_core::{Camera, Vec3};
 use retrofit_stereo::{FrontoParallelWarp, plane_sweep_homography, warp_bilinear, zncc_box};

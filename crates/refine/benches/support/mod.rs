@@ -1,8 +1,7 @@
 //! Shared setup of the refine benches: the 2048×1365 synthetic scene of the backbone benches,
 //! its coarse 512×341 sweep (D = 128), and selections of a given fraction of the pixels.
 #![allow(dead_code)]
-#[path = "../../../backbone/benches/support/mod.rs"]
-pub mod scene_views;
+pub use retrofit_testkit::bench_views as scene_views;
 
 use retrofit_backbone::{PlaneSweepOptions, sweep_view};
 use retrofit_core::{BackboneInput, BackboneView, Camera, Map2, Rigid3};

@@ -1,7 +1,6 @@
 //! Tiny analytic scenes for tests: textured planes rendered exactly (ray–plane intersection and
-//! a procedural texture of the hit point) into pinhole views with known poses. Shared by the
-//! tests of retrofit-stereo, retrofit-backbone and retrofit-refine (included with `#[path]`).
-#![allow(dead_code)]
+//! a procedural texture of the hit point) into pinhole views with known poses. Used by the
+//! tests of retrofit-stereo, retrofit-backbone and retrofit-refine.
 
 use retrofit_core::nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 use retrofit_core::{Camera, Map2, Rigid3, Vec3};

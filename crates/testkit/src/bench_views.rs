@@ -1,11 +1,8 @@
-//! A synthetic scene for the benches: textured background and foreground planes and a slanted
+//! The synthetic scene of the backbone and refine benches: textured background and foreground planes and a slanted
 //! plane, seen by a reference and four source views.
-#![allow(dead_code)]
-#[path = "../../../stereo/tests/support/scene.rs"]
-pub mod scene;
 
+use crate::planes::{Plane, look_at, render, to_rgb};
 use retrofit_core::{BackboneInput, Camera, Vec3};
-use scene::{Plane, look_at, render, to_rgb};
 
 pub const NEAR: f64 = 2.5;
 pub const FAR: f64 = 8.0;

@@ -1,6 +1,5 @@
 //! Synthetic scenes with exact ground truth: planar rectangles, pinhole cameras, depth maps by
-//! ray–rectangle intersection. Shared by the integration tests and the benchmark.
-#![allow(dead_code)]
+//! ray–rectangle intersection. Used by the fusion tests and benchmark.
 
 use rayon::prelude::*;
 use retrofit_core::nalgebra::{Matrix3, Rotation3, UnitQuaternion};
@@ -229,7 +228,6 @@ pub fn single_plane() -> Scene {
         )],
     }
 }
-
 pub fn views_as_fuse<'a>(views: &'a [View]) -> Vec<retrofit_fuse::FuseView<'a>> {
     views
         .iter()

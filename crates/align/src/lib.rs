@@ -8,12 +8,14 @@
 //!
 //! All transforms are returned as `dst_from_src` ([`retrofit_core::Sim3`]). This crate does no I/O.
 
+pub mod calib;
 pub mod error;
 pub mod icp;
 pub mod kdtree;
 pub mod point;
 pub mod umeyama;
 
+pub use calib::{CalibAlignOptions, align_to_calibration};
 pub use error::AlignError;
 pub use icp::{IcpOptions, icp_point_to_point};
 pub use point::Point3;

@@ -24,9 +24,12 @@
 //! mixture entropy), so no full cost volume is ever materialised. [`sweep_view`] at full
 //! resolution is the `dense` baseline: at 3072×2048 with D = 128 it needs a few hundred MB.
 
+mod oracle;
+
+pub use oracle::{GtDepths, OracleBackbone};
 use rayon::prelude::*;
 use retrofit_core::{
-    Backbone, BackboneInput, BackboneView, Camera, Map2, Rigid3, UncertaintySource,
+    Backbone, BackboneInput, BackboneView, Camera, Map2, Rigid3, UncertaintySource, ViewPrediction,
 };
 use retrofit_stereo::{FrontoParallelWarp, rgb_f32_to_gray, window_sums, zncc_from_sums};
 use thiserror::Error;
@@ -736,16 +739,27 @@ pub fn sweep_view(
     })
 }
 
-/// The calibrated plane-sweep backbone (metric).
+/// The calibrated plane-sweep backbone (metric): at the backbone's resolution, or at full
+/// resolution as the dense baseline (the same sweep, other options and another name).
 #[derive(Debug, Clone)]
 pub struct PlaneSweep {
     opts: PlaneSweepOptions,
+    name: String,
 }
 
 impl PlaneSweep {
     pub fn new(opts: PlaneSweepOptions) -> Result<Self, BackboneError> {
+        Self::named(opts, "plane-sweep")
+    }
+
+    /// A plane sweep reported under `name` (the dense baseline calls itself
+    /// "plane-sweep (dense, full resolution)").
+    pub fn named(opts: PlaneSweepOptions, name: &str) -> Result<Self, BackboneError> {
         opts.validate()?;
-        Ok(Self { opts })
+        Ok(Self {
+            opts,
+            name: name.to_string(),
+        })
     }
 
     pub fn options(&self) -> &PlaneSweepOptions {
@@ -754,23 +768,36 @@ impl PlaneSweep {
 }
 
 impl Backbone for PlaneSweep {
-    type Error = BackboneError;
-
     fn name(&self) -> &str {
-        "plane-sweep"
-    }
-
-    /// Sweeps every view in order, one reference view at a time. The first view that fails
-    /// (no source views, no depth range, …) fails the call; to skip bad views instead, call
-    /// [`sweep_view`] per view.
-    fn predict(&mut self, views: &[BackboneInput]) -> Result<Vec<BackboneView>, BackboneError> {
-        (0..views.len())
-            .map(|i| sweep_view(i, views, &self.opts))
-            .collect()
+        &self.name
     }
 
     fn is_metric(&self) -> bool {
         true
+    }
+
+    /// Sweeps one reference view at a time (memory streams per view; the sweep itself is
+    /// parallel). A view without a source view or a depth range, or whose sweep fails, has no
+    /// prediction; the others go on.
+    fn predict(
+        &mut self,
+        views: &[BackboneInput],
+        done: &(dyn Fn(u64) + Sync),
+    ) -> Result<Vec<ViewPrediction>, retrofit_core::BackboneError> {
+        Ok((0..views.len())
+            .map(|i| {
+                let r = if views[i].source_views.is_empty() {
+                    Err("no usable source view".to_string())
+                } else if views[i].depth_range.is_none() {
+                    Err("no sparse points bound its depth (give a depth range)".to_string())
+                } else {
+                    sweep_view(i, views, &self.opts)
+                        .map_err(|e| retrofit_core::error_chain(&e).to_string())
+                };
+                done(1);
+                r
+            })
+            .collect())
     }
 }
 

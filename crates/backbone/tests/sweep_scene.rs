@@ -194,18 +194,46 @@ fn view_errors_name_the_view_and_predict_is_metric() {
     );
     let mut ps = PlaneSweep::new(opts.clone()).expect("valid");
     assert!(ps.is_metric());
-    assert!(ps.predict(&inputs).is_err());
-    let v = ps.predict(&inputs[..1]).map(|_| ());
+    // as a plug-in: a view that cannot be swept fails alone, with its reason; the others go on
+    let done = std::sync::atomic::AtomicU64::new(0);
+    let count = |k: u64| {
+        done.fetch_add(k, std::sync::atomic::Ordering::Relaxed);
+    };
+    let per_view = ps.predict(&inputs, &count).expect("a run");
+    assert_eq!(per_view.len(), 3);
+    assert_eq!(
+        done.load(std::sync::atomic::Ordering::Relaxed),
+        3,
+        "progress per view"
+    );
+    assert_eq!(
+        per_view[1].as_ref().err().map(String::as_str),
+        Some("no usable source view")
+    );
+    assert!(
+        per_view[2]
+            .as_ref()
+            .err()
+            .is_some_and(|e| e.contains("depth")),
+        "{:?}",
+        per_view[2].as_ref().err()
+    );
     // view 0 names sources 1 and 2, which are outside a one-view slice
-    assert!(matches!(
-        v,
+    let v = ps.predict(&inputs[..1], &|_| ()).expect("a run");
+    assert!(
+        v[0].as_ref().is_err_and(|e| e.contains("index 1")),
+        "{:?}",
+        v[0].as_ref().err()
+    );
+    assert_eq!(
+        sweep_view(0, &inputs[..1], &opts).map(|_| ()),
         Err(BackboneError::BadViewIndex { index: 1, len: 1 })
-    ));
+    );
     inputs[1].source_views = vec![0];
     inputs[2].depth_range = Some((NEAR, FAR));
-    let all = ps.predict(&inputs).expect("all views");
+    let all = ps.predict(&inputs, &|_| ()).expect("all views");
     assert_eq!(all.len(), 3);
-    assert_eq!(all[2].index, 2);
+    assert_eq!(all[2].as_ref().expect("view 2").index, 2);
     assert!(
         PlaneSweep::new(PlaneSweepOptions {
             best_k: 3,

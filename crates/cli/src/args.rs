@@ -116,6 +116,9 @@ pub enum BackboneArg {
     PlaneSweep,
     /// A VGGT-style ONNX model (needs --model).
     Onnx,
+    /// The scene's GT depth (only where the scene has ground_truth_depth/, as synthetic scenes
+    /// do): ablations of the stages after the backbone on perfect coarse geometry.
+    Oracle,
 }
 
 /// Backbone options (`--mode`, `--backbone`, …).
@@ -327,6 +330,10 @@ impl PipelineArgs {
                 BackboneArg::Onnx => BackboneKind::Onnx {
                     // clap requires --model with --backbone onnx
                     model: b.model.clone().unwrap_or_default(),
+                },
+                // the maps come from the scene: `reconstruct::with_oracle_depths` fills them
+                BackboneArg::Oracle => BackboneKind::Oracle {
+                    depths: Default::default(),
                 },
             },
             backbone_longer_side: b.backbone_resolution,

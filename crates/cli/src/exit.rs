@@ -179,7 +179,7 @@ mod tests {
             path: "missing.onnx".into(),
             source: std::io::Error::from(std::io::ErrorKind::NotFound),
         };
-        let err = anyhow::Error::new(retrofit_pipeline::PipelineError::Backbone(e))
+        let err = anyhow::Error::new(retrofit_pipeline::PipelineError::Backbone(Box::new(e)))
             .context("reconstruction failed");
         assert_eq!(code_of(&err), BAD_INPUT);
         let m = message(&err);
@@ -193,7 +193,7 @@ mod tests {
             context: "running the model".into(),
             message: "out of memory".into(),
         };
-        let err = anyhow::Error::new(retrofit_pipeline::PipelineError::Backbone(e));
+        let err = anyhow::Error::new(retrofit_pipeline::PipelineError::Backbone(Box::new(e)));
         assert_eq!(code_of(&err), INTERNAL);
     }
 

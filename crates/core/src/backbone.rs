@@ -52,19 +52,30 @@ pub struct BackboneView {
     pub extras: Vec<(String, Map2<f32>)>,
 }
 
-/// A low-resolution geometric predictor. Implementations must be deterministic.
-pub trait Backbone {
-    /// The error type of this backbone.
-    type Error: std::error::Error + Send + Sync + 'static;
+/// A backbone's error for the whole run (a model that does not load, inputs it refuses).
+pub type BackboneError = Box<dyn std::error::Error + Send + Sync + 'static>;
 
+/// One view's prediction, or why the backbone has none for that view alone (no source view, no
+/// depth range, …): the run goes on without it.
+pub type ViewPrediction = Result<BackboneView, String>;
+
+/// A low-resolution geometric predictor: the extension point of the pipeline, which works on
+/// `&mut dyn Backbone` built by one factory from its options. Implementations must be
+/// deterministic.
+pub trait Backbone {
     /// A short name for logs and reports.
     fn name(&self) -> &str;
 
-    /// Predict every view. `views` are in scene order; the output has one entry per view in the
-    /// same order.
-    fn predict(&mut self, views: &[BackboneInput]) -> Result<Vec<BackboneView>, Self::Error>;
-
     /// Whether the predicted geometry is metric in the calibrated world frame (true for a
-    /// calibrated plane sweep). If false, the pipeline aligns it with Sim(3).
+    /// calibrated plane sweep). If false, the pipeline aligns the prediction to the calibration
+    /// by Sim(3) (`retrofit_align::align_to_calibration`) and rescales its depth.
     fn is_metric(&self) -> bool;
+
+    /// Predict every view. `views` are in scene order; the output has one entry per view in the
+    /// same order. `done(k)` is called as `k` more views are finished (for progress bars).
+    fn predict(
+        &mut self,
+        views: &[BackboneInput],
+        done: &(dyn Fn(u64) + Sync),
+    ) -> Result<Vec<ViewPrediction>, BackboneError>;
 }

@@ -20,7 +20,9 @@ pub mod prob;
 pub mod scene;
 pub mod spill;
 
-pub use backbone::{Backbone, BackboneInput, BackboneView, UncertaintySource};
+pub use backbone::{
+    Backbone, BackboneError, BackboneInput, BackboneView, UncertaintySource, ViewPrediction,
+};
 pub use camera::{Camera, CameraModel};
 pub use error::{CoreError, ErrorChain, error_chain};
 pub use map::Map2;

@@ -16,7 +16,7 @@
 //!
 //! The world is the camera frame of the first view of the first window (VGGT's convention), in
 //! the model's normalised scale: `is_metric()` is false, so the pipeline aligns the result with
-//! [`crate::align_to_calibration`]. Scenes with more views than `chunk_size` run in overlapping
+//! `retrofit_align::align_to_calibration` (called by the pipeline for every backbone that is not metric). Scenes with more views than `chunk_size` run in overlapping
 //! windows aligned by Sim(3) ([`crate::chunk`]); a view shared by several windows is taken from
 //! the first one.
 
@@ -645,17 +645,31 @@ fn sim3_in_place(t: &Sim3, points: &mut [[f32; 3]]) {
 }
 
 impl Backbone for OnnxBackbone {
-    type Error = OnnxError;
-
     fn name(&self) -> &str {
         &self.name
     }
 
+    /// Up to scale, in the model's own frame: the pipeline aligns it to the calibration.
     fn is_metric(&self) -> bool {
         false
     }
 
-    fn predict(&mut self, views: &[BackboneInput]) -> Result<Vec<BackboneView>, OnnxError> {
+    /// All views in one run (windows of `chunk_size`); a failure fails every view.
+    fn predict(
+        &mut self,
+        views: &[BackboneInput],
+        done: &(dyn Fn(u64) + Sync),
+    ) -> Result<Vec<retrofit_core::ViewPrediction>, retrofit_core::BackboneError> {
+        let out = OnnxBackbone::predict(self, views)?;
+        done(views.len() as u64);
+        Ok(out.into_iter().map(Ok).collect())
+    }
+}
+
+impl OnnxBackbone {
+    /// Predicts every view (the model's frame and scale), as [`Backbone::predict`] without the
+    /// per-view results: the ONNX backbone fails or succeeds for all views at once.
+    pub fn predict(&mut self, views: &[BackboneInput]) -> Result<Vec<BackboneView>, OnnxError> {
         let start = Instant::now();
         let mut t = Timings::default();
         if views.is_empty() {

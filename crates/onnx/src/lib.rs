@@ -8,7 +8,7 @@
 //! - [`preprocess`]: VGGT's crop-mode resize and the exact input ↔ model pixel mapping;
 //! - [`decode`]: pose encoding, normalised softmax entropy of head features, and the
 //!   confidence-derived uncertainty fallback;
-//! - [`chunk`]: window planning, window alignment and [`align_to_calibration`] (pure, no ONNX
+//! - [`chunk`]: window planning and window alignment (pure, no ONNX
 //!   Runtime needed);
 //! - [`provider`]: the execution provider (CPU, CUDA, TensorRT) and its CPU fallback;
 //! - [`backbone`]: [`OnnxBackbone`], the [`retrofit_core::Backbone`] implementation.
@@ -28,10 +28,7 @@ pub mod runtime;
 pub use backbone::{
     OnnxBackbone, OnnxOptions, OutputResolution, PointSource, Timings, estimate_attention_bytes,
 };
-pub use chunk::{
-    CalibAlignOptions, ChunkAlignOptions, WindowAlignment, WindowGeometry, align_to_calibration,
-    align_windows, plan_windows,
-};
+pub use chunk::{ChunkAlignOptions, WindowAlignment, WindowGeometry, align_windows, plan_windows};
 pub use contract::ModelContract;
 pub use error::OnnxError;
 pub use preprocess::ResizePlan;

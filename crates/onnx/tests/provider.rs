@@ -5,7 +5,6 @@
 mod common;
 
 use common::*;
-use retrofit_core::Backbone;
 use retrofit_onnx::{
     ExecutionProvider, OnnxBackbone, OnnxError, OnnxOptions, OutputResolution, provider,
 };

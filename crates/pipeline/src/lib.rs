@@ -1,8 +1,10 @@
 //! The reconstruction pipeline of 2K Retrofit, wiring the stage crates together:
 //!
 //! 1. load the scene's images (full resolution) and calibration;
-//! 2. run the backbone at low resolution (plane sweep by default, or an ONNX model), giving
-//!    per-view depth, confidence and the normalised entropy H(p);
+//! 2. run the backbone at low resolution (plane sweep by default, an ONNX model with the `onnx`
+//!    feature, or the GT oracle), giving per-view depth, confidence and the normalised entropy
+//!    H(p); a backbone is a `dyn Backbone` built by [`make_backbone`], aligned to the
+//!    calibration by Sim(3) when it is not metric;
 //! 3. upsample nearest to full resolution (optionally, the depth of the pixels that stay
 //!    unrefined bilinearly in inverse depth within smooth regions), score and select the
 //!    uncertain pixels;
@@ -15,6 +17,7 @@
 //!
 //! File access goes through `retrofit-io` only.
 
+mod backbones;
 mod options;
 mod progress;
 mod run;
@@ -22,6 +25,7 @@ pub mod stats;
 pub mod training;
 mod upsample;
 
+pub use backbones::make_backbone;
 pub use options::{BackboneKind, Mode, ReconstructOptions};
 pub use progress::{NoProgress, Progress};
 pub use run::{
@@ -52,8 +56,9 @@ pub enum PipelineError {
     NoUsableView(String),
     #[error("no sparse points bound the depth of any view: give a depth range (near, far)")]
     NoDepthRange,
-    #[error("ONNX backbone")]
-    Backbone(#[source] retrofit_onnx::OnnxError),
+    /// The backbone failed for the whole run (its own error type as the source).
+    #[error("backbone")]
+    Backbone(#[source] retrofit_core::BackboneError),
     #[error("selector")]
     Select(#[source] retrofit_select::SelectError),
     #[error("the sparse refinement of view {view}")]
@@ -65,7 +70,7 @@ pub enum PipelineError {
     #[error("fusion")]
     Fuse(#[source] retrofit_fuse::FuseError),
     #[error("alignment to the calibrated frame")]
-    Align(#[source] retrofit_onnx::OnnxError),
+    Align(#[source] retrofit_align::AlignError),
     /// A defect: an invariant of the pipeline does not hold.
     #[error("internal error: {0}")]
     Internal(&'static str),

@@ -36,13 +36,33 @@ impl std::fmt::Display for Mode {
     }
 }
 
-/// Which backbone gives the coarse prediction.
-#[derive(Debug, Clone, PartialEq)]
+/// Which backbone gives the coarse prediction; [`crate::make_backbone`] builds it.
+#[derive(Debug, Clone)]
 pub enum BackboneKind {
     /// The embedded plane-sweep stereo (metric, needs no weights).
     PlaneSweep,
     /// A VGGT-style ONNX model run through ONNX Runtime (up to scale: aligned by Sim(3)).
+    /// Needs the `onnx` feature.
     Onnx { model: PathBuf },
+    /// The scene's GT depth (metric; for ablations on scenes with GT depth). The caller fills
+    /// the maps: the pipeline reads no file for it.
+    Oracle {
+        depths: std::sync::Arc<retrofit_backbone::GtDepths>,
+    },
+}
+
+impl PartialEq for BackboneKind {
+    /// Oracles are equal when they share their maps.
+    fn eq(&self, other: &Self) -> bool {
+        match (self, other) {
+            (Self::PlaneSweep, Self::PlaneSweep) => true,
+            (Self::Onnx { model: a }, Self::Onnx { model: b }) => a == b,
+            (Self::Oracle { depths: a }, Self::Oracle { depths: b }) => {
+                std::sync::Arc::ptr_eq(a, b)
+            }
+            _ => false,
+        }
+    }
 }
 
 /// Options of `reconstruct`. Every stage keeps its own documented options struct.
@@ -152,6 +172,12 @@ impl ReconstructOptions {
             if !(a.is_finite() && b.is_finite() && a > 0.0 && b > a) {
                 return bad(format!("depth range {a},{b} must satisfy 0 < near < far"));
             }
+        }
+        if self.mode == Mode::Dense && self.backbone != BackboneKind::PlaneSweep {
+            return bad(
+                "dense mode is the full-resolution plane sweep; use the plane-sweep backbone"
+                    .into(),
+            );
         }
         if self.num_sources == 0 {
             return bad("at least one source view is needed".into());

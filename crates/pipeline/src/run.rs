@@ -1,7 +1,7 @@
-use crate::{BackboneKind, Mode, PipelineError, Progress, ReconstructOptions};
+use crate::{Mode, PipelineError, Progress, ReconstructOptions};
 use rayon::prelude::*;
 use retrofit_core::{
-    Backbone, BackboneInput, BackboneView, Camera, Image, Map2, SparseModel, UncertaintySource,
+    BackboneInput, BackboneView, Camera, Image, Map2, SparseModel, UncertaintySource,
 };
 use retrofit_fuse::{FuseView, FusedCloud};
 use retrofit_io::eth3d::Eth3dScene;
@@ -298,8 +298,9 @@ pub fn prepare<'s>(
         .enumerate()
         .map(|(i, v)| backbone_input(i, v, &sources[i], opts, full_resolution))
         .collect();
+    let mut backbone = crate::make_backbone(opts)?;
     let (predictions, backbone_name, uncertainty, sim3_rms) =
-        run_backbone(model, &views, &inputs, opts, progress)?;
+        crate::backbones::run_backbone(backbone.as_mut(), model, &views, &inputs, opts, progress)?;
     Ok(Prepared {
         views,
         skipped,
@@ -763,141 +764,6 @@ pub(crate) fn backbone_input(
     }
 }
 
-type BackboneRun = (
-    Vec<Result<BackboneView, String>>,
-    String,
-    Option<UncertaintySource>,
-    Option<f64>,
-);
-
-fn run_backbone(
-    sparse: &SparseModel,
-    views: &[Loaded<'_>],
-    inputs: &[BackboneInput],
-    opts: &ReconstructOptions,
-    progress: &dyn Progress,
-) -> Result<BackboneRun, PipelineError> {
-    match &opts.backbone {
-        BackboneKind::PlaneSweep => {
-            let mut ps = opts.plane_sweep.clone();
-            if opts.mode == Mode::Dense {
-                ps.num_depths = opts.dense_num_depths;
-                ps.window = opts.dense_window.unwrap_or(ps.window);
-            }
-            let name = if opts.mode == Mode::Dense {
-                "plane-sweep (dense, full resolution)"
-            } else {
-                "plane-sweep"
-            };
-            progress.stage(
-                if opts.mode == Mode::Dense {
-                    "dense sweep"
-                } else {
-                    "backbone"
-                },
-                inputs.len() as u64,
-            );
-            // One reference view at a time (memory streams per view); the sweep itself is parallel.
-            let preds = (0..inputs.len())
-                .map(|i| {
-                    let r = if inputs[i].source_views.is_empty() {
-                        Err("no usable source view".to_string())
-                    } else if inputs[i].depth_range.is_none() {
-                        Err("no sparse points bound its depth (give a depth range)".to_string())
-                    } else {
-                        retrofit_backbone::sweep_view(i, inputs, &ps)
-                            .map_err(|e| retrofit_core::error_chain(&e).to_string())
-                    };
-                    progress.advance(1);
-                    r
-                })
-                .collect();
-            progress.finish();
-            Ok((
-                preds,
-                name.to_string(),
-                Some(UncertaintySource::LogitEntropy {
-                    channels: ps.num_depths,
-                }),
-                None,
-            ))
-        }
-        BackboneKind::Onnx { model } => {
-            if opts.mode == Mode::Dense {
-                return Err(PipelineError::InvalidOptions(
-                    "dense mode is the full-resolution plane sweep; use the plane-sweep backbone"
-                        .into(),
-                ));
-            }
-            progress.stage("backbone (onnx)", 1);
-            let mut bb = retrofit_onnx::OnnxBackbone::new(model, opts.onnx.clone())
-                .map_err(PipelineError::Backbone)?;
-            let preds = bb.predict(inputs).map_err(PipelineError::Backbone)?;
-            progress.advance(1);
-            progress.finish();
-            let uncertainty = preds.first().map(|p| p.uncertainty_source);
-            // Up to scale, in the model's frame: align to the calibrated frame by Sim(3) on the
-            // camera centres, then express every depth map in metres along the calibrated camera.
-            let pred_centres: Vec<[f64; 3]> = preds
-                .iter()
-                .map(|p| p.cam_from_world.inverse_translation().into())
-                .collect();
-            let calib_centres: Vec<[f64; 3]> = views
-                .iter()
-                .map(|v| v.image.center_in_world().into())
-                .collect();
-            // ... and on the prediction at the sparse keypoints against their `points3D`, which
-            // is what makes two views (two centres) alignable.
-            let (pred_points, calib_points) = if opts.align_keypoints {
-                keypoint_pairs(
-                    sparse,
-                    views.iter().map(|v| v.image).zip(&preds),
-                    MAX_ALIGN_KEYPOINTS,
-                )
-            } else {
-                (Vec::new(), Vec::new())
-            };
-            let points = (pred_points.len() >= 3).then_some((&pred_points[..], &calib_points[..]));
-            let (world_from_model, report) = retrofit_onnx::align_to_calibration(
-                &pred_centres,
-                &calib_centres,
-                points.map(|p| p.0),
-                points.map(|p| p.1),
-                &retrofit_onnx::CalibAlignOptions::default(),
-            )
-            .map_err(PipelineError::Align)?;
-            tracing::info!(
-                "aligned the prediction to the calibration on {} camera centres and {} keypoints: scale {:.4}, rms residual {:.4} m",
-                pred_centres.len(),
-                points.map_or(0, |p| p.0.len()),
-                world_from_model.scale,
-                report.rms_residual
-            );
-            let preds = preds
-                .into_iter()
-                .zip(views)
-                .map(|(mut p, v)| {
-                    let s = world_from_model.scale as f32;
-                    p.depth.as_mut_slice().iter_mut().for_each(|d| *d *= s);
-                    let (w, h) = (p.depth.width() as u32, p.depth.height() as u32);
-                    p.camera = v.camera.rescaled(w, h);
-                    p.cam_from_world = v.image.cam_from_world;
-                    Ok(p)
-                })
-                .collect();
-            Ok((
-                preds,
-                bb.name().to_string(),
-                uncertainty,
-                Some(report.rms_residual),
-            ))
-        }
-    }
-}
-
-/// At most this many keypoint correspondences align a prediction to the calibration.
-const MAX_ALIGN_KEYPOINTS: usize = 20_000;
-
 /// Predicted points (in the prediction's frame) at the sparse model's keypoints, paired with
 /// the triangulated `p_in_world` of each. A keypoint at `xy` (calibration pixels, centres at
 /// 0.5) reads the point map's nearest pixel, the map covering the calibration image at its own
@@ -1026,12 +892,12 @@ mod keypoint_tests {
         let centres_pred =
             [to_model(Vec3::zeros()), to_model(Vec3::new(1.0, 0.0, 0.0))].map(<[f64; 3]>::from);
         let centres_calib = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]];
-        let o = retrofit_onnx::CalibAlignOptions::default();
+        let o = retrofit_align::CalibAlignOptions::default();
         assert!(
-            retrofit_onnx::align_to_calibration(&centres_pred, &centres_calib, None, None, &o)
+            retrofit_align::align_to_calibration(&centres_pred, &centres_calib, None, None, &o)
                 .is_err()
         );
-        let (t, report) = retrofit_onnx::align_to_calibration(
+        let (t, report) = retrofit_align::align_to_calibration(
             &centres_pred,
             &centres_calib,
             Some(&pred),

@@ -71,9 +71,9 @@ pub fn scan_point(s: usize, i: usize, n: usize) -> [f32; 3] {
 pub fn gt_global(num_gt: usize) -> Vec<[f32; 3]> {
     let g = global_from_room();
     let mut out = Vec::with_capacity(num_gt);
-    for s in 0..2 {
+    for (s, &scanner) in SCANNERS.iter().enumerate().take(2) {
         let n = num_gt / 2 + (s == 0) as usize * (num_gt % 2);
-        let c = Vec3::from(SCANNERS[s]);
+        let c = Vec3::from(scanner);
         out.par_extend((0..n).into_par_iter().map(|i| {
             let p = scan_point(s, i, n);
             let q = g.transform_point(&(c + Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)));

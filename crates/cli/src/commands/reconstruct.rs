@@ -33,8 +33,9 @@ pub fn reconstruct_scene(
     args: &PipelineArgs,
     out_ply: &Path,
 ) -> Result<(retrofit_io::eth3d::Eth3dScene, Reconstruction)> {
-    let opts = args.to_options()?;
+    let mut opts = args.to_options()?;
     let scene = retrofit_io::eth3d::open_scene(scene_dir, calibration)?;
+    with_oracle_depths(&scene, &mut opts)?;
     check_before_work(&scene, &opts, args, out_ply)?;
     tracing::info!(
         "reconstructing {} views of {} ({} mode)",
@@ -77,15 +78,45 @@ pub fn reconstruct_scene(
     Ok((scene, rec))
 }
 
+/// For `--backbone oracle`: every view's GT depth from the scene's `ground_truth_depth/`, or a
+/// bad-input error naming the first view without one.
+pub fn with_oracle_depths(
+    scene: &retrofit_io::eth3d::Eth3dScene,
+    opts: &mut ReconstructOptions,
+) -> Result<()> {
+    let BackboneKind::Oracle { depths } = &mut opts.backbone else {
+        return Ok(());
+    };
+    let mut maps = std::collections::HashMap::new();
+    for image in scene.views() {
+        let Some(d) = scene.read_gt_depth(image)? else {
+            return Err(BadInput(format!(
+                "--backbone oracle needs GT depth, and {} has none for view {} (only scenes \
+                 with ground_truth_depth/, such as `retrofit synth` writes, have it)",
+                scene.root.display(),
+                image.name
+            ))
+            .into());
+        };
+        maps.insert(image.name.clone(), d);
+    }
+    *depths = std::sync::Arc::new(retrofit_backbone::GtDepths(maps));
+    Ok(())
+}
+
 /// The flag that addresses a pipeline error, if one does (library messages name no flags).
 fn flag_hint(e: &retrofit_pipeline::PipelineError) -> Option<&'static str> {
+    use retrofit_onnx::OnnxError as O;
     use retrofit_pipeline::PipelineError as P;
     match e {
         P::NoDepthRange => Some("give --depth-range NEAR,FAR"),
-        P::Backbone(retrofit_onnx::OnnxError::Model { .. }) => Some("check --model"),
-        P::Backbone(retrofit_onnx::OnnxError::ProviderUnavailable { .. }) => {
-            Some("see --onnx-provider; without --onnx-provider-strict it falls back to the CPU")
-        }
+        P::Backbone(b) => match b.downcast_ref::<O>() {
+            Some(O::Model { .. }) => Some("check --model"),
+            Some(O::ProviderUnavailable { .. }) => {
+                Some("see --onnx-provider; without --onnx-provider-strict it falls back to the CPU")
+            }
+            _ => None,
+        },
         _ => None,
     }
 }

@@ -41,6 +41,8 @@ fn is_bad_input(cause: &(dyn std::error::Error + 'static)) -> bool {
     use retrofit_pipeline::PipelineError as P;
     if cause.is::<BadInput>()
         || cause.is::<retrofit_io::IoError>()
+        || cause.is::<retrofit_io::depthdir::DepthDirError>()
+        || cause.is::<retrofit_fuse::VoxelStreamError>()
         || cause.is::<retrofit_core::CoreError>()
         || cause.is::<std::io::Error>()
         || cause.is::<crate::output::StdoutError>()

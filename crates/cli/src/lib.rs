@@ -40,6 +40,8 @@ enum Command {
     Eval(commands::eval::Args),
     /// Reconstruct a scene into one fused point cloud (plane-sweep or ONNX backbone).
     Reconstruct(commands::reconstruct::Args),
+    /// Fuse a depth folder (`reconstruct --depth-dir`) into one point cloud.
+    Fuse(commands::fuse::Args),
     /// The main job: synthetic scene → sparse reconstruction → ETH3D evaluation.
     Demo(commands::demo::Args),
     /// Fit the learned selector and the fusion gate on synthetic scenes with ground truth.
@@ -72,6 +74,7 @@ pub fn main() -> ExitCode {
         Command::Synth(a) => commands::synth::run(&ctx, a),
         Command::Eval(a) => commands::eval::run(&ctx, a),
         Command::Reconstruct(a) => commands::reconstruct::run(&ctx, a),
+        Command::Fuse(a) => commands::fuse::run(&ctx, a),
         Command::Demo(a) => commands::demo::run(&ctx, a),
         Command::TrainGate(a) => commands::train::run(&ctx, a),
         Command::BenchRecon(a) => commands::bench_recon::run(&ctx, a),

@@ -525,11 +525,8 @@ pub fn write_view(
         std::fs::create_dir_all(parent).map_err(|e| DepthDirError::io(parent, e))?;
     }
     // No complete sidecar may describe a half-rewritten view.
-    match std::fs::remove_file(&paths.sidecar) {
-        Ok(()) => {}
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-        Err(e) => return Err(DepthDirError::io(&paths.sidecar, e)),
-    }
+    remove_if_there(&paths.sidecar)?;
+    remove_if_there(&failed_path(dir, name)?)?;
     let mut entries = BTreeMap::new();
     entries.insert(
         DEPTH.to_string(),
@@ -635,23 +632,7 @@ pub fn read_sidecar(dir: &Path, name: &str, expect: &Expected<'_>) -> Result<Sid
             ),
         });
     }
-    let now = expect.fingerprint.inputs();
-    for (k, v) in &now {
-        match sc.inputs.get(k) {
-            Some(old) if old == v => {}
-            Some(_) => diffs.push(format!("input {k:?} differs")),
-            None => diffs.push(format!("input {k:?} is not in the folder's fingerprint")),
-        }
-    }
-    for k in sc.inputs.keys().filter(|k| !now.contains_key(*k)) {
-        diffs.push(format!(
-            "the folder's fingerprint has input {k:?}, this run not"
-        ));
-    }
-    if diffs.is_empty() && sc.fingerprint != digest_of_inputs(&sc.inputs) {
-        diffs.push("the fingerprint does not match its inputs".into());
-    }
-    json_diff("options", &sc.options, expect.options, &mut diffs);
+    compare_inputs(&sc.inputs, &sc.fingerprint, &sc.options, expect, &mut diffs);
     for m in [DEPTH, CONFIDENCE] {
         if !sc.maps.contains_key(m) {
             return Err(DepthDirError::Parse {
@@ -671,6 +652,130 @@ pub fn read_sidecar(dir: &Path, name: &str, expect: &Expected<'_>) -> Result<Sid
 
 /// Append the differences between `old` (the folder's) and `new` (this run's) as
 /// `path: old in the folder, new now`, at most 8 of them.
+/// The differences between a stored fingerprint and options and what `expect` asks for.
+fn compare_inputs(
+    inputs: &BTreeMap<String, String>,
+    fingerprint: &str,
+    options: &serde_json::Value,
+    expect: &Expected<'_>,
+    diffs: &mut Vec<String>,
+) {
+    let now = expect.fingerprint.inputs();
+    for (k, v) in &now {
+        match inputs.get(k) {
+            Some(old) if old == v => {}
+            Some(_) => diffs.push(format!("input {k:?} differs")),
+            None => diffs.push(format!("input {k:?} is not in the folder's fingerprint")),
+        }
+    }
+    for k in inputs.keys().filter(|k| !now.contains_key(*k)) {
+        diffs.push(format!(
+            "the folder's fingerprint has input {k:?}, this run not"
+        ));
+    }
+    if diffs.is_empty() && fingerprint != digest_of_inputs(inputs) {
+        diffs.push("the fingerprint does not match its inputs".into());
+    }
+    json_diff("options", options, expect.options, diffs);
+}
+
+/// A view whose per-view stage produced no depth map (`NAME.failed.json`): so that a resumed
+/// run and `fuse` know it was tried. Written atomically; it replaces the view's sidecar, and
+/// [`write_view`] removes it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FailedView {
+    pub format: String,
+    pub version: u32,
+    pub view: String,
+    pub fingerprint: String,
+    pub inputs: BTreeMap<String, String>,
+    pub options: serde_json::Value,
+    /// Why the view has no depth map.
+    pub reason: String,
+    pub written_by: WrittenBy,
+}
+
+/// The failure marker of view `name` in `dir`.
+pub fn failed_path(dir: &Path, name: &str) -> Result<PathBuf> {
+    view_paths(dir, name)?;
+    Ok(dir.join(format!("{name}.failed.json")))
+}
+
+fn remove_if_there(path: &Path) -> Result<()> {
+    match std::fs::remove_file(path) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(DepthDirError::io(path, e)),
+    }
+}
+
+/// Record that view `name` produced no depth map, for `reason` (see [`FailedView`]).
+pub fn write_failed(
+    dir: &Path,
+    name: &str,
+    fingerprint: &Fingerprint,
+    options: &serde_json::Value,
+    reason: &str,
+    written_by: &WrittenBy,
+) -> Result<()> {
+    let path = failed_path(dir, name)?;
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent).map_err(|e| DepthDirError::io(parent, e))?;
+    }
+    remove_if_there(&view_paths(dir, name)?.sidecar)?;
+    let inputs = fingerprint.inputs();
+    let marker = FailedView {
+        format: FORMAT.to_string(),
+        version: FORMAT_VERSION,
+        view: name.to_string(),
+        fingerprint: digest_of_inputs(&inputs),
+        inputs,
+        options: options.clone(),
+        reason: reason.to_string(),
+        written_by: written_by.clone(),
+    };
+    let mut json = serde_json::to_vec_pretty(&marker).map_err(|e| DepthDirError::Parse {
+        path: path.clone(),
+        message: format!("cannot encode the failure marker: {e}"),
+    })?;
+    json.push(b'\n');
+    write_bytes_atomic(&path, &json)?;
+    Ok(())
+}
+
+/// The reason of view `name`'s failure marker, checked against `expect` (format, name,
+/// fingerprint, options; not the size); `Ok(None)` when there is none.
+pub fn read_failed(dir: &Path, name: &str, expect: &Expected<'_>) -> Result<Option<String>> {
+    let path = failed_path(dir, name)?;
+    let bytes = match std::fs::read(&path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(DepthDirError::io(&path, e)),
+    };
+    let m: FailedView = serde_json::from_slice(&bytes).map_err(|e| DepthDirError::Parse {
+        path: path.clone(),
+        message: format!("malformed failure marker: {e}"),
+    })?;
+    if m.format != FORMAT || m.version != FORMAT_VERSION {
+        return Err(DepthDirError::FormatVersion {
+            path,
+            found: format!("{} version {}", m.format, m.version),
+        });
+    }
+    let mut diffs = Vec::new();
+    if m.view != name {
+        diffs.push(format!("it describes view {:?}, not {name:?}", m.view));
+    }
+    compare_inputs(&m.inputs, &m.fingerprint, &m.options, expect, &mut diffs);
+    if !diffs.is_empty() {
+        return Err(DepthDirError::Mismatch {
+            path,
+            differences: diffs,
+        });
+    }
+    Ok(Some(m.reason))
+}
+
 fn json_diff(at: &str, old: &serde_json::Value, new: &serde_json::Value, out: &mut Vec<String>) {
     use serde_json::Value;
     const MAX: usize = 8;

@@ -25,8 +25,8 @@ mod upsample;
 pub use options::{BackboneKind, Mode, ReconstructOptions};
 pub use progress::{NoProgress, Progress};
 pub use run::{
-    Prepared, Reconstruction, RefineCache, StageTimes, ViewMaps, ViewReport, finish, prepare,
-    reconstruct,
+    MapSource, Prepared, Reconstruction, RefineCache, StageTimes, StoreError, ViewMaps, ViewReport,
+    ViewSink, finish, finish_to_sink, fuse_stored, prepare, reconstruct,
 };
 pub use upsample::upsample_depth_smooth;
 
@@ -64,6 +64,13 @@ pub enum PipelineError {
     },
     #[error("fusion")]
     Fuse(#[source] retrofit_fuse::FuseError),
+    /// Storing or reading back a view's maps (the caller's depth folder).
+    #[error("the depth maps of view {view}")]
+    Store {
+        view: String,
+        #[source]
+        source: crate::run::StoreError,
+    },
     #[error("alignment to the calibrated frame")]
     Align(#[source] retrofit_onnx::OnnxError),
     /// A defect: an invariant of the pipeline does not hold.

@@ -314,6 +314,53 @@ pub fn prepare<'s>(
     })
 }
 
+/// Errors of a [`ViewSink`] or a [`MapSource`]: the caller's storage (a depth folder).
+pub type StoreError = Box<dyn std::error::Error + Send + Sync>;
+
+/// Receives each view's final maps as soon as the view is done (`reconstruct --depth-dir`
+/// writes them into the depth folder), and says which views are computed at all.
+pub trait ViewSink {
+    /// Whether view `name` is computed (views done earlier, or another shard's, are not).
+    fn wants(&self, name: &str) -> bool;
+    /// View `name`'s final depth and confidence: the maps that fusion uses.
+    fn done(
+        &mut self,
+        name: &str,
+        depth: &Map2<f32>,
+        confidence: &Map2<f32>,
+    ) -> Result<(), StoreError>;
+    /// View `name` produced no depth map, for the reason `why`.
+    fn failed(&mut self, name: &str, why: &str) -> Result<(), StoreError>;
+}
+
+/// Gives views' final maps back for fusion ([`fuse_stored`]).
+pub trait MapSource {
+    /// View `name`'s depth and confidence; `Ok(None)` when the view has none (its per-view
+    /// stage failed, or the caller leaves it out).
+    fn maps(&self, name: &str) -> Result<Option<(Map2<f32>, Map2<f32>)>, StoreError>;
+}
+
+/// One view's result of the per-view stage.
+struct ViewOut {
+    work: Work,
+    /// Size of the fused depth map.
+    width: u32,
+    height: u32,
+    selected: usize,
+    maps: Option<ViewMaps>,
+}
+
+/// The per-view stage's results, in the order of the loaded views.
+struct PerView {
+    /// `None` for views without a depth map, and for every view when a sink took them.
+    works: Vec<Option<Work>>,
+    maps: Vec<ViewMaps>,
+    reports: Vec<ViewReport>,
+    selected: usize,
+    pixels: usize,
+    times: StageTimes,
+}
+
 /// Selection, refinement, gating (sparse mode) and fusion on a [`Prepared`] scene. `opts.mode`
 /// must match how it was prepared (dense needs a full-resolution preparation, coarse and sparse
 /// a low-resolution one). With `cache`, refinements are looked up instead of computed (bit-
@@ -324,6 +371,75 @@ pub fn finish(
     progress: &dyn Progress,
     cache: Option<&RefineCache>,
 ) -> Result<Reconstruction, PipelineError> {
+    let t_total = Instant::now();
+    let pv = per_view_stage(prepared, opts, progress, cache, None)?;
+    let t = Instant::now();
+    let views = &prepared.views;
+    let why_none = || {
+        pv.reports
+            .iter()
+            .chain(&prepared.skipped)
+            .filter_map(|r| r.skipped.as_ref().map(|w| format!("{}: {w}", r.name)))
+            .collect::<Vec<_>>()
+            .join("; ")
+    };
+    let cloud = fuse_works(
+        views,
+        &prepared.sources,
+        &pv.works,
+        why_none,
+        opts,
+        progress,
+    )?;
+    let mut rec = into_reconstruction(prepared, pv, cloud);
+    rec.times.fuse_s = t.elapsed().as_secs_f64();
+    rec.times.total_s = prepared.load_s + prepared.backbone_s + t_total.elapsed().as_secs_f64();
+    Ok(rec)
+}
+
+/// The per-view stage of [`finish`] with every view's final maps handed to `sink` as soon as
+/// the view is done (and then dropped), computing only the views the sink wants; no fusion
+/// (the cloud is empty: fuse the stored maps with [`fuse_stored`]). The reports list the
+/// computed views only.
+pub fn finish_to_sink(
+    prepared: &Prepared<'_>,
+    opts: &ReconstructOptions,
+    progress: &dyn Progress,
+    sink: &mut dyn ViewSink,
+) -> Result<Reconstruction, PipelineError> {
+    let t_total = Instant::now();
+    let pv = per_view_stage(prepared, opts, progress, None, Some(sink))?;
+    let mut rec = into_reconstruction(prepared, pv, FusedCloud::default());
+    rec.times.total_s = prepared.load_s + prepared.backbone_s + t_total.elapsed().as_secs_f64();
+    Ok(rec)
+}
+
+fn into_reconstruction(prepared: &Prepared<'_>, pv: PerView, cloud: FusedCloud) -> Reconstruction {
+    let mut all_reports = pv.reports;
+    all_reports.extend(prepared.skipped.iter().cloned());
+    Reconstruction {
+        cloud,
+        views: all_reports,
+        maps: pv.maps,
+        times: pv.times,
+        backbone: prepared.backbone_name.clone(),
+        uncertainty: prepared.uncertainty,
+        selected_fraction: if pv.pixels > 0 {
+            pv.selected as f64 / pv.pixels as f64
+        } else {
+            0.0
+        },
+        sim3_residual_rms: prepared.sim3_rms,
+    }
+}
+
+fn per_view_stage(
+    prepared: &Prepared<'_>,
+    opts: &ReconstructOptions,
+    progress: &dyn Progress,
+    cache: Option<&RefineCache>,
+    mut sink: Option<&mut dyn ViewSink>,
+) -> Result<PerView, PipelineError> {
     opts.validate()?;
     if prepared.full_resolution != (opts.mode == Mode::Dense) {
         return Err(PipelineError::InvalidOptions(format!(
@@ -336,38 +452,46 @@ pub fn finish(
             }
         )));
     }
-    let t_total = Instant::now();
-    let mut times = StageTimes {
-        load_s: prepared.load_s,
-        backbone_s: prepared.backbone_s,
-        ..StageTimes::default()
-    };
     let views = &prepared.views;
     let sources = &prepared.sources;
-    let predictions = &prepared.predictions;
-
-    let mut works: Vec<Option<Work>> = Vec::with_capacity(views.len());
-    let mut maps = Vec::new();
-    let mut total_selected = 0usize;
-    let mut total_pixels = 0usize;
-    let mut view_reports = Vec::new();
-    let selector = match opts.mode {
-        Mode::Sparse => Some(
-            opts.selector_with(opts.select.clone())
+    let mut pv = PerView {
+        works: Vec::with_capacity(views.len()),
+        maps: Vec::new(),
+        reports: Vec::new(),
+        selected: 0,
+        pixels: 0,
+        times: StageTimes {
+            load_s: prepared.load_s,
+            backbone_s: prepared.backbone_s,
+            ..StageTimes::default()
+        },
+    };
+    let sparse = match opts.mode {
+        Mode::Sparse => Some(SparseStage {
+            selector: opts
+                .selector_with(opts.select.clone())
                 .map_err(PipelineError::Select)?,
-        ),
+            gate: opts
+                .gate
+                .clone()
+                .unwrap_or_else(retrofit_select::Gate::default_weights),
+        }),
         _ => None,
     };
-    let gate = opts
-        .gate
-        .clone()
-        .unwrap_or_else(retrofit_select::Gate::default_weights);
     if opts.mode == Mode::Sparse {
         progress.stage("refine", views.len() as u64);
     }
-    for (i, (v, pred)) in views.iter().zip(predictions).enumerate() {
-        let report_base = |skipped: Option<String>, sel: usize, w: u32, h: u32| ViewReport {
-            name: v.image.name.clone(),
+    for (i, (v, pred)) in views.iter().zip(&prepared.predictions).enumerate() {
+        let name = &v.image.name;
+        if sink.as_ref().is_some_and(|s| !s.wants(name)) {
+            pv.works.push(None);
+            if opts.mode == Mode::Sparse {
+                progress.advance(1);
+            }
+            continue;
+        }
+        let report = |skipped: Option<String>, sel: usize, w: u32, h: u32| ViewReport {
+            name: name.clone(),
             skipped,
             width: w,
             height: h,
@@ -381,139 +505,205 @@ pub fn finish(
         let bv = match pred {
             Ok(bv) => bv,
             Err(why) => {
-                tracing::warn!("view {}: {why}; skipped", v.image.name);
-                view_reports.push(report_base(
+                tracing::warn!("view {name}: {why}; skipped");
+                if let Some(s) = sink.as_mut() {
+                    s.failed(name, why).map_err(|source| PipelineError::Store {
+                        view: name.clone(),
+                        source,
+                    })?;
+                }
+                pv.reports.push(report(
                     Some(why.clone()),
                     0,
                     v.camera.width,
                     v.camera.height,
                 ));
-                works.push(None);
+                pv.works.push(None);
                 continue;
             }
         };
-        match opts.mode {
-            Mode::Coarse => {
-                let (w, h) = (bv.depth.width(), bv.depth.height());
-                let colors = resize_rgb(&v.rgb, w, h);
-                if opts.keep_maps {
-                    maps.push(view_maps(v, bv, None, None, None, bv.depth.clone()));
-                }
-                works.push(Some(Work {
-                    depth: bv.depth.clone(),
-                    confidence: bv.confidence.clone(),
-                    camera: bv.camera.clone(),
-                    colors_low: Some(colors),
-                }));
-                view_reports.push(report_base(None, 0, w as u32, h as u32));
-            }
-            Mode::Dense => {
-                if opts.keep_maps {
-                    maps.push(view_maps(v, bv, None, None, None, bv.depth.clone()));
-                }
-                works.push(Some(Work {
-                    depth: bv.depth.clone(),
-                    confidence: bv.confidence.clone(),
-                    camera: bv.camera.clone(),
-                    colors_low: None,
-                }));
-                view_reports.push(report_base(None, 0, v.camera.width, v.camera.height));
-            }
-            Mode::Sparse => {
-                let (w, h) = (v.camera.width as usize, v.camera.height as usize);
-                let t = Instant::now();
-                let Some(selector) = selector.as_ref() else {
-                    return Err(PipelineError::Internal("sparse mode without a selector"));
-                };
-                let features = prepared
-                    .features(i)
-                    .ok_or(PipelineError::Internal("a prepared view without features"))?;
-                let score_low = selector.score(&features);
-                let score_full = score_low.resize_nearest(w, h);
-                let selected = selector.select(&score_full);
-                times.select_s += t.elapsed().as_secs_f64();
-
-                let t = Instant::now();
-                let coarse_full = bv.depth.resize_nearest(w, h);
-                let entropy_full = bv.entropy.resize_nearest(w, h);
-                let mut confidence = bv.confidence.resize_nearest(w, h);
-                let mut depth = match opts.coarse_smooth_tolerance {
-                    Some(tol) => crate::upsample_depth_smooth(&bv.depth, w, h, tol),
-                    None => coarse_full.clone(),
-                };
-                let mut refined_map = opts.keep_maps.then(|| Map2::filled(w, h, f32::NAN));
-                let mut selected_map = opts.keep_maps.then(|| Map2::filled(w, h, false));
-                if !selected.is_empty() && !sources[i].is_empty() {
-                    let out = match cache
-                        .and_then(|c| c.per_view.get(i))
-                        .and_then(|o| o.as_ref())
-                    {
-                        Some(all) => lookup(all, w, &selected),
-                        None => refine_view(views, i, &sources[i], bv, &selected, opts)?,
-                    };
-                    times.refine_s += t.elapsed().as_secs_f64();
-                    let t = Instant::now();
-                    for (k, &(c, r)) in selected.iter().enumerate() {
-                        let (c, r) = (c as usize, r as usize);
-                        let yc = *coarse_full.get(c, r);
-                        let yr = out.depth[k];
-                        let fused = if yr.is_finite() && yr > 0.0 {
-                            if yc.is_finite() && yc > 0.0 {
-                                gate.fuse(
-                                    opts.fusion,
-                                    yc,
-                                    yr,
-                                    *entropy_full.get(c, r),
-                                    out.entropy[k],
-                                )
-                            } else {
-                                yr
-                            }
-                        } else {
-                            yc
-                        };
-                        *depth.get_mut(c, r) = fused;
-                        if yr.is_finite() {
-                            *confidence.get_mut(c, r) = out.confidence[k];
-                        }
-                        if let Some(m) = refined_map.as_mut() {
-                            *m.get_mut(c, r) = yr;
-                        }
-                        if let Some(m) = selected_map.as_mut() {
-                            *m.get_mut(c, r) = true;
-                        }
-                    }
-                    times.gate_s += t.elapsed().as_secs_f64();
-                }
-                total_selected += selected.len();
-                total_pixels += w * h;
-                if opts.keep_maps {
-                    maps.push(view_maps(
-                        v,
-                        bv,
-                        Some(score_low),
-                        selected_map,
-                        refined_map,
-                        depth.clone(),
-                    ));
-                }
-                view_reports.push(report_base(None, selected.len(), w as u32, h as u32));
-                works.push(Some(Work {
-                    depth,
-                    confidence,
-                    camera: v.camera.clone(),
-                    colors_low: None,
-                }));
+        let out = match (opts.mode, &sparse) {
+            (Mode::Coarse, _) => coarse_view(v, bv, opts.keep_maps),
+            (Mode::Dense, _) => dense_view(v, bv, opts.keep_maps),
+            (Mode::Sparse, Some(stage)) => {
+                let out = stage.view(prepared, i, bv, opts, cache, &mut pv.times)?;
                 progress.advance(1);
+                out
             }
+            (Mode::Sparse, None) => {
+                return Err(PipelineError::Internal("sparse mode without a selector"));
+            }
+        };
+        if opts.mode == Mode::Sparse {
+            pv.selected += out.selected;
+            pv.pixels += out.width as usize * out.height as usize;
+        }
+        pv.reports
+            .push(report(None, out.selected, out.width, out.height));
+        pv.maps.extend(out.maps);
+        match sink.as_mut() {
+            Some(s) => {
+                s.done(name, &out.work.depth, &out.work.confidence)
+                    .map_err(|source| PipelineError::Store {
+                        view: name.clone(),
+                        source,
+                    })?;
+                pv.works.push(None);
+            }
+            None => pv.works.push(Some(out.work)),
         }
     }
     if opts.mode == Mode::Sparse {
         progress.finish();
     }
+    Ok(pv)
+}
 
-    // 5. Fuse.
-    let t = Instant::now();
+/// Coarse mode: the backbone's maps, fused at the backbone's resolution.
+fn coarse_view(v: &Loaded<'_>, bv: &BackboneView, keep_maps: bool) -> ViewOut {
+    let (w, h) = (bv.depth.width(), bv.depth.height());
+    ViewOut {
+        work: Work {
+            depth: bv.depth.clone(),
+            confidence: bv.confidence.clone(),
+            camera: bv.camera.clone(),
+            colors_low: Some(resize_rgb(&v.rgb, w, h)),
+        },
+        width: w as u32,
+        height: h as u32,
+        selected: 0,
+        maps: keep_maps.then(|| view_maps(v, bv, None, None, None, bv.depth.clone())),
+    }
+}
+
+/// Dense mode: the full-resolution sweep's maps as they are.
+fn dense_view(v: &Loaded<'_>, bv: &BackboneView, keep_maps: bool) -> ViewOut {
+    ViewOut {
+        work: Work {
+            depth: bv.depth.clone(),
+            confidence: bv.confidence.clone(),
+            camera: bv.camera.clone(),
+            colors_low: None,
+        },
+        width: v.camera.width,
+        height: v.camera.height,
+        selected: 0,
+        maps: keep_maps.then(|| view_maps(v, bv, None, None, None, bv.depth.clone())),
+    }
+}
+
+/// Sparse mode's selector and gate.
+struct SparseStage {
+    selector: retrofit_select::Selector,
+    gate: retrofit_select::Gate,
+}
+
+impl SparseStage {
+    /// Sparse mode: select the uncertain pixels, refine them at full resolution and gate the
+    /// coarse and refined depths.
+    fn view(
+        &self,
+        prepared: &Prepared<'_>,
+        i: usize,
+        bv: &BackboneView,
+        opts: &ReconstructOptions,
+        cache: Option<&RefineCache>,
+        times: &mut StageTimes,
+    ) -> Result<ViewOut, PipelineError> {
+        let v = &prepared.views[i];
+        let sources = &prepared.sources[i];
+        let (w, h) = (v.camera.width as usize, v.camera.height as usize);
+        let t = Instant::now();
+        let features = prepared
+            .features(i)
+            .ok_or(PipelineError::Internal("a prepared view without features"))?;
+        let score_low = self.selector.score(&features);
+        let score_full = score_low.resize_nearest(w, h);
+        let selected = self.selector.select(&score_full);
+        times.select_s += t.elapsed().as_secs_f64();
+
+        let t = Instant::now();
+        let coarse_full = bv.depth.resize_nearest(w, h);
+        let entropy_full = bv.entropy.resize_nearest(w, h);
+        let mut confidence = bv.confidence.resize_nearest(w, h);
+        let mut depth = match opts.coarse_smooth_tolerance {
+            Some(tol) => crate::upsample_depth_smooth(&bv.depth, w, h, tol),
+            None => coarse_full.clone(),
+        };
+        let mut refined_map = opts.keep_maps.then(|| Map2::filled(w, h, f32::NAN));
+        let mut selected_map = opts.keep_maps.then(|| Map2::filled(w, h, false));
+        if !selected.is_empty() && !sources.is_empty() {
+            let out = match cache
+                .and_then(|c| c.per_view.get(i))
+                .and_then(|o| o.as_ref())
+            {
+                Some(all) => lookup(all, w, &selected),
+                None => refine_view(&prepared.views, i, sources, bv, &selected, opts)?,
+            };
+            times.refine_s += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            for (k, &(c, r)) in selected.iter().enumerate() {
+                let (c, r) = (c as usize, r as usize);
+                let yc = *coarse_full.get(c, r);
+                let yr = out.depth[k];
+                let fused = if yr.is_finite() && yr > 0.0 {
+                    if yc.is_finite() && yc > 0.0 {
+                        self.gate
+                            .fuse(opts.fusion, yc, yr, *entropy_full.get(c, r), out.entropy[k])
+                    } else {
+                        yr
+                    }
+                } else {
+                    yc
+                };
+                *depth.get_mut(c, r) = fused;
+                if yr.is_finite() {
+                    *confidence.get_mut(c, r) = out.confidence[k];
+                }
+                if let Some(m) = refined_map.as_mut() {
+                    *m.get_mut(c, r) = yr;
+                }
+                if let Some(m) = selected_map.as_mut() {
+                    *m.get_mut(c, r) = true;
+                }
+            }
+            times.gate_s += t.elapsed().as_secs_f64();
+        }
+        let maps = opts.keep_maps.then(|| {
+            view_maps(
+                v,
+                bv,
+                Some(score_low),
+                selected_map,
+                refined_map,
+                depth.clone(),
+            )
+        });
+        Ok(ViewOut {
+            work: Work {
+                depth,
+                confidence,
+                camera: v.camera.clone(),
+                colors_low: None,
+            },
+            width: w as u32,
+            height: h as u32,
+            selected: selected.len(),
+            maps,
+        })
+    }
+}
+
+/// Fuse the views that have a depth map (`works[i]` for loaded view `i`) with the source
+/// views as neighbours; `why_none` says why no view has one.
+fn fuse_works(
+    views: &[Loaded<'_>],
+    sources: &[Vec<usize>],
+    works: &[Option<Work>],
+    why_none: impl FnOnce() -> String,
+    opts: &ReconstructOptions,
+    progress: &dyn Progress,
+) -> Result<FusedCloud, PipelineError> {
     progress.stage("fuse", 1);
     // Views that produced a depth map; `sources` index the loaded views, so re-map them to
     // this subset.
@@ -523,14 +713,9 @@ pub fn finish(
         .filter_map(|(i, w)| w.as_ref().map(|w| (i, w)))
         .collect();
     if kept.is_empty() {
-        let why: Vec<String> = view_reports
-            .iter()
-            .chain(&prepared.skipped)
-            .filter_map(|r| r.skipped.as_ref().map(|w| format!("{}: {w}", r.name)))
-            .collect();
         return Err(PipelineError::NoUsableView(format!(
             "no view produced a depth map ({})",
-            why.join("; ")
+            why_none()
         )));
     }
     let neighbours: Vec<Vec<usize>> = kept
@@ -562,25 +747,73 @@ pub fn finish(
     };
     progress.advance(1);
     progress.finish();
-    times.fuse_s = t.elapsed().as_secs_f64();
-    times.total_s = prepared.load_s + prepared.backbone_s + t_total.elapsed().as_secs_f64();
+    Ok(cloud)
+}
 
-    let mut all_reports = view_reports;
-    all_reports.extend(prepared.skipped.iter().cloned());
-    Ok(Reconstruction {
-        cloud,
-        views: all_reports,
-        maps,
-        times,
-        backbone: prepared.backbone_name.clone(),
-        uncertainty: prepared.uncertainty,
-        selected_fraction: if total_pixels > 0 {
-            total_selected as f64 / total_pixels as f64
-        } else {
-            0.0
-        },
-        sim3_residual_rms: prepared.sim3_rms,
-    })
+/// Fuse stored per-view maps (`retrofit fuse`, and `reconstruct` after its per-view stage).
+/// The views are loaded as [`prepare`] loads them, so they have the same source views,
+/// colours and cameras; their maps come from `maps`. The cloud is bit-identical to
+/// [`finish`]'s when the maps are.
+pub fn fuse_stored(
+    scene: &Eth3dScene,
+    opts: &ReconstructOptions,
+    maps: &dyn MapSource,
+    progress: &dyn Progress,
+) -> Result<FusedCloud, PipelineError> {
+    opts.validate()?;
+    let images = scene.views();
+    progress.stage("load", images.len() as u64);
+    let loaded: Vec<Result<Loaded<'_>, String>> = images
+        .par_iter()
+        .map(|image| {
+            let r = load_view(scene, image, opts);
+            progress.advance(1);
+            r
+        })
+        .collect();
+    progress.finish();
+    let mut views = Vec::new();
+    let mut why = Vec::new();
+    for (image, r) in images.iter().zip(loaded) {
+        match r {
+            Ok(v) => views.push(v),
+            Err(e) => {
+                tracing::warn!("view {}: {e}; skipped", image.name);
+                why.push(format!("{}: {e}", image.name));
+            }
+        }
+    }
+    let sources = source_indices(&scene.model, &views, opts.num_sources);
+    let mut works = Vec::with_capacity(views.len());
+    for v in &views {
+        let name = &v.image.name;
+        let stored = maps.maps(name).map_err(|source| PipelineError::Store {
+            view: name.clone(),
+            source,
+        })?;
+        let Some((depth, confidence)) = stored else {
+            why.push(format!("{name}: no depth map"));
+            works.push(None);
+            continue;
+        };
+        let (w, h) = (depth.width(), depth.height());
+        // the cameras and colours the per-view stage fused with (see `coarse_view`, …)
+        let (camera, colors_low) = match opts.mode {
+            Mode::Sparse => (v.camera.clone(), None),
+            Mode::Dense => (v.camera.rescaled(w as u32, h as u32), None),
+            Mode::Coarse => (
+                v.camera.rescaled(w as u32, h as u32),
+                Some(resize_rgb(&v.rgb, w, h)),
+            ),
+        };
+        works.push(Some(Work {
+            depth,
+            confidence,
+            camera,
+            colors_low,
+        }));
+    }
+    fuse_works(&views, &sources, &works, || why.join("; "), opts, progress)
 }
 
 /// The cached refinement of every pixel (row-major, image width `w`) at `selected`.

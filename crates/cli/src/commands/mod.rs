@@ -3,7 +3,9 @@
 pub mod bench;
 pub mod bench_recon;
 pub mod demo;
+pub mod depth_folder;
 pub mod eval;
+pub mod fuse;
 pub mod info;
 pub mod reconstruct;
 pub mod synth;

@@ -1,5 +1,6 @@
 //! `retrofit reconstruct SCENE --out cloud.ply`
 
+use super::depth_folder::{self, DepthArgs, State};
 use super::{Context, out, print_json};
 use crate::args::PipelineArgs;
 use crate::exit::BadInput;
@@ -15,51 +16,189 @@ pub struct Args {
     /// Scene root in ETH3D layout.
     pub scene: PathBuf,
     /// Output point cloud (binary little-endian float32 PLY with colour and confidence).
-    #[arg(long)]
-    pub out: PathBuf,
+    #[arg(long, required_unless_present = "no_fuse")]
+    pub out: Option<PathBuf>,
     /// Calibration folder, if not dslr_calibration_undistorted/ or rig_calibration_undistorted/.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
     #[command(flatten)]
     pub opts: PipelineArgs,
+    #[command(flatten, next_help_heading = "Depth folder")]
+    pub depth: DepthArgs,
     #[command(flatten)]
     pub viz: super::viz::VizArgs,
 }
 
 /// Run the pipeline, write the cloud and the dump; returns the result for the caller's report.
+/// The per-view maps go through a temporary depth folder (see [`reconstruct_scene_with`]).
 pub fn reconstruct_scene(
     scene_dir: &Path,
     calibration: Option<&Path>,
     args: &PipelineArgs,
     out_ply: &Path,
 ) -> Result<(retrofit_io::eth3d::Eth3dScene, Reconstruction)> {
+    reconstruct_scene_with(
+        scene_dir,
+        calibration,
+        args,
+        Some(out_ply),
+        &DepthArgs::default(),
+    )
+}
+
+/// The shard of `--shard` (`None`: every view).
+fn resolve_shard(depth: &DepthArgs) -> Result<Option<(usize, usize)>> {
+    let Some(spec) = &depth.shard else {
+        return Ok(None);
+    };
+    let bad = |e: retrofit_bench::BenchError| anyhow::Error::new(BadInput(e.to_string()));
+    let spec: retrofit_bench::ShardSpec = spec.parse().map_err(bad)?;
+    let env: retrofit_bench::Env = std::env::vars().collect();
+    let (shard, source) = spec.resolve(&env, depth.shard_count).map_err(bad)?;
+    tracing::info!("shard {shard} ({source})");
+    Ok(Some((shard.index(), shard.count())))
+}
+
+fn pipeline_error(e: retrofit_pipeline::PipelineError) -> anyhow::Error {
+    let what = match flag_hint(&e) {
+        Some(hint) => format!("reconstruction failed ({hint})"),
+        None => "reconstruction failed".to_string(),
+    };
+    anyhow::Error::new(e).context(what)
+}
+
+/// [`reconstruct_scene`] with the depth folder's flags: each view's final maps are written
+/// into the folder as soon as the view is done (`--depth-dir`, or a temporary folder next to
+/// the output, removed at the end); views already complete there are skipped; `--shard`
+/// computes one share of the views; fusion reads the maps back from the folder, unless
+/// `--no-fuse` (then `out_ply` may be `None`).
+pub fn reconstruct_scene_with(
+    scene_dir: &Path,
+    calibration: Option<&Path>,
+    args: &PipelineArgs,
+    out_ply: Option<&Path>,
+    depth: &DepthArgs,
+) -> Result<(retrofit_io::eth3d::Eth3dScene, Reconstruction)> {
     let opts = args.to_options()?;
+    // the shard first: it is the cheapest to get wrong
+    let shard = resolve_shard(depth)?;
     let scene = retrofit_io::eth3d::open_scene(scene_dir, calibration)?;
     check_before_work(&scene, &opts, args, out_ply)?;
+    let (dir, temporary) = match (&depth.depth_dir, out_ply) {
+        (Some(d), _) => (d.clone(), false),
+        (None, Some(out)) => (depth_folder::temporary_dir(out), true),
+        (None, None) => {
+            return Err(BadInput("--no-fuse needs --depth-dir".into()).into());
+        }
+    };
+    let folder = depth_folder::Folder::new(dir, temporary, &scene, args, &opts)?;
+    let mine = depth_folder::shard_views(&folder, shard)?;
+    let mut todo = std::collections::BTreeSet::new();
+    let mut earlier = 0usize;
+    if temporary {
+        todo = mine;
+    } else {
+        for ((name, _), state) in folder.views.iter().zip(folder.scan()?) {
+            if !mine.contains(name) {
+                continue;
+            }
+            match state {
+                State::Done | State::Failed(_) => earlier += 1,
+                State::Missing => {
+                    todo.insert(name.clone());
+                }
+                State::Damaged(e) => {
+                    tracing::warn!(
+                        "{}; computing view {name} again",
+                        retrofit_core::error_chain(&e)
+                    );
+                    todo.insert(name.clone());
+                }
+            }
+        }
+    }
     tracing::info!(
-        "reconstructing {} views of {} ({} mode)",
+        "reconstructing {} of {} views of {} ({} mode){}",
+        todo.len(),
         scene.model.images.len(),
         scene_dir.display(),
-        opts.mode
+        opts.mode,
+        if earlier > 0 {
+            format!("; {earlier} already in {}", folder.dir.display())
+        } else {
+            String::new()
+        }
     );
     let bars = Bars::default();
-    let rec = retrofit_pipeline::reconstruct(&scene, &opts, &bars).map_err(|e| {
-        let what = match flag_hint(&e) {
-            Some(hint) => format!("reconstruction failed ({hint})"),
-            None => "reconstruction failed".to_string(),
+    let mut rec = if todo.is_empty() {
+        Reconstruction {
+            cloud: retrofit_fuse::FusedCloud::default(),
+            views: Vec::new(),
+            maps: Vec::new(),
+            times: retrofit_pipeline::StageTimes::default(),
+            backbone: "(depth maps from the depth folder)".into(),
+            uncertainty: None,
+            selected_fraction: 0.0,
+            sim3_residual_rms: None,
+        }
+    } else {
+        let prepared = retrofit_pipeline::prepare(&scene, &opts, &bars).map_err(pipeline_error)?;
+        let mut sink = depth_folder::Sink {
+            folder: &folder,
+            todo,
         };
-        anyhow::Error::new(e).context(what)
-    })?;
-    let cloud = retrofit_io::ply::PointCloud {
-        positions: rec.cloud.positions.clone(),
-        colors: Some(rec.cloud.colors.clone()),
-        normals: None,
-        confidence: Some(rec.cloud.confidence.clone()),
+        retrofit_pipeline::finish_to_sink(&prepared, &opts, &bars, &mut sink)
+            .map_err(pipeline_error)?
     };
-    retrofit_io::ply::write_ply(out_ply, &cloud)?;
     if let Some(dir) = &args.output.dump {
         dump(&scene, &rec, dir)?;
     }
+    let Some(out_ply) = out_ply.filter(|_| !depth.no_fuse) else {
+        return Ok((scene, rec));
+    };
+    if shard.is_some() {
+        // other shards' views may not be there yet
+        let missing: Vec<&str> = folder
+            .views
+            .iter()
+            .zip(folder.scan()?)
+            .filter(|(_, s)| !matches!(s, State::Done | State::Failed(_)))
+            .map(|((n, _), _)| n.as_str())
+            .collect();
+        if !missing.is_empty() {
+            return Err(BadInput(format!(
+                "cannot fuse: {} views are not in {} yet ({}); run the other shards, then \
+                 `retrofit fuse`, or give --no-fuse",
+                missing.len(),
+                folder.dir.display(),
+                missing.join(", ")
+            ))
+            .into());
+        }
+    }
+    let t = std::time::Instant::now();
+    let source = depth_folder::Source {
+        folder: &folder,
+        absent: std::collections::BTreeSet::new(),
+    };
+    rec.cloud =
+        retrofit_pipeline::fuse_stored(&scene, &opts, &source, &bars).map_err(pipeline_error)?;
+    rec.times.fuse_s = t.elapsed().as_secs_f64();
+    rec.times.total_s += rec.times.fuse_s;
+    write_cloud(&rec.cloud, out_ply)?;
+    drop(folder);
+    Ok((scene, rec))
+}
+
+/// Write the fused cloud; an empty cloud is written and then refused (exit 1).
+pub(crate) fn write_cloud(fused: &retrofit_fuse::FusedCloud, out_ply: &Path) -> Result<()> {
+    let cloud = retrofit_io::ply::PointCloud {
+        positions: fused.positions.clone(),
+        colors: Some(fused.colors.clone()),
+        normals: None,
+        confidence: Some(fused.confidence.clone()),
+    };
+    retrofit_io::ply::write_ply(out_ply, &cloud)?;
     if cloud.positions.is_empty() {
         // COLMAP's fusion warns and fails on an empty cloud too: the (empty) PLY is written,
         // and the run exits 1 so that a script notices.
@@ -74,7 +213,7 @@ pub fn reconstruct_scene(
         ))
         .into());
     }
-    Ok((scene, rec))
+    Ok(())
 }
 
 /// The flag that addresses a pipeline error, if one does (library messages name no flags).
@@ -94,11 +233,11 @@ fn flag_hint(e: &retrofit_pipeline::PipelineError) -> Option<&'static str> {
 /// folder exists; it is none of the run's inputs: the calibration, images, GT, the ONNX model,
 /// the weights), the resolutions against the images, and the memory the views need against
 /// what this process may allocate.
-fn check_before_work(
+pub(crate) fn check_before_work(
     scene: &retrofit_io::eth3d::Eth3dScene,
     opts: &ReconstructOptions,
     args: &PipelineArgs,
-    out_ply: &Path,
+    out_ply: Option<&Path>,
 ) -> Result<()> {
     let bad = |m: String| anyhow::Error::new(BadInput(m));
     let root = &scene.root;
@@ -121,7 +260,9 @@ fn check_before_work(
         .map(|i| scene.image_path(i))
         .collect();
     inputs.extend(images.iter().map(PathBuf::as_path));
-    retrofit_io::paths::check_output_path(out_ply, &inputs)?;
+    if let Some(out_ply) = out_ply {
+        retrofit_io::paths::check_output_path(out_ply, &inputs)?;
+    }
     let cams: Vec<(u32, u32)> = scene
         .views()
         .into_iter()
@@ -252,22 +393,35 @@ pub fn print_summary(rec: &Reconstruction) {
 pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
     args.viz.check()?;
     args.opts.output.keep_maps |= args.viz.keeps_maps();
-    let (scene, rec) = reconstruct_scene(
+    let out_ply = args.out.as_deref().filter(|_| !args.depth.no_fuse);
+    let (scene, rec) = reconstruct_scene_with(
         &args.scene,
         args.calibration.as_deref(),
         &args.opts,
-        &args.out,
+        out_ply,
+        &args.depth,
     )?;
     let title = format!("retrofit reconstruct {}", args.scene.display());
     let written = super::viz::write_reconstruction(&args.viz, &scene, &rec, &title, Vec::new())?;
     if ctx.json {
         let mut v = summary_json(&rec);
-        v["out"] = json!(args.out);
+        v["out"] = json!(out_ply);
+        v["depth_dir"] = json!(args.depth.depth_dir);
         v["written"] = super::viz::written_json(&written);
         return print_json(&v);
     }
     print_summary(&rec);
-    out(format!("wrote         {}", args.out.display()));
+    match out_ply {
+        Some(p) => out(format!("wrote         {}", p.display())),
+        None => out(format!(
+            "depth maps    {}",
+            args.depth
+                .depth_dir
+                .as_deref()
+                .unwrap_or(Path::new(""))
+                .display()
+        )),
+    }
     super::viz::print_written(&written);
     Ok(())
 }

@@ -444,3 +444,72 @@ fn fingerprint_is_stable_and_order_independent() {
         .expect_err("missing");
     assert!(err.to_string().contains("missing.png"), "{err}");
 }
+
+/// A failure marker: read back with its reason, refused for other inputs or options, replaced
+/// by the view's maps (and replacing them).
+#[test]
+fn failure_markers_round_trip_and_are_checked() {
+    use retrofit_io::depthdir::{failed_path, read_failed, read_sidecar, write_failed};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let fp = fingerprint("a.png");
+    let opts = options();
+    let expect = Expected {
+        width: 64,
+        height: 48,
+        fingerprint: &fp,
+        options: &opts,
+    };
+    let by = WrittenBy::now("run-1");
+    assert_eq!(read_failed(d, "sub/a.png", &expect).expect("none"), None);
+    write_view(d, "sub/a.png", &maps(1, 64, 48, false), &fp, &opts, &by).expect("write");
+    write_failed(d, "sub/a.png", &fp, &opts, "no usable source view", &by).expect("marker");
+    assert_eq!(
+        read_failed(d, "sub/a.png", &expect)
+            .expect("read")
+            .as_deref(),
+        Some("no usable source view")
+    );
+    // the marker replaced the sidecar
+    assert_eq!(
+        read_sidecar(d, "sub/a.png", &expect)
+            .expect_err("gone")
+            .kind(),
+        DepthDirErrorKind::Missing
+    );
+    // other inputs, other options: a mismatch naming the marker
+    let other = fingerprint("b.png");
+    let e = read_failed(
+        d,
+        "sub/a.png",
+        &Expected {
+            fingerprint: &other,
+            ..expect
+        },
+    )
+    .expect_err("other inputs");
+    assert_eq!(e.kind(), DepthDirErrorKind::Mismatch);
+    assert!(e.to_string().contains("a.png.failed.json"), "{e}");
+    assert!(e.to_string().contains("\"image\""), "{e}");
+    let opts2 = json!({"mode": "coarse"});
+    let e = read_failed(
+        d,
+        "sub/a.png",
+        &Expected {
+            options: &opts2,
+            ..expect
+        },
+    )
+    .expect_err("other options");
+    assert!(e.to_string().contains("options.mode"), "{e}");
+    // garbage: a parse error naming the file
+    let p = failed_path(d, "sub/a.png").expect("path");
+    std::fs::write(&p, b"{not json").expect("write");
+    let e = read_failed(d, "sub/a.png", &expect).expect_err("garbage");
+    assert_eq!(e.kind(), DepthDirErrorKind::Parse);
+    // the view's maps remove the marker
+    write_view(d, "sub/a.png", &maps(1, 64, 48, false), &fp, &opts, &by).expect("write");
+    assert!(!p.exists());
+    assert_eq!(read_failed(d, "sub/a.png", &expect).expect("none"), None);
+    verify_view(d, "sub/a.png", &expect).expect("complete");
+}

@@ -1,4 +1,3 @@
-# NEEDS THE DEPTH FOLDER (issue 14): `retrofit fuse` is not in this version of retrofit yet.
 #
 # Fuses the depth folder of retrofit-reconstruct (reconstruct-job.yaml) into one cloud, once that
 # Job is complete.

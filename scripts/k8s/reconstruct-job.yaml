@@ -1,5 +1,3 @@
-# NEEDS THE DEPTH FOLDER (issue 14): `reconstruct --depth-dir/--shard/--no-fuse` and
-# `retrofit fuse` are not in this version of retrofit yet; this Job is written against them.
 #
 # A sharded reconstruction as an Indexed Job: pod I computes shard I of the scene's views into
 # the shared depth folder, without fusing; --shard-count must equal `completions`. When the Job

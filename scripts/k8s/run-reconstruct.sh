@@ -1,6 +1,5 @@
 #!/usr/bin/env bash
 # Run a sharded reconstruction on Kubernetes: the Indexed Job, then the fuse Job.
-# NEEDS THE DEPTH FOLDER (issue 14).
 #
 #   scripts/k8s/run-reconstruct.sh [TIMEOUT]     # TIMEOUT for kubectl wait, default 24h
 set -euo pipefail

@@ -15,10 +15,12 @@
 # 5. checks that both leaderboards agree exactly on every deterministic column (all scores and
 #    point counts: the CSV without its time and CPU columns), that the clouds are byte-identical
 #    and that the pairs really ran on three shards;
-# 6. stops every daemon it started, by pid, also when a step fails, and prints
+# 6. submits a reconstruction of one of the scenes as a 3-task array job over its views plus
+#    the fuse job that depends on it (scripts/slurm/submit-reconstruct.sh), and checks that the
+#    cloud is byte-identical to a one-process `retrofit reconstruct` and that three runs wrote
+#    the depth maps;
+# 7. stops every daemon it started, by pid, also when a step fails, and prints
 #    `slurm e2e: identical`.
-#
-# A sharded reconstruction (issue 14) is checked the same way: see the end of the script.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/../.."
 repo=$PWD
@@ -223,11 +225,21 @@ shards=$(cat "$tmp"/sharded/results/*.json | sed -n 's/^ *"shard": "\(.*\)",*$/\
 [ "$shards" = "0/3 1/3 2/3 " ] || die "the results came from shards '$shards', expected 0/3 1/3 2/3"
 grep -q "Benchmark leaderboard" "$tmp"/sharded/slurm-merge-*.out || die "the merge job printed no table"
 
-# The sharded reconstruction (issue 14, the depth folder) goes here when it exists:
-#   read -r array fuse < <(cd "$tmp" && bash "$repo/scripts/slurm/submit-reconstruct.sh" \
-#     scenes/thin depth cloud.ply 3 --backbone-resolution 160)
-#   wait_for "$array" "$fuse"   # and job_state COMPLETED for both
-#   "$RETROFIT" -q reconstruct "$tmp/scenes/thin" --backbone-resolution 160 --out "$tmp/one.ply"
-#   cmp "$tmp/one.ply" "$tmp/cloud.ply" || die "the sharded cloud differs"
+# --- 6. a sharded reconstruction ------------------------------------------------------------
+say "submitting a reconstruction: 3 shards over the views + the dependent fuse"
+t_slurm=$SECONDS
+read -r array fuse < <(cd "$tmp" && bash "$repo/scripts/slurm/submit-reconstruct.sh" \
+  scenes/thin depth cloud.ply 3 --backbone-resolution 160)
+[ -n "${fuse:-}" ] || die "submit-reconstruct.sh submitted no jobs"
+wait_for "$array" "$fuse"
+for j in "$array" "$fuse"; do
+  s=$(job_state "$j")
+  [ "$s" = "COMPLETED " ] || die "job $j ended $s"
+done
+say "Slurm reconstruction done in $((SECONDS - t_slurm)) s"
+"$RETROFIT" -q reconstruct "$tmp/scenes/thin" --backbone-resolution 160 --out "$tmp/one.ply" >/dev/null
+cmp "$tmp/one.ply" "$tmp/cloud.ply" || die "the sharded cloud differs from the one-process cloud"
+runs=$(find "$tmp/depth" -name '*.json' -exec cat {} + | sed -n 's/^ *"run_id": "\(.*\)",*$/\1/p' | sort -u | wc -l)
+[ "$runs" = 3 ] || die "the depth maps were written by $runs runs, expected the 3 shards"
 
 echo "slurm e2e: identical"

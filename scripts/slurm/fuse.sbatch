@@ -3,7 +3,6 @@
 #
 #   sbatch --dependency=afterok:<array job id> scripts/slurm/fuse.sbatch SCENE DEPTH_DIR CLOUD.ply
 #
-# NEEDS THE DEPTH FOLDER (issue 14): `retrofit fuse` is not in this version of retrofit yet.
 #SBATCH --job-name=retrofit-fuse
 #SBATCH --output=retrofit-fuse-%j.out
 set -euo pipefail

@@ -4,8 +4,6 @@
 #
 #   sbatch --array=0-3 scripts/slurm/reconstruct.sbatch SCENE DEPTH_DIR [reconstruct options...]
 #
-# NEEDS THE DEPTH FOLDER (issue 14): `reconstruct --depth-dir/--shard/--no-fuse` and
-# `retrofit fuse` are not in this version of retrofit yet; this script is written against them.
 # Then fuse.sbatch (with --dependency=afterok:<this job>) fuses the folder into one cloud;
 # submit-reconstruct.sh submits both.
 #SBATCH --job-name=retrofit-reconstruct

@@ -4,7 +4,7 @@
 #
 #   scripts/slurm/submit-reconstruct.sh SCENE DEPTH_DIR CLOUD.ply N [reconstruct options...]
 #
-# NEEDS THE DEPTH FOLDER (issue 14). Prints "ARRAY_ID FUSE_ID". Extra sbatch options go in
+# Prints "ARRAY_ID FUSE_ID". Extra sbatch options go in
 # SBATCH_OPTS (word-split), e.g. SBATCH_OPTS="--partition=gpu --time=2:00:00".
 set -euo pipefail
 if [ $# -lt 4 ]; then

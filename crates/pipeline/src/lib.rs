@@ -25,8 +25,8 @@ mod upsample;
 pub use options::{BackboneKind, Mode, ReconstructOptions};
 pub use progress::{NoProgress, Progress};
 pub use run::{
-    MapSource, Prepared, Reconstruction, RefineCache, StageTimes, StoreError, ViewMaps, ViewReport,
-    ViewSink, finish, finish_to_sink, fuse_stored, prepare, reconstruct,
+    MapSource, Prepared, Reconstruction, RefineCache, StageTimes, StoreError, StoredMaps, ViewMaps,
+    ViewReport, ViewSink, finish, finish_to_sink, fuse_stored, prepare, reconstruct,
 };
 pub use upsample::upsample_depth_smooth;
 

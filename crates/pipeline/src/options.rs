@@ -140,18 +140,18 @@ impl ReconstructOptions {
                 self.backbone_longer_side
             ));
         }
-        if let Some(o) = self.output_longer_side {
-            if o < self.backbone_longer_side {
-                return bad(format!(
-                    "output resolution {o} is below the backbone resolution {}",
-                    self.backbone_longer_side
-                ));
-            }
+        if let Some(o) = self.output_longer_side
+            && o < self.backbone_longer_side
+        {
+            return bad(format!(
+                "output resolution {o} is below the backbone resolution {}",
+                self.backbone_longer_side
+            ));
         }
-        if let Some((a, b)) = self.depth_range {
-            if !(a.is_finite() && b.is_finite() && a > 0.0 && b > a) {
-                return bad(format!("depth range {a},{b} must satisfy 0 < near < far"));
-            }
+        if let Some((a, b)) = self.depth_range
+            && !(a.is_finite() && b.is_finite() && a > 0.0 && b > a)
+        {
+            return bad(format!("depth range {a},{b} must satisfy 0 < near < far"));
         }
         if self.num_sources == 0 {
             return bad("at least one source view is needed".into());

@@ -333,11 +333,14 @@ pub trait ViewSink {
     fn failed(&mut self, name: &str, why: &str) -> Result<(), StoreError>;
 }
 
+/// A view's stored depth and confidence maps.
+pub type StoredMaps = (Map2<f32>, Map2<f32>);
+
 /// Gives views' final maps back for fusion ([`fuse_stored`]).
 pub trait MapSource {
     /// View `name`'s depth and confidence; `Ok(None)` when the view has none (its per-view
     /// stage failed, or the caller leaves it out).
-    fn maps(&self, name: &str) -> Result<Option<(Map2<f32>, Map2<f32>)>, StoreError>;
+    fn maps(&self, name: &str) -> Result<Option<StoredMaps>, StoreError>;
 }
 
 /// One view's result of the per-view stage.

@@ -194,13 +194,13 @@ pub struct Folder {
 
 impl Drop for Folder {
     fn drop(&mut self) {
-        if self.temporary {
-            if let Err(e) = std::fs::remove_dir_all(&self.dir) {
-                tracing::warn!(
-                    "removing the temporary depth folder {}: {e}",
-                    self.dir.display()
-                );
-            }
+        if self.temporary
+            && let Err(e) = std::fs::remove_dir_all(&self.dir)
+        {
+            tracing::warn!(
+                "removing the temporary depth folder {}: {e}",
+                self.dir.display()
+            );
         }
     }
 }
@@ -402,7 +402,7 @@ pub struct Source<'f> {
 }
 
 impl retrofit_pipeline::MapSource for Source<'_> {
-    fn maps(&self, name: &str) -> Result<Option<(Map2<f32>, Map2<f32>)>, StoreError> {
+    fn maps(&self, name: &str) -> Result<Option<retrofit_pipeline::StoredMaps>, StoreError> {
         if self.absent.contains(name) {
             return Ok(None);
         }

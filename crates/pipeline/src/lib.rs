@@ -29,8 +29,8 @@ pub use backbones::make_backbone;
 pub use options::{BackboneKind, Mode, ReconstructOptions};
 pub use progress::{NoProgress, Progress};
 pub use run::{
-    Prepared, Reconstruction, RefineCache, StageTimes, ViewMaps, ViewReport, finish, prepare,
-    reconstruct,
+    MapSource, Prepared, Reconstruction, RefineCache, StageTimes, StoreError, StoredMaps, ViewMaps,
+    ViewReport, ViewSink, finish, finish_to_sink, fuse_stored, prepare, reconstruct,
 };
 pub use upsample::upsample_depth_smooth;
 
@@ -69,6 +69,13 @@ pub enum PipelineError {
     },
     #[error("fusion")]
     Fuse(#[source] retrofit_fuse::FuseError),
+    /// Storing or reading back a view's maps (the caller's depth folder).
+    #[error("the depth maps of view {view}")]
+    Store {
+        view: String,
+        #[source]
+        source: crate::run::StoreError,
+    },
     #[error("alignment to the calibrated frame")]
     Align(#[source] retrofit_align::AlignError),
     /// A defect: an invariant of the pipeline does not hold.

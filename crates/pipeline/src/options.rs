@@ -160,18 +160,18 @@ impl ReconstructOptions {
                 self.backbone_longer_side
             ));
         }
-        if let Some(o) = self.output_longer_side {
-            if o < self.backbone_longer_side {
-                return bad(format!(
-                    "output resolution {o} is below the backbone resolution {}",
-                    self.backbone_longer_side
-                ));
-            }
+        if let Some(o) = self.output_longer_side
+            && o < self.backbone_longer_side
+        {
+            return bad(format!(
+                "output resolution {o} is below the backbone resolution {}",
+                self.backbone_longer_side
+            ));
         }
-        if let Some((a, b)) = self.depth_range {
-            if !(a.is_finite() && b.is_finite() && a > 0.0 && b > a) {
-                return bad(format!("depth range {a},{b} must satisfy 0 < near < far"));
-            }
+        if let Some((a, b)) = self.depth_range
+            && !(a.is_finite() && b.is_finite() && a > 0.0 && b > a)
+        {
+            return bad(format!("depth range {a},{b} must satisfy 0 < near < far"));
         }
         if self.mode == Mode::Dense && self.backbone != BackboneKind::PlaneSweep {
             return bad(

@@ -2,7 +2,9 @@
 
 pub mod bench;
 pub mod demo;
+pub mod depth_folder;
 pub mod eval;
+pub mod fuse;
 pub mod info;
 pub mod reconstruct;
 pub mod synth;

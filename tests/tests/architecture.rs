@@ -223,3 +223,64 @@ fn stage_crates_touch_the_filesystem_only_where_architecture_md_allows() {
         .collect();
     assert!(stale.is_empty(), "stale allow-list entries: {stale:?}");
 }
+
+/// The ONNX backbone is a plug-in behind the `onnx` feature: without the CLI's default
+/// features, nothing in its dependency tree links ONNX Runtime (`ort`), and neither the
+/// pipeline nor the CLI names `retrofit-onnx`.
+#[test]
+fn without_default_features_the_cli_has_no_onnx_runtime() {
+    let out = Command::new(env!("CARGO"))
+        .current_dir(root())
+        .args([
+            "tree",
+            "-p",
+            "retrofit-cli",
+            "--no-default-features",
+            "-e",
+            "normal",
+        ])
+        .args(["--prefix", "none", "--format", "{p}", "--offline"])
+        .output()
+        .expect("cargo tree");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let tree = String::from_utf8(out.stdout).expect("utf-8");
+    let names: Vec<&str> = tree
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    assert!(names.contains(&"retrofit-pipeline"), "{tree}");
+    for banned in ["ort", "ort-sys", "retrofit-onnx", "re_sdk"] {
+        assert!(
+            !names.contains(&banned),
+            "{banned} in the tree without default features:\n{tree}"
+        );
+    }
+    // and with them, both are there: the test looks at the right tree
+    let out = Command::new(env!("CARGO"))
+        .current_dir(root())
+        .args([
+            "tree",
+            "-p",
+            "retrofit-cli",
+            "-e",
+            "normal",
+            "--prefix",
+            "none",
+        ])
+        .args(["--format", "{p}", "--offline"])
+        .output()
+        .expect("cargo tree");
+    let tree = String::from_utf8(out.stdout).expect("utf-8");
+    let names: Vec<&str> = tree
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    assert!(
+        names.contains(&"ort") && names.contains(&"retrofit-onnx"),
+        "{tree}"
+    );
+}

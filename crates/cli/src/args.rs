@@ -96,6 +96,7 @@ value_enum! {
     }
 }
 
+#[cfg(feature = "onnx")]
 value_enum! {
     /// Where the ONNX model runs (ONNX Runtime's execution provider).
     ProviderArg => retrofit_onnx::ExecutionProvider {
@@ -151,9 +152,11 @@ pub struct BackboneArgs {
     pub align_centres_only: bool,
     /// With --backbone onnx: where the model runs. A provider the loaded ONNX Runtime lacks
     /// (the CPU wheel has only the CPU) falls back to the CPU with a warning.
+    #[cfg(feature = "onnx")]
     #[arg(long, default_value_t = defaults().onnx.provider.into())]
     pub onnx_provider: ProviderArg,
     /// Fail (exit 1) instead of falling back to the CPU when --onnx-provider is not available.
+    #[cfg(feature = "onnx")]
     #[arg(long)]
     pub onnx_provider_strict: bool,
 }
@@ -348,8 +351,11 @@ impl PipelineArgs {
             ..defaults()
         };
         opts.plane_sweep.num_depths = b.num_depths;
-        opts.onnx.provider = b.onnx_provider.into();
-        opts.onnx.provider_strict = b.onnx_provider_strict;
+        #[cfg(feature = "onnx")]
+        {
+            opts.onnx.provider = b.onnx_provider.into();
+            opts.onnx.provider_strict = b.onnx_provider_strict;
+        }
         opts.select.kind = s.selector.into();
         if s.alpha.is_some() {
             opts.select.fraction = None;

@@ -37,6 +37,7 @@ impl std::error::Error for BadInput {}
 
 /// Is this library error about the input (data, options, files) rather than a defect?
 fn is_bad_input(cause: &(dyn std::error::Error + 'static)) -> bool {
+    #[cfg(feature = "onnx")]
     use retrofit_onnx::OnnxError as O;
     use retrofit_pipeline::PipelineError as P;
     if cause.is::<BadInput>()
@@ -63,6 +64,7 @@ fn is_bad_input(cause: &(dyn std::error::Error + 'static)) -> bool {
     }
     // a model that is missing or breaks the contract, a runtime that is not installed, a
     // provider that is not there under --onnx-provider-strict
+    #[cfg(feature = "onnx")]
     if let Some(e) = cause.downcast_ref::<O>() {
         return matches!(
             e,
@@ -173,6 +175,7 @@ mod tests {
         assert!(err.chain().any(|c| c.is::<std::io::Error>()));
     }
 
+    #[cfg(feature = "onnx")]
     #[test]
     fn a_missing_model_file_is_bad_input() {
         let e = retrofit_onnx::OnnxError::Model {
@@ -187,6 +190,7 @@ mod tests {
         assert!(m.contains("missing.onnx"), "{m}");
     }
 
+    #[cfg(feature = "onnx")]
     #[test]
     fn an_ort_failure_is_internal() {
         let e = retrofit_onnx::OnnxError::Ort {

@@ -28,10 +28,17 @@ pub fn make_backbone(opts: &ReconstructOptions) -> Result<Box<dyn Backbone>, Pip
                     .map_err(|e| PipelineError::Backbone(Box::new(e)))?,
             )
         }
+        #[cfg(feature = "onnx")]
         BackboneKind::Onnx { model } => Box::new(
             retrofit_onnx::OnnxBackbone::new(model, opts.onnx.clone())
                 .map_err(|e| PipelineError::Backbone(Box::new(e)))?,
         ),
+        #[cfg(not(feature = "onnx"))]
+        BackboneKind::Onnx { .. } => {
+            return Err(PipelineError::InvalidOptions(
+                "this build has no ONNX backbone (it was built without the `onnx` feature)".into(),
+            ));
+        }
         BackboneKind::Oracle { depths } => {
             if depths.0.is_empty() {
                 return Err(PipelineError::InvalidOptions(

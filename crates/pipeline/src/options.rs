@@ -84,6 +84,7 @@ pub struct ReconstructOptions {
     /// ZNCC window side of the dense baseline (odd, 3..=31); `None` keeps the backbone's
     /// window in pixels, as running one model at a higher resolution does.
     pub dense_window: Option<usize>,
+    #[cfg(feature = "onnx")]
     pub onnx: retrofit_onnx::OnnxOptions,
     /// Align an up-to-scale backbone to the calibration on the prediction at the sparse
     /// keypoints against their `points3D` as well as on the camera centres (default true;
@@ -123,6 +124,7 @@ impl Default for ReconstructOptions {
             plane_sweep: retrofit_backbone::PlaneSweepOptions::default(),
             dense_num_depths: 192,
             dense_window: None,
+            #[cfg(feature = "onnx")]
             onnx: retrofit_onnx::OnnxOptions::default(),
             align_keypoints: true,
             select: retrofit_select::SelectOptions::default(),

@@ -106,10 +106,12 @@ pub fn with_oracle_depths(
 
 /// The flag that addresses a pipeline error, if one does (library messages name no flags).
 fn flag_hint(e: &retrofit_pipeline::PipelineError) -> Option<&'static str> {
+    #[cfg(feature = "onnx")]
     use retrofit_onnx::OnnxError as O;
     use retrofit_pipeline::PipelineError as P;
     match e {
         P::NoDepthRange => Some("give --depth-range NEAR,FAR"),
+        #[cfg(feature = "onnx")]
         P::Backbone(b) => match b.downcast_ref::<O>() {
             Some(O::Model { .. }) => Some("check --model"),
             Some(O::ProviderUnavailable { .. }) => {

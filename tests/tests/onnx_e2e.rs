@@ -8,7 +8,7 @@
 
 use retrofit_core::Vec3;
 use retrofit_core::nalgebra::{Rotation3, UnitQuaternion};
-use retrofit_onnx::{CalibAlignOptions, align_to_calibration};
+use retrofit_align::{CalibAlignOptions, align_to_calibration};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

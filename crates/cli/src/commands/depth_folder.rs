@@ -59,8 +59,10 @@ pub fn depth_options_json(a: &PipelineArgs) -> Value {
     let backbone = match b.backbone {
         crate::args::BackboneArg::PlaneSweep => "plane-sweep",
         crate::args::BackboneArg::Onnx => "onnx",
+        crate::args::BackboneArg::Oracle => "oracle",
     };
-    json!({
+    #[cfg_attr(not(feature = "onnx"), allow(unused_mut))]
+    let mut flags = json!({
         "mode": b.mode.to_string(),
         "backbone": backbone,
         "model": s(b.model.as_ref().map(|p| p.display())),
@@ -69,7 +71,6 @@ pub fn depth_options_json(a: &PipelineArgs) -> Value {
         "dense-window": s(b.dense_window),
         "depth-range": s(b.depth_range.map(|(n, f)| format!("{n},{f}"))),
         "align-centres-only": b.align_centres_only,
-        "onnx-provider": b.onnx_provider.to_string(),
         "selector": sel.selector.to_string(),
         "fraction": s(sel.fraction),
         "alpha": s(sel.alpha),
@@ -85,7 +86,12 @@ pub fn depth_options_json(a: &PipelineArgs) -> Value {
         "coarse-smooth": s(r.coarse_smooth),
         "fusion": a.fuse.fusion.to_string(),
         "resolution": s(o.resolution),
-    })
+    });
+    #[cfg(feature = "onnx")]
+    {
+        flags["onnx-provider"] = Value::String(b.onnx_provider.to_string());
+    }
+    flags
 }
 
 /// The pipeline flags of a folder's `options` (as [`depth_options_json`] wrote them), parsed
@@ -120,8 +126,15 @@ pub fn replay_options(options: &Value, path: &Path) -> Result<PipelineArgs> {
 /// The resolved options the maps depend on (every field but fusion, output and weights,
 /// which are covered by the flags and the files' identities).
 fn resolved_depth_options(o: &ReconstructOptions) -> String {
-    let mut onnx = o.onnx.clone();
-    onnx.provider_strict = false;
+    // where the ONNX model runs changes its bits, the strictness of that choice does not
+    #[cfg(feature = "onnx")]
+    let onnx = {
+        let mut onnx = o.onnx.clone();
+        onnx.provider_strict = false;
+        format!("{onnx:?}")
+    };
+    #[cfg(not(feature = "onnx"))]
+    let onnx = "no onnx";
     format!(
         "{:?} {:?}",
         (

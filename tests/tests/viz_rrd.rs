@@ -32,9 +32,9 @@ fn scratch() -> &'static Path {
         .path()
 }
 
-/// `.venv/bin/rerun`, the CLI of the `rerun-sdk` wheel, run with analytics off and its
-/// configuration in a scratch folder.
-fn rerun() -> Command {
+/// `.venv/bin/rerun`, the CLI of the `rerun-sdk` wheel, with its configuration in a scratch
+/// folder.
+fn rerun_cli() -> Command {
     let exe = repo_root().join(".venv/bin/rerun");
     assert!(
         exe.is_file(),
@@ -51,6 +51,20 @@ fn rerun() -> Command {
         .env("XDG_DATA_HOME", home.join("data"))
         .env("XDG_CACHE_HOME", home.join("cache"));
     c
+}
+
+/// [`rerun_cli`] with usage data switched off in its scratch configuration (once; the first run
+/// of the CLI otherwise prints its analytics notice).
+fn rerun() -> Command {
+    static OFF: OnceLock<()> = OnceLock::new();
+    OFF.get_or_init(|| {
+        let o = rerun_cli()
+            .args(["analytics", "disable"])
+            .output()
+            .expect("rerun runs");
+        ok(&o, "rerun analytics disable");
+    });
+    rerun_cli()
 }
 
 /// `rerun rrd verify` passes and `rerun rrd print -v` lists the recording's contents.
@@ -141,17 +155,23 @@ fn the_demo_recording_verifies_and_holds_pinholes_depth_images_and_points() {
     }
 }
 
-/// The numbers of every `[[…]]` group on the data row of `entity`'s chunk in
+/// The header (column names) and the one data row of `entity`'s chunk in
 /// `rerun rrd print -vvv` output.
-fn row_groups(print: &str, entity: &str) -> Vec<Vec<f64>> {
+fn chunk_row<'a>(print: &'a str, entity: &str) -> (&'a str, &'a str) {
     let head = format!("- /{entity} - ");
     let at = print
         .find(&head)
         .unwrap_or_else(|| panic!("no chunk of /{entity} in the print"));
-    let row = print[at..]
-        .lines()
-        .find(|l| l.contains("row_"))
+    let rest = &print[at..];
+    let row_at = rest
+        .find("row_")
         .unwrap_or_else(|| panic!("no data row for /{entity}"));
+    let row = rest[row_at..].lines().next().expect("a line");
+    (&rest[..row_at], row)
+}
+
+/// The numbers of every `[[…]]` group of a printed data row.
+fn row_groups(row: &str) -> Vec<Vec<f64>> {
     row.split("[[")
         .skip(1)
         .filter_map(|g| g.split("]]").next())
@@ -164,7 +184,7 @@ fn row_groups(print: &str, entity: &str) -> Vec<Vec<f64>> {
 }
 
 #[test]
-fn camera_poses_read_back_as_camera_to_world() {
+fn camera_poses_read_back_as_cam_from_world() {
     let d = demo();
     let p = rerun()
         .args(["rrd", "print", "-vvv"])
@@ -183,32 +203,53 @@ fn camera_poses_read_back_as_camera_to_world() {
             .to_string_lossy()
             .into_owned();
         let entity = format!("world/cameras/{stem}");
-        let groups = row_groups(&s, &entity);
+        let (header, row) = chunk_row(&s, &entity);
+        // The pose is recorded as it is, child (camera) from parent (world): relation
+        // ChildFromParent, which Rerun stores as 2.
+        assert!(
+            header.contains("Transform3D:relation"),
+            "{entity}: no relation:\n{header}"
+        );
+        assert!(
+            row.contains("┆ [2]"),
+            "{entity}: relation is not ChildFromParent: {row}"
+        );
+        let groups = row_groups(row);
         let t = groups.iter().find(|g| g.len() == 3).expect("a translation");
         let q = groups
             .iter()
             .find(|g| g.len() == 4)
             .expect("a quaternion (xyzw)");
-        // Rerun's parent-from-child: the translation is the camera centre in world ...
-        let c = im.center_in_world();
-        for (k, want) in [c.x, c.y, c.z].into_iter().enumerate() {
+        // t_cam_from_world and q_cam_from_world, as the calibration has them ...
+        let tw = im.cam_from_world.translation;
+        for (k, want) in [tw.x, tw.y, tw.z].into_iter().enumerate() {
             assert!(
                 (t[k] - want).abs() < 1e-4 * (1.0 + want.abs()),
-                "{entity}: {t:?} vs centre {c:?}"
+                "{entity}: translation {t:?} vs t_cam_from_world {tw:?}"
             );
         }
-        // ... and the rotation is R_cam_from_worldᵀ: it maps the camera's optical axis to the
-        // world direction the camera looks along.
-        let w = im.cam_from_world.inverse();
-        let r = w.rotation.quaternion();
+        let r = im.cam_from_world.rotation.quaternion();
         let want = [r.i, r.j, r.k, r.w];
         let dot: f64 = (0..4).map(|k| q[k] * want[k]).sum();
         assert!(
             dot.abs() > 1.0 - 1e-5,
-            "{entity}: quaternion {q:?} vs world_from_cam {want:?}"
+            "{entity}: quaternion {q:?} vs cam_from_world {want:?}"
         );
+        // ... so that inverting the recorded numbers (what Rerun does for ChildFromParent)
+        // puts the camera at its centre, looking along its optical axis: computed here from
+        // the printed numbers alone, without the code under test.
+        let q_inv = [-q[0], -q[1], -q[2], q[3]];
+        let rt = rotate(&q_inv, [t[0], t[1], t[2]]);
+        let centre = [-rt[0], -rt[1], -rt[2]];
+        let c = im.center_in_world();
+        for (k, want) in [c.x, c.y, c.z].into_iter().enumerate() {
+            assert!(
+                (centre[k] - want).abs() < 1e-3 * (1.0 + want.abs()),
+                "{entity}: centre {centre:?} vs {c:?}"
+            );
+        }
         let z_world = im.cam_from_world.rotation.inverse() * retrofit_core::Vec3::z();
-        let z_rec = nalgebra_free_rotate(q, [0.0, 0.0, 1.0]);
+        let z_rec = rotate(&q_inv, [0.0, 0.0, 1.0]);
         for k in 0..3 {
             assert!(
                 (z_rec[k] - z_world[k]).abs() < 1e-4,
@@ -220,7 +261,7 @@ fn camera_poses_read_back_as_camera_to_world() {
 
 /// Rotates `v` by the unit quaternion `q` (xyzw), written out so that the check does not reuse
 /// the code under test.
-fn nalgebra_free_rotate(q: &[f64], v: [f64; 3]) -> [f64; 3] {
+fn rotate(q: &[f64], v: [f64; 3]) -> [f64; 3] {
     let (x, y, z, w) = (q[0], q[1], q[2], q[3]);
     // v' = v + 2w (u × v) + 2 u × (u × v), u = (x, y, z)
     let u = [x, y, z];

@@ -3,8 +3,9 @@
 //!
 //! Entity layout (everything is static, there is no timeline):
 //!
-//! - `world/cameras/<view>`: `Transform3D` mapping camera to world (Rerun's default
-//!   parent-from-child relation: translation = the camera centre, rotation = `R_cam_from_world`ᵀ).
+//! - `world/cameras/<view>`: the view's `cam_from_world` pose as it is (COLMAP's convention), a
+//!   `Transform3D` with `relation = ChildFromParent`: translation = `t_cam_from_world`, rotation =
+//!   `q_cam_from_world` (xyzw); Rerun inverts it to place the camera in the world.
 //! - `world/cameras/<view>/image`: `Pinhole` at the recording resolution, with the `Image` (RGB)
 //!   and, as children, `depth` (final, `DepthImage`), `refined_depth` (`DepthImage`), `selected`
 //!   (`SegmentationImage`, class 1) and `error` (relative error against GT depth, an `Image` of
@@ -24,7 +25,7 @@ use re_sdk::{RecordingStream, RecordingStreamBuilder};
 use re_sdk_types::archetypes::{
     AnnotationContext, DepthImage, Image, Pinhole, Points3D, SegmentationImage, Transform3D,
 };
-use re_sdk_types::components::ImageFormat;
+use re_sdk_types::components::{ImageFormat, TransformRelation};
 use re_sdk_types::datatypes::{ChannelDatatype, ColorModel, Quaternion, Rgba32};
 use retrofit_core::{Camera, Map2, Rigid3, SparseModel};
 use retrofit_eval::AccuracyClass;
@@ -120,19 +121,17 @@ fn entity_part(name: &str) -> String {
     if s.is_empty() { "view".into() } else { s }
 }
 
-/// The camera-to-world transform of a `cam_from_world` pose, as Rerun logs it (parent = world,
-/// child = camera): translation = the camera centre in world, rotation = R_cam_from_worldᵀ.
-pub fn world_from_cam_transform(cam_from_world: &Rigid3) -> Transform3D {
-    let w = cam_from_world.inverse();
-    let q = w.rotation.quaternion();
-    Transform3D::from_translation([
-        w.translation.x as f32,
-        w.translation.y as f32,
-        w.translation.z as f32,
-    ])
-    .with_quaternion(Quaternion::from_xyzw([
-        q.i as f32, q.j as f32, q.k as f32, q.w as f32,
-    ]))
+/// A `cam_from_world` pose as a Rerun transform of the camera entity below `world`: the pose
+/// itself (translation `t`, rotation `q` as xyzw) with the child-from-parent relation, so that
+/// the recording holds exactly the calibration's numbers.
+pub fn cam_from_world_transform(cam_from_world: &Rigid3) -> Transform3D {
+    let q = cam_from_world.rotation.quaternion();
+    let t = &cam_from_world.translation;
+    Transform3D::from_translation([t.x as f32, t.y as f32, t.z as f32])
+        .with_quaternion(Quaternion::from_xyzw([
+            q.i as f32, q.j as f32, q.k as f32, q.w as f32,
+        ]))
+        .with_relation(TransformRelation::ChildFromParent)
 }
 
 fn pinhole(c: &Camera) -> Pinhole {
@@ -222,14 +221,14 @@ pub fn write_reconstruction(
                 continue;
             };
             let base = format!("world/cameras/{}", unique(&image.name));
-            w.log(&base, &world_from_cam_transform(&image.cam_from_world))?;
+            w.log(&base, &cam_from_world_transform(&image.cam_from_world))?;
             w.log(&format!("{base}/image"), &pinhole(cam))?;
             cameras += 1;
         }
     }
     for (i, m) in rec.maps.iter().enumerate() {
         let base = format!("world/cameras/{}", unique(&m.name));
-        w.log(&base, &world_from_cam_transform(&m.image.cam_from_world))?;
+        w.log(&base, &cam_from_world_transform(&m.image.cam_from_world))?;
         // The image's own pinhole, at the recording resolution.
         let (iw, ih) = fit(m.rgb.width(), m.rgb.height(), opts.max_image_side);
         let img_cam = m.camera.rescaled(iw as u32, ih as u32);

@@ -37,7 +37,8 @@ export ORT_DYLIB_PATH="$PWD/$lib"
 echo "==> ONNX Runtime: $ORT_DYLIB_PATH"
 
 # The Rerun CLI of the rerun-sdk wheel reads the recordings in the tests (`rerun rrd verify` /
-# `rrd print`); its version matches the re_sdk crate (Cargo.toml). The tests run it with CI=1, which keeps it from sending usage data.
+# `rrd print`, tests/tests/viz_rrd.rs, which fail without it); its version matches the re_sdk
+# crate (Cargo.toml). The tests switch its usage data off in a scratch configuration.
 if ! .venv/bin/python -c "import rerun, sys; sys.exit(rerun.__version__ != '$RERUN_VERSION')" 2>/dev/null; then
   echo "==> installing rerun-sdk==$RERUN_VERSION into .venv"
   .venv/bin/python -m pip install --quiet --disable-pip-version-check "rerun-sdk==$RERUN_VERSION"

@@ -1,8 +1,6 @@
 //! `--rrd`, checked by a real client: the `rerun` CLI of the `rerun-sdk` wheel (its version
 //! matches the `re_sdk` crate) in the repo-local `.venv`, which `scripts/test.sh` installs. These
-//! tests fail (never skip) without it. They are compiled with the `rerun` feature only
-//! (`cargo test -p retrofit-tests --features rerun --test viz_rrd`), like `--rrd` itself.
-#![cfg(feature = "rerun")]
+//! tests fail (never skip) without it, and with a CLI built without its default `rerun` feature.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

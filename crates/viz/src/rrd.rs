@@ -9,7 +9,8 @@
 //! - `world/cameras/<view>/image`: `Pinhole` at the recording resolution, with the `Image` (RGB)
 //!   and, as children, `depth` (final, `DepthImage`), `refined_depth` (`DepthImage`), `selected`
 //!   (`SegmentationImage`, class 1) and `error` (relative error against GT depth, an `Image` of
-//!   f32) where the scene has GT depth.
+//!   f32 clamped to the report's [`crate::layers::ERROR_RANGE`], 0–5 %, so that the viewer's
+//!   automatic range shows it; no GT or no depth: 0) where the scene has GT depth.
 //! - `world/cameras/<view>/backbone`: a second `Pinhole` at the backbone's resolution with
 //!   `coarse_depth` (`DepthImage`), `entropy` and `score` (f32 `Image`s).
 //! - `world/cloud`: the fused cloud, coloured `Points3D`, subsampled to at most `max_points`.
@@ -294,7 +295,12 @@ pub fn write_reconstruction(
             &scaled_depth(&m.depth),
         )?;
         if let Some(Some(e)) = errors.get(i) {
-            w.log(&format!("{}/error", at(e.width())), &scaled_scalar(e))?;
+            let (lo, hi) = crate::layers::ERROR_RANGE;
+            let clamped = e.map(|&v| if v.is_finite() { v.clamp(lo, hi) } else { 0.0 });
+            w.log(
+                &format!("{}/error", at(e.width())),
+                &scaled_scalar(&clamped),
+            )?;
         }
         cameras += 1;
     }

@@ -8,9 +8,9 @@
 //!   `q_cam_from_world` (xyzw); Rerun inverts it to place the camera in the world.
 //! - `world/cameras/<view>/image`: `Pinhole` at the recording resolution, with the `Image` (RGB)
 //!   and, as children, `depth` (final, `DepthImage`), `refined_depth` (`DepthImage`), `selected`
-//!   (`SegmentationImage`, class 1) and `error` (relative error against GT depth, an `Image` of
-//!   f32 clamped to the report's [`crate::layers::ERROR_RANGE`], 0–5 %, so that the viewer's
-//!   automatic range shows it; no GT or no depth: 0) where the scene has GT depth.
+//!   (`SegmentationImage`, class 1) and `error` (relative error against GT depth, an RGB `Image`
+//!   coloured as the report's error thumbnail: [`crate::layers::ERROR_RANGE`], 0–5 %, over the
+//!   depth colour map, black where there is no GT or no depth) where the scene has GT depth.
 //! - `world/cameras/<view>/backbone`: a second `Pinhole` at the backbone's resolution with
 //!   `coarse_depth` (`DepthImage`), `entropy` and `score` (f32 `Image`s).
 //! - `world/cloud`: the fused cloud, coloured `Points3D`, subsampled to at most `max_points`.
@@ -295,12 +295,13 @@ pub fn write_reconstruction(
             &scaled_depth(&m.depth),
         )?;
         if let Some(Some(e)) = errors.get(i) {
-            let (lo, hi) = crate::layers::ERROR_RANGE;
-            let clamped = e.map(|&v| if v.is_finite() { v.clamp(lo, hi) } else { 0.0 });
-            w.log(
-                &format!("{}/error", at(e.width())),
-                &scaled_scalar(&clamped),
-            )?;
+            let (sw, sh) = size(e.width(), e.height());
+            let coloured = crate::thumbs::colour(
+                &resample_nearest(e, sw, sh),
+                crate::layers::ERROR_RANGE,
+                f32::is_finite,
+            );
+            w.log(&format!("{}/error", at(e.width())), &rgb_image(&coloured))?;
         }
         cameras += 1;
     }

@@ -37,7 +37,8 @@ export ORT_DYLIB_PATH="$PWD/$lib"
 echo "==> ONNX Runtime: $ORT_DYLIB_PATH"
 
 # The Rerun CLI of the rerun-sdk wheel reads the recordings in the tests (`rerun rrd verify` /
-# `rrd print`); its version matches the re_sdk crate (Cargo.toml). The tests run it with CI=1, which keeps it from sending usage data.
+# `rrd print`, tests/tests/viz_rrd.rs, which fail without it); its version matches the re_sdk
+# crate (Cargo.toml). The tests switch its usage data off in a scratch configuration.
 if ! .venv/bin/python -c "import rerun, sys; sys.exit(rerun.__version__ != '$RERUN_VERSION')" 2>/dev/null; then
   echo "==> installing rerun-sdk==$RERUN_VERSION into .venv"
   .venv/bin/python -m pip install --quiet --disable-pip-version-check "rerun-sdk==$RERUN_VERSION"
@@ -65,8 +66,9 @@ fi
 
 args=()
 if [ "${1:-}" = "--" ]; then shift; args=("$@"); fi
-echo "==> cargo test --workspace"
-cargo test --workspace --locked "${args[@]}"
+# `rerun` is not a default feature of the CLI (it doubles a clean build); the tests build it
+echo "==> cargo test --workspace --features retrofit-tests/rerun"
+cargo test --workspace --locked --features retrofit-tests/rerun "${args[@]}"
 
 echo "==> scheduler scripts: shell syntax, Kubernetes manifests"
 for f in scripts/slurm/*.sh scripts/slurm/*.sbatch scripts/k8s/*.sh; do
@@ -76,5 +78,5 @@ done
 # a one-node Slurm cluster runs a sharded benchmark (installs slurm-wlm and munge if missing)
 # with the CLI binary `cargo test` built (a no-op build when it is fresh)
 echo "==> Slurm end-to-end (scripts/slurm/e2e.sh)"
-cargo build --locked -q -p retrofit-tests --bin retrofit-e2e
+cargo build --locked -q -p retrofit-tests --features rerun --bin retrofit-e2e
 RETROFIT=target/debug/retrofit-e2e bash scripts/slurm/e2e.sh

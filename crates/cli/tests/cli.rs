@@ -27,11 +27,12 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-const COMMANDS: [&str; 7] = [
+const COMMANDS: [&str; 8] = [
     "info",
     "synth",
     "eval",
     "reconstruct",
+    "fuse",
     "demo",
     "train-gate",
     "bench",

@@ -242,6 +242,36 @@ fn resumes_and_scores_exactly_as_eval() {
     assert_eq!(lb["rows"][0]["config"], "sparse");
     assert_eq!(lb["rank_tolerance"], 0.02);
 
+    // --report: one self-contained page naming every configuration and scene, with a plot each;
+    // an unwritable path is refused before anything is written
+    let page = out.join("leaderboard.html");
+    let o = run(retrofit()
+        .args(["bench", "merge", "--report"])
+        .arg(&page)
+        .arg(&out));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let html = std::fs::read_to_string(&page).expect("the report");
+    for c in lb["rows"].as_array().expect("rows") {
+        let name = c["config"].as_str().expect("config");
+        assert!(
+            html.contains(&format!("#{} {name}", c["rank"])),
+            "{name} missing"
+        );
+    }
+    assert!(html.contains("planes"), "the scene is named");
+    assert_eq!(
+        html.matches("<svg").count(),
+        lb["rows"].as_array().map_or(0, Vec::len)
+    );
+    // self-contained: no script, nothing fetched (the SVG's xmlns is a name, not a fetch)
+    assert!(
+        !html.contains("<script") && !html.contains("src=\"http") && !html.contains("href=\"http")
+    );
+    let o = run(retrofit()
+        .args(["bench", "merge", "--report", "/nonexistent-dir/x.html"])
+        .arg(&out));
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+
     // merge of a folder with a result missing: exit 1, naming it
     std::fs::remove_file(&result_path).expect("rm");
     let o = run(retrofit().args(["bench", "merge"]).arg(&out));

@@ -59,6 +59,74 @@ pub struct RunArgs {
     pub shard_count: Option<usize>,
 }
 
+/// The leaderboard as a report page: a summary row per configuration (rank, mean F1 at the
+/// ranking tolerance, time), its mean curves against tolerance, and per-scene F1 in the summary.
+fn leaderboard_report(lb: &Leaderboard) -> retrofit_viz::report::Report {
+    let at = rank_index(&lb.tolerances, lb.rank_tolerance);
+    let f1s = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:.3}"))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
+    let tols = lb
+        .tolerances
+        .iter()
+        .map(|t| format!("{t}"))
+        .collect::<Vec<_>>()
+        .join(" / ");
+    let mut summary = vec![
+        ("scenes".to_string(), lb.scenes.join(", ")),
+        ("tolerances (m)".to_string(), tols),
+        (
+            "ranked by".to_string(),
+            format!("mean F1 at {} m over the scenes", lb.rank_tolerance),
+        ),
+    ];
+    let mut curves = Vec::new();
+    for row in &lb.rows {
+        summary.push((
+            format!("#{} {}", row.rank, row.config),
+            format!(
+                "mean F1 {:.3} at {} m; F1 {}; {:.1} s per scene",
+                row.mean.f1.get(at).copied().unwrap_or(f64::NAN),
+                lb.rank_tolerance,
+                f1s(&row.mean.f1),
+                row.mean.time_s
+            ),
+        ));
+        for (scene, s) in lb.scenes.iter().zip(&row.scenes) {
+            summary.push((
+                format!("  {} on {scene}", row.config),
+                format!(
+                    "F1 {} (accuracy {}, completeness {})",
+                    f1s(&s.f1),
+                    f1s(&s.accuracy),
+                    f1s(&s.completeness)
+                ),
+            ));
+        }
+        curves.push(retrofit_viz::plot::Curves {
+            title: format!(
+                "#{} {} (mean over {} scenes)",
+                row.rank,
+                row.config,
+                lb.scenes.len()
+            ),
+            tolerances: lb.tolerances.clone(),
+            precision: row.mean.accuracy.clone(),
+            recall: row.mean.completeness.clone(),
+            f1: row.mean.f1.clone(),
+        });
+    }
+    retrofit_viz::report::Report {
+        title: "retrofit bench: leaderboard".to_string(),
+        summary,
+        curves,
+        ..Default::default()
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct MergeArgs {
     /// The benchmark folder.
@@ -66,6 +134,10 @@ pub struct MergeArgs {
     /// Rank by the mean F1 at this tolerance, in metres (default: the manifest's rank-tolerance).
     #[arg(long)]
     pub rank_tolerance: Option<f64>,
+    /// Also write the leaderboard as one self-contained HTML page (the ranking, each
+    /// configuration's mean accuracy / completeness / F1 against tolerance, per-scene F1).
+    #[arg(long, value_name = "FILE.html")]
+    pub report: Option<PathBuf>,
 }
 
 /// A configuration's options, parsed as `retrofit reconstruct` parses its flags.
@@ -460,6 +532,9 @@ fn config_args(m: &Manifest, c: &ConfigEntry) -> Result<PipelineArgs> {
 
 fn merge(ctx: &Context, args: &MergeArgs) -> Result<()> {
     let dir = &args.dir;
+    if let Some(p) = &args.report {
+        retrofit_viz::check_writable(p).map_err(|e| BadInput(e.to_string()))?;
+    }
     let plan_path = dir.join("plan.json");
     let text = std::fs::read_to_string(&plan_path).map_err(|e| {
         BadInput(format!(
@@ -502,6 +577,10 @@ fn merge(ctx: &Context, args: &MergeArgs) -> Result<()> {
         dir.display(),
         results.len()
     );
+    if let Some(p) = &args.report {
+        retrofit_viz::report::write(p, &leaderboard_report(&lb))?;
+        tracing::info!("wrote {}", p.display());
+    }
     if ctx.json {
         return print_json(&lb.json());
     }

@@ -10,8 +10,9 @@
 //! RETROFIT_KIDDO_LARGE=1 cargo bench --manifest-path benchmarks/kiddo/Cargo.toml  # and 10M × 5M
 //! ```
 //!
-//! Before timing, both trees answer the first 20 000 queries and must agree on the squared
-//! distance (to f32 rounding): a benchmark of a wrong answer would mean nothing.
+//! Before timing, both trees answer the first 20 000 queries and must agree on the distance
+//! (to 20 µm, kiddo's f32 rounding of rotated coordinates): a benchmark of a wrong answer would
+//! mean nothing.
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -67,8 +68,9 @@ fn case(c: &mut Criterion, num_gt: usize, num_recon: usize, samples: usize) {
     for q in queries.iter().take(20_000) {
         let a = ours.nearest(q, f64::INFINITY).expect("a hit").d2;
         let b = f64::from(theirs.query(&rotate(&r, q)).nearest_one::<SquaredEuclidean<f32>>().execute().distance);
-        // kiddo's distance is in f32 in the rotated frame: equal up to f32 rounding
-        assert!((a - b).abs() <= 1e-5 * a.max(1e-6) + 1e-9, "query {q:?}: ours {a}, kiddo {b}");
+        // kiddo works in f32 on rotated coordinates (up to ~20 m here, so ~2 µm of rounding
+        // each): the distances agree to 20 µm
+        assert!((a.sqrt() - b.sqrt()).abs() <= 2e-5, "query {q:?}: ours {a}, kiddo {b}");
     }
     let label = format!("{}Mx{}M", num_gt / 1_000_000, num_recon / 1_000_000);
 

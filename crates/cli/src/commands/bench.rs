@@ -642,6 +642,7 @@ mod tests {
             let args = MergeArgs {
                 dir: d.clone(),
                 rank_tolerance: None,
+                report: None,
             };
             merge(&ctx, &args).expect("merge");
         }

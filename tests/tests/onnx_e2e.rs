@@ -6,9 +6,9 @@
 //! repo-local `.venv`). Without it these tests FAIL (the binary exits with an error); they never
 //! skip.
 
+use retrofit_align::{CalibAlignOptions, align_to_calibration};
 use retrofit_core::Vec3;
 use retrofit_core::nalgebra::{Rotation3, UnitQuaternion};
-use retrofit_align::{CalibAlignOptions, align_to_calibration};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -257,16 +257,7 @@ pub fn prepare<'s>(
 
     // 1. Load.
     let t = Instant::now();
-    progress.stage("load", images.len() as u64);
-    let loaded: Vec<Result<Loaded<'_>, String>> = images
-        .par_iter()
-        .map(|image| {
-            let r = load_view(scene, image, opts);
-            progress.advance(1);
-            r
-        })
-        .collect();
-    progress.finish();
+    let loaded = load_views(scene, &images, opts, progress);
     let mut views: Vec<Loaded<'_>> = Vec::new();
     let mut skipped = Vec::new();
     for (image, r) in images.iter().zip(loaded) {
@@ -766,16 +757,7 @@ pub fn fuse_stored(
 ) -> Result<FusedCloud, PipelineError> {
     opts.validate()?;
     let images = scene.views();
-    progress.stage("load", images.len() as u64);
-    let loaded: Vec<Result<Loaded<'_>, String>> = images
-        .par_iter()
-        .map(|image| {
-            let r = load_view(scene, image, opts);
-            progress.advance(1);
-            r
-        })
-        .collect();
-    progress.finish();
+    let loaded = load_views(scene, &images, opts, progress);
     let mut views = Vec::new();
     let mut why = Vec::new();
     for (image, r) in images.iter().zip(loaded) {
@@ -929,6 +911,27 @@ fn view_maps(
         refined,
         depth,
     }
+}
+
+/// Every view of `images` loaded in parallel (one "load" progress stage), in order; a view
+/// that fails to load is its reason.
+fn load_views<'a>(
+    scene: &'a Eth3dScene,
+    images: &[&'a Image],
+    opts: &ReconstructOptions,
+    progress: &dyn Progress,
+) -> Vec<Result<Loaded<'a>, String>> {
+    progress.stage("load", images.len() as u64);
+    let loaded = images
+        .par_iter()
+        .map(|image| {
+            let r = load_view(scene, image, opts);
+            progress.advance(1);
+            r
+        })
+        .collect();
+    progress.finish();
+    loaded
 }
 
 pub(crate) fn load_view<'a>(

@@ -158,7 +158,12 @@ pub fn memory_limits() -> Vec<MemoryLimit> {
 /// The memory this process may still allocate: the smallest of [`memory_limits`], or `None`
 /// where the system says nothing (not Linux).
 pub fn available_memory() -> Option<MemoryLimit> {
-    memory_limits().into_iter().min_by_key(|l| l.bytes)
+    smallest(memory_limits())
+}
+
+/// The tightest of `limits` (the first of equal ones).
+fn smallest(limits: Vec<MemoryLimit>) -> Option<MemoryLimit> {
+    limits.into_iter().min_by_key(|l| l.bytes)
 }
 
 #[cfg(test)]
@@ -227,11 +232,26 @@ mod tests {
 
     #[test]
     fn the_limit_is_the_smallest_and_real() {
-        let limits = memory_limits();
-        let min = available_memory();
-        assert_eq!(min.map(|l| l.bytes), limits.iter().map(|l| l.bytes).min());
-        if Path::new("/proc/meminfo").exists() {
-            assert!(limits.iter().any(|l| l.source.contains("meminfo")));
+        let l = |bytes, source| MemoryLimit { bytes, source };
+        let limits = vec![
+            l(900, "meminfo"),
+            l(300, "cgroup"),
+            l(300, "rlimit"),
+            l(500, "as"),
+        ];
+        assert_eq!(smallest(limits), Some(l(300, "cgroup")));
+        assert_eq!(smallest(Vec::new()), None);
+        // The live readings (they move between two reads, so only their shape is checked):
+        // MemAvailable is always among them, and no limit exceeds the machine's memory.
+        if let Ok(meminfo) = std::fs::read_to_string("/proc/meminfo") {
+            let total = parse_kib_field(&meminfo, "MemTotal").expect("MemTotal");
+            let live = memory_limits();
+            assert!(
+                live.iter().any(|l| l.source.contains("meminfo")),
+                "{live:?}"
+            );
+            let meminfo_limit = live.iter().find(|l| l.source.contains("meminfo")).unwrap();
+            assert!(meminfo_limit.bytes <= total, "{live:?} vs total {total}");
         }
     }
 }

@@ -76,7 +76,13 @@ for f in scripts/slurm/*.sh scripts/slurm/*.sbatch scripts/k8s/*.sh; do
 done
 .venv/bin/python scripts/k8s/check.py
 # a one-node Slurm cluster runs a sharded benchmark (installs slurm-wlm and munge if missing)
-# with the CLI binary `cargo test` built (a no-op build when it is fresh)
+# with the CLI binary that `cargo test` has just built for the tests package's integration tests
+# (a separate `cargo build -p retrofit-tests` resolves other features and rebuilds ~10 minutes of
+# dependencies)
 echo "==> Slurm end-to-end (scripts/slurm/e2e.sh)"
-cargo build --locked -q -p retrofit-tests --features rerun --bin retrofit-e2e
-RETROFIT=target/debug/retrofit-e2e bash scripts/slurm/e2e.sh
+e2e_bin="${CARGO_TARGET_DIR:-target}/debug/retrofit-e2e"
+if [ ! -x "$e2e_bin" ]; then
+  echo "error: $e2e_bin was not built by cargo test (the retrofit-tests package's binary)" >&2
+  exit 1
+fi
+RETROFIT="$e2e_bin" bash scripts/slurm/e2e.sh

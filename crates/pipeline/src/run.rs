@@ -641,17 +641,11 @@ impl SparseStage {
                 let (c, r) = (c as usize, r as usize);
                 let yc = *coarse_full.get(c, r);
                 let yr = out.depth[k];
-                let fused = if yr.is_finite() && yr > 0.0 {
-                    if yc.is_finite() && yc > 0.0 {
-                        self.gate
-                            .fuse(opts.fusion, yc, yr, *entropy_full.get(c, r), out.entropy[k])
-                    } else {
-                        yr
-                    }
-                } else {
-                    yc
-                };
-                *depth.get_mut(c, r) = fused;
+                // the gate keeps the coarse depth where the refined one is invalid, and takes
+                // the refined one where the coarse one is
+                *depth.get_mut(c, r) =
+                    self.gate
+                        .fuse(opts.fusion, yc, yr, *entropy_full.get(c, r), out.entropy[k]);
                 if yr.is_finite() {
                     *confidence.get_mut(c, r) = out.confidence[k];
                 }

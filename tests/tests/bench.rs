@@ -2,41 +2,12 @@
 //! scores being exactly `retrofit eval`'s.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn retrofit() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_retrofit-e2e"));
-    // no scheduler around, whatever runs the tests
-    for v in [
-        "SLURM_ARRAY_TASK_ID",
-        "SLURM_ARRAY_TASK_COUNT",
-        "SLURM_ARRAY_TASK_MIN",
-        "SLURM_ARRAY_TASK_MAX",
-        "SLURM_ARRAY_TASK_STEP",
-        "JOB_COMPLETION_INDEX",
-    ] {
-        c.env_remove(v);
-    }
-    c
-}
-
-fn run(c: &mut Command) -> Output {
-    c.output().expect("runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+mod common;
+use common::{retrofit, run, stderr};
 
 fn synth(dir: &Path, preset: &str, seed: u64) -> PathBuf {
-    let out = dir.join(preset);
-    let o = run(retrofit()
-        .args(["-q", "synth", "--preset", preset])
-        .args(["--width", "240", "--height", "160", "--views", "3"])
-        .args(["--seed", &seed.to_string(), "--out"])
-        .arg(&out));
-    assert!(o.status.success(), "{}", stderr(&o));
-    out
+    common::synth(&dir.join(preset), preset, (240, 160), 3, seed)
 }
 
 const CONFIGS: &str = r#"

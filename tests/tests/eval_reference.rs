@@ -3,11 +3,9 @@
 
 use retrofit_testkit::shared_dir;
 use std::path::Path;
-use std::process::Command;
 
-fn retrofit() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_retrofit-e2e"))
-}
+mod common;
+use common::retrofit;
 
 /// The numbers of the four closing lines.
 fn closing_lines(text: &str) -> Vec<(String, Vec<f64>)> {

@@ -6,27 +6,12 @@ use std::os::unix::fs::FileTypeExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-fn retrofit() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_retrofit-e2e"))
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+mod common;
+use common::{retrofit, stderr};
 
 /// A small synthetic scene (3 views, 96×64).
 fn synth(dir: &Path) -> PathBuf {
-    let scene = dir.join("scene");
-    let o = retrofit()
-        .args([
-            "-q", "synth", "--preset", "thin", "--width", "96", "--height", "64",
-        ])
-        .args(["--views", "3", "--seed", "3", "--out"])
-        .arg(&scene)
-        .output()
-        .expect("runs");
-    assert!(o.status.success(), "{}", stderr(&o));
-    scene
+    common::synth(&dir.join("scene"), "thin", (96, 64), 3, 3)
 }
 
 fn reconstruct(scene: &Path, out: &Path, extra: &[&str]) -> Output {

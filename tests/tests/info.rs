@@ -1,11 +1,9 @@
 //! `retrofit info` on the real scenes in ../shared/data.
 
 use retrofit_testkit::shared_dir;
-use std::process::Command;
 
-fn retrofit() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_retrofit-e2e"))
-}
+mod common;
+use common::retrofit;
 
 #[test]
 fn fountain_has_11_pinhole_views_at_3072x2048_and_a_plausible_depth_range() {

@@ -10,7 +10,9 @@ use retrofit_align::{CalibAlignOptions, align_to_calibration};
 use retrofit_core::Vec3;
 use retrofit_core::nalgebra::{Rotation3, UnitQuaternion};
 use std::path::{Path, PathBuf};
-use std::process::Command;
+
+mod common;
+use common::retrofit;
 
 // Constants of the tiny model's pose head (scripts/make_tiny_backbone.py): with `v_s` the mean
 // of the blue channel of view s ("view code"), `theta_s = KT v_s`, `t_s = (KX, KY, KZ) v_s`.
@@ -18,10 +20,6 @@ const KT: f64 = 0.8;
 const KX: f64 = 0.5;
 const KY: f64 = -0.2;
 const KZ: f64 = 0.3;
-
-fn retrofit() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_retrofit-e2e"))
-}
 
 fn model(name: &str) -> PathBuf {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -32,18 +30,7 @@ fn model(name: &str) -> PathBuf {
 }
 
 fn synth(dir: &Path, views: usize) -> PathBuf {
-    let scene = dir.join("scene");
-    let views = views.to_string();
-    let o = retrofit()
-        .args([
-            "-q", "synth", "--preset", "thin", "--width", "320", "--height", "214",
-        ])
-        .args(["--views", &views, "--seed", "7", "--out"])
-        .arg(&scene)
-        .output()
-        .expect("runs");
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    scene
+    common::synth(&dir.join("scene"), "thin", (320, 214), views, 7)
 }
 
 fn run_reconstruct(scene: &Path, model: &Path, out: &Path, extra: &[&str]) -> std::process::Output {

@@ -4,28 +4,12 @@
 //! it is refused before any work.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn retrofit() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_retrofit-e2e"))
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+mod common;
+use common::{retrofit, stderr};
 
 fn synth(dir: &Path) -> PathBuf {
-    let scene = dir.join("scene");
-    let o = retrofit()
-        .args([
-            "-q", "synth", "--preset", "thin", "--width", "240", "--height", "160",
-        ])
-        .args(["--views", "4", "--seed", "5", "--out"])
-        .arg(&scene)
-        .output()
-        .expect("runs");
-    assert!(o.status.success(), "{}", stderr(&o));
-    scene
+    common::synth(&dir.join("scene"), "thin", (240, 160), 4, 5)
 }
 
 /// A coarse reconstruction with `backbone`, scored by ETH3D at 1 / 2 / 5 cm: (accuracy, F1).

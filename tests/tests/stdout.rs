@@ -1,11 +1,10 @@
 //! Issue 18, defect 5: a closed stdout ends quietly with exit 0, a full one is an error (exit 1),
 //! and neither panics ("failed printing to stdout", exit 101 before the fix).
 
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 
-fn retrofit() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_retrofit-e2e"))
-}
+mod common;
+use common::retrofit;
 
 fn temple() -> std::path::PathBuf {
     let p =

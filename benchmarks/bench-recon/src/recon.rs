@@ -597,7 +597,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
                 })
                 .collect();
             let score_stack = stack(&scores).context("views of different widths")?;
-            let recall = retrofit_select::recall_curve(&score_stack, &err_stack, &fractions)?;
+            let recall = retrofit_select::recall_curve(&score_stack, &err_stack, fractions)?;
             let mut pts = Vec::new();
             for (&f, &r) in fractions.iter().zip(&recall) {
                 let mut o = cx.base.clone();

@@ -38,7 +38,7 @@ impl IcpOptions {
                 "max_iterations must be >= 1".into(),
             ));
         }
-        if !(self.max_correspondence_distance > 0.0) {
+        if self.max_correspondence_distance.is_nan() || self.max_correspondence_distance <= 0.0 {
             return Err(AlignError::InvalidOptions(format!(
                 "max_correspondence_distance must be > 0 (may be inf), got {}",
                 self.max_correspondence_distance

@@ -41,9 +41,9 @@ impl Acc {
             self.sb[k] += w * b[k];
         }
         self.saa += wa[0] * a[0] + wa[1] * a[1] + wa[2] * a[2];
-        for r in 0..3 {
-            for c in 0..3 {
-                self.sba[3 * r + c] += b[r] * wa[c];
+        for (r, br) in b.iter().enumerate() {
+            for (c, wac) in wa.iter().enumerate() {
+                self.sba[3 * r + c] += br * wac;
             }
         }
     }
@@ -269,7 +269,7 @@ fn solve(acc: &Acc, x0: [f64; 3], y0: [f64; 3], with_scale: bool) -> Result<Sim3
     let var_x = acc.saa * inv_w - mu_a.norm_squared();
     // Scale-aware threshold: relative to the squared extent seen from the reference point.
     let ref_scale = acc.saa * inv_w;
-    if !(var_x > 1e-24 * ref_scale.max(1e-300)) || var_x <= 0.0 {
+    if var_x.is_nan() || var_x <= 1e-24 * ref_scale.max(1e-300) || var_x <= 0.0 {
         return Err(AlignError::Degenerate(
             "source points have zero variance".into(),
         ));
@@ -292,7 +292,7 @@ fn solve(acc: &Acc, x0: [f64; 3], y0: [f64; 3], with_scale: bool) -> Result<Sim3
     let mut idx = [0usize, 1, 2];
     idx.sort_by(|&a, &b| d[b].total_cmp(&d[a]));
     let (d_max, d_mid, i_min) = (d[idx[0]], d[idx[1]], idx[2]);
-    if !(d_max > 0.0) {
+    if d_max.is_nan() || d_max <= 0.0 {
         return Err(AlignError::Degenerate(
             "zero cross-covariance (destination points coincide?)".into(),
         ));

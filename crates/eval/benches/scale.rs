@@ -12,6 +12,8 @@
 //! generated straight into their final vectors, so the resident set before the evaluation is
 //! the raw data. Prints one line per stage and a JSON summary with the peak resident set
 //! (`VmHWM`), which includes the inputs.
+// The benchmark's result is one JSON line on stdout.
+#![allow(clippy::print_stdout)]
 
 use rayon::prelude::*;
 use retrofit_core::nalgebra::UnitQuaternion;

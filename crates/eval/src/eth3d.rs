@@ -209,9 +209,9 @@ impl Affine32 {
     /// `scan_from_global` as the official code forms it: `Rᵀ`, `Rᵀ·(−t)` in float.
     fn inverse(&self) -> Self {
         let mut r = [[0.0f32; 3]; 3];
-        for i in 0..3 {
-            for j in 0..3 {
-                r[i][j] = self.r[j][i];
+        for (i, row) in r.iter_mut().enumerate() {
+            for (j, x) in row.iter_mut().enumerate() {
+                *x = self.r[j][i];
             }
         }
         let nt = [-self.t[0], -self.t[1], -self.t[2]];

@@ -30,7 +30,7 @@ pub fn cpp_cout_f64(v: f64) -> String {
         None => return e_form,
     };
     let x: i32 = exp.parse().unwrap_or(0);
-    if x < -4 || x >= P {
+    if !(-4..P).contains(&x) {
         let mant = strip_zeros(mant);
         let sign = if x < 0 { '-' } else { '+' };
         format!("{mant}e{sign}{:02}", x.abs())

@@ -46,7 +46,12 @@ fn an_all_nan_view_counts_as_failed() {
     let good = Map2::filled(4, 2, 2.1f32);
     let nothing = Map2::filled(4, 2, f32::NAN);
     let opts = DepthOptions { taus: vec![1.25] };
-    let one = evaluate_depth(&[good.clone()], &[gt.clone()], &opts).expect("eval");
+    let one = evaluate_depth(
+        std::slice::from_ref(&good),
+        std::slice::from_ref(&gt),
+        &opts,
+    )
+    .expect("eval");
     let r = evaluate_depth(&[good, nothing], &[gt.clone(), gt], &opts).expect("eval");
     assert_eq!(one.overall.delta, vec![1.0]);
     assert_eq!(r.per_view[1].delta, vec![0.0]);
@@ -65,7 +70,7 @@ fn depth_errors_name_the_view() {
         &[a.clone(), b],
         &DepthOptions::default(),
     )
-    .unwrap_err();
+    .expect_err("refused");
     assert!(
         matches!(
             e,
@@ -79,7 +84,8 @@ fn depth_errors_name_the_view() {
         "{e:?}"
     );
     assert!(e.to_string().contains("view 1"));
-    let e = evaluate_depth(&[a.clone()], &[], &DepthOptions::default()).unwrap_err();
+    let e = evaluate_depth(std::slice::from_ref(&a), &[], &DepthOptions::default())
+        .expect_err("refused");
     assert!(matches!(e, EvalError::ViewCountMismatch { pred: 1, gt: 0 }));
     assert!(DepthOptions { taus: vec![1.0] }.validate().is_err());
 }

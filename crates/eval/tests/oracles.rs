@@ -1,5 +1,7 @@
 //! Brute-force oracles (seeded proptest cases): NN distances, precision/recall, ETH3D
 //! completeness (O(n·m) NN) and ETH3D accuracy (beam test over every scan point, no grid).
+// The oracles compare arrays indexed by tolerance side by side: indices read best.
+#![allow(clippy::needless_range_loop)]
 
 use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};

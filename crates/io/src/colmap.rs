@@ -252,7 +252,7 @@ fn parse_image_line(path: &Path, no: usize, line: &str) -> Result<Image> {
 
 fn parse_points2d(path: &Path, no: usize, line: &str) -> Result<Vec<Point2D>> {
     let toks: Vec<&str> = line.split_ascii_whitespace().collect();
-    if toks.len() % 3 != 0 {
+    if !toks.len().is_multiple_of(3) {
         return Err(IoError::parse(
             path,
             Some(no),
@@ -317,7 +317,7 @@ pub fn parse_points3d_text(bytes: &[u8], path: &Path) -> Result<BTreeMap<u64, Po
             ));
         }
         let rest: Vec<&str> = tok.collect();
-        if rest.len() % 2 != 0 {
+        if !rest.len().is_multiple_of(2) {
             return Err(IoError::parse(
                 path,
                 Some(no),

@@ -819,15 +819,13 @@ fn read_into_parallel(
     }
 }
 
-/// Read a list count, refusing negative ones.
+/// Read the count (of type `count_ty`) of list property `prop` of `el`'s `record`, refusing negative ones.
 fn read_list_count(
     path: &Path,
     r: &mut impl Read,
     offset: &mut u64,
     count_ty: Scalar,
-    el: &Element,
-    prop: &Property,
-    record: u64,
+    (el, prop, record): (&Element, &Property, u64),
     big: bool,
 ) -> Result<u64> {
     let mut b = [0u8; 8];
@@ -896,7 +894,7 @@ fn skip_binary_element(
                     &format!("element {} record {record}", el.name),
                 )?,
                 PropKind::List { count, item } => {
-                    let c = read_list_count(path, r, offset, count, el, p, record, big)?;
+                    let c = read_list_count(path, r, offset, count, (el, p, record), big)?;
                     skip_bytes(
                         path,
                         r,
@@ -938,7 +936,7 @@ fn read_binary_vertices_with_lists(
                     values[i] = s.decode(&b, big);
                 }
                 PropKind::List { count, item } => {
-                    let c = read_list_count(path, r, offset, count, el, p, record, big)?;
+                    let c = read_list_count(path, r, offset, count, (el, p, record), big)?;
                     skip_bytes(
                         path,
                         r,

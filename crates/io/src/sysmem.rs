@@ -250,7 +250,10 @@ mod tests {
                 live.iter().any(|l| l.source.contains("meminfo")),
                 "{live:?}"
             );
-            let meminfo_limit = live.iter().find(|l| l.source.contains("meminfo")).unwrap();
+            let meminfo_limit = live
+                .iter()
+                .find(|l| l.source.contains("meminfo"))
+                .expect("checked above");
             assert!(meminfo_limit.bytes <= total, "{live:?} vs total {total}");
         }
     }

@@ -22,13 +22,13 @@ fn fountain_scene_loads() {
     let cam = scene.model.camera_of(views[0]).expect("camera");
     assert_eq!((cam.width, cam.height), (3072, 2048));
     assert_eq!(cam.fx, 2759.48);
-    assert_eq!(cam.fy, 2764.1599999999999);
+    assert_eq!(cam.fy, 2_764.16);
     // image 1 from the file's first data line
     let img1 = &scene.model.images[&1];
     assert_eq!(img1.name, "0000.jpg");
     assert_eq!(img1.cam_from_world.translation.x, -3.4804670387709398);
     let q = img1.cam_from_world.colmap_quaternion();
-    assert_eq!(q[0], 0.57188320149741745);
+    assert_eq!(q[0], 0.571_883_201_497_417_4);
     // mean observations per image as the header says: 2631.4545...
     let obs: usize = scene
         .model

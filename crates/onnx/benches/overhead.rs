@@ -8,7 +8,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use retrofit_core::{Backbone, BackboneInput, Map2};
+use retrofit_core::{BackboneInput, Map2};
 use retrofit_onnx::{OnnxBackbone, OnnxOptions};
 use std::path::{Path, PathBuf};
 use std::time::Duration;

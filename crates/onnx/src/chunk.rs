@@ -6,6 +6,7 @@
 //!   points of the views they share (weights `√(c₁c₂)`, only pixels above `conf_fraction ×`
 //!   the median confidence, then Huber IRLS), and the transforms are chained so that every
 //!   window is expressed in window 0's frame;
+//!
 //! The Sim(3) that takes the whole prediction to the calibrated frame is not here: every
 //! up-to-scale backbone needs it, so it is `retrofit_align::align_to_calibration`, called by the
 //! pipeline.

@@ -22,8 +22,10 @@ fn tiny_scene(dir: &Path) -> Eth3dScene {
 }
 
 fn small_opts() -> ReconstructOptions {
-    let mut o = ReconstructOptions::default();
-    o.backbone_longer_side = 64;
+    let mut o = ReconstructOptions {
+        backbone_longer_side: 64,
+        ..ReconstructOptions::default()
+    };
     o.plane_sweep.num_depths = 16;
     o
 }

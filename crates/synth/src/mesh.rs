@@ -268,8 +268,12 @@ pub(crate) struct MeshBuilder {
     vertices: Vec<Vec3>,
     triangles: Vec<[u32; 3]>,
     triangle_object: Vec<u32>,
-    objects: Vec<(ObjectKind, String, Option<f64>, Vec<Vec3>, Material)>,
+    objects: Vec<ObjectRecord>,
 }
+
+/// One object of a [`MeshBuilder`]: its kind, name, thickness (thin objects), axis points and
+/// material, as given to `begin`.
+type ObjectRecord = (ObjectKind, String, Option<f64>, Vec<Vec3>, Material);
 
 impl MeshBuilder {
     fn begin(
@@ -443,14 +447,14 @@ impl MeshBuilder {
         };
         let mut n = t0.cross(&helper).normalize();
         let mut rings = Vec::with_capacity(axis.len());
-        for k in 0..axis.len() {
+        for (k, &centre) in axis.iter().enumerate() {
             let t = tangent(k);
             n = (n - t * n.dot(&t)).normalize();
             let b = t.cross(&n);
             let first = self.vertices.len() as u32;
             for i in 0..seg {
                 let ph = std::f64::consts::TAU * i as f64 / seg as f64;
-                self.vert(axis[k] + r * (n * ph.cos() + b * ph.sin()));
+                self.vert(centre + r * (n * ph.cos() + b * ph.sin()));
             }
             rings.push(first);
         }

@@ -246,7 +246,9 @@ pub(crate) fn render_view(
     let px_angle = 1.0 / cam.fx.min(cam.fy);
 
     // pass 1: centre rays
-    let rows: Vec<Vec<([f32; 3], f32, u32, u32)>> = (0..h)
+    // per pixel: colour, depth along the ray, triangle and object hit
+    type Hit = ([f32; 3], f32, u32, u32);
+    let rows: Vec<Vec<Hit>> = (0..h)
         .into_par_iter()
         .map(|r| {
             (0..w)

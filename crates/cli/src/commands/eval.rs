@@ -424,9 +424,12 @@ fn write_eth3d_clouds(
     Ok(())
 }
 
+/// Source points, destination points and their weights (none: all 1).
+type Correspondences = (Vec<[f64; 3]>, Vec<[f64; 3]>, Option<Vec<f64>>);
+
 /// Correspondences for `--align sim3`: `xs ys zs xd yd zd [w]` per line (source = the
 /// reconstruction's frame, destination = the GT's), `#` comments.
-fn read_correspondences(path: &Path) -> Result<(Vec<[f64; 3]>, Vec<[f64; 3]>, Option<Vec<f64>>)> {
+fn read_correspondences(path: &Path) -> Result<Correspondences> {
     let text =
         std::fs::read_to_string(path).map_err(|e| BadInput(format!("{}: {e}", path.display())))?;
     let (mut src, mut dst, mut w) = (Vec::new(), Vec::new(), Vec::new());

@@ -476,18 +476,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
             rows.push(main_row("dense", d, *p, *c));
             add_speedups(&mut rows);
         }
-        let pts: Vec<[f32; 3]> = scene
-            .model
-            .points3d
-            .values()
-            .map(|p| {
-                [
-                    p.p_in_world.x as f32,
-                    p.p_in_world.y as f32,
-                    p.p_in_world.z as f32,
-                ]
-            })
-            .collect();
+        let pts = scene.model.points_in_world_f32();
         let nn = |cloud: &[[f32; 3]], gt_pts: &[[f32; 3]]| {
             retrofit_eval::evaluate_nn(
                 cloud,

@@ -269,42 +269,17 @@ mod tests {
         assert!(sim3_close(&t, &calib_from_pred, 1e-6));
         assert!(rep.rms_residual < 1e-6 && rep.num_points == 55);
         // too few, mismatched, non-finite, coincident
-        assert!(
-            align_to_calibration(
-                &pred_c[..2],
-                &calib_c[..2],
-                None,
-                None,
-                &CalibAlignOptions::default()
-            )
-            .is_err()
-        );
-        assert!(
-            align_to_calibration(
-                &pred_c,
-                &calib_c[..4],
-                None,
-                None,
-                &CalibAlignOptions::default()
-            )
-            .is_err()
-        );
-        assert!(
-            align_to_calibration(
-                &line,
-                &line_c,
-                Some(&pts),
-                None,
-                &CalibAlignOptions::default()
-            )
-            .is_err()
-        );
+        let opts = CalibAlignOptions::default();
+        let refused = |p: &[[f64; 3]], c: &[[f64; 3]], extra: Option<&[[f64; 3]]>| {
+            align_to_calibration(p, c, extra, None, &opts).is_err()
+        };
+        assert!(refused(&pred_c[..2], &calib_c[..2], None));
+        assert!(refused(&pred_c, &calib_c[..4], None));
+        // sparse points without their calibrated twins
+        assert!(refused(&line, &line_c, Some(&pts)));
         let mut nan = pred_c.clone();
         nan[0][1] = f64::NAN;
-        assert!(
-            align_to_calibration(&nan, &calib_c, None, None, &CalibAlignOptions::default())
-                .is_err()
-        );
+        assert!(refused(&nan, &calib_c, None));
         let same = vec![[1.0, 2.0, 3.0]; 4];
         let e = align_to_calibration(
             &same,

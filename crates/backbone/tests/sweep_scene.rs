@@ -5,7 +5,7 @@ use retrofit_backbone::{
     BackboneError, PlaneSweep, PlaneSweepOptions, depth_hypotheses, sweep_view,
 };
 use retrofit_core::{Backbone, BackboneInput, Camera, Map2, Vec3};
-use scene::{Plane, look_at, render, to_rgb};
+use scene::Plane;
 
 const NEAR: f64 = 2.5;
 const FAR: f64 = 6.0;
@@ -22,36 +22,7 @@ fn scene() -> Vec<Plane> {
 
 fn views(planes: &[Plane]) -> (Vec<BackboneInput>, Map2<f32>) {
     let cam = Camera::pinhole(1, 160, 120, 150.0, 150.0, 80.0, 60.0);
-    let target = Vec3::new(0.0, 0.0, 4.0);
-    let centers = [
-        Vec3::zeros(),
-        Vec3::new(0.35, 0.0, 0.0),
-        Vec3::new(-0.35, 0.0, 0.0),
-        Vec3::new(0.0, 0.3, 0.0),
-        Vec3::new(0.0, -0.3, 0.0),
-    ];
-    let mut gt = None;
-    let v = centers
-        .iter()
-        .enumerate()
-        .map(|(i, c)| {
-            let pose = look_at(*c, target);
-            let (g, d) = render(planes, &cam, &pose, 2);
-            if i == 0 {
-                gt = Some(d);
-            }
-            BackboneInput {
-                index: i,
-                name: format!("view{i}"),
-                rgb: to_rgb(&g),
-                camera: Some(cam.clone()),
-                cam_from_world: Some(pose),
-                depth_range: Some((NEAR, FAR)),
-                source_views: if i == 0 { vec![1, 2, 3, 4] } else { vec![0] },
-            }
-        })
-        .collect();
-    (v, gt.expect("reference"))
+    scene::cross_views(planes, &cam, Vec3::new(0.0, 0.0, 4.0), (NEAR, FAR), 2)
 }
 
 fn extra<'a>(v: &'a retrofit_core::BackboneView, name: &str) -> &'a Map2<f32> {

@@ -18,6 +18,15 @@ use std::process::ExitCode;
 #[derive(Debug, Parser)]
 #[command(name = "retrofit", version, about, long_about = None)]
 struct Cli {
+    #[command(flatten)]
+    global: GlobalArgs,
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// The flags of every command (and of the tools built on [`harness::main`]).
+#[derive(Debug, clap::Args)]
+struct GlobalArgs {
     /// Print results as one JSON object on stdout (logs go to stderr).
     #[arg(long, global = true)]
     json: bool,
@@ -27,8 +36,14 @@ struct Cli {
     /// Only warnings and errors, no progress bars.
     #[arg(short, long, global = true)]
     quiet: bool,
-    #[command(subcommand)]
-    command: Command,
+}
+
+impl GlobalArgs {
+    /// Starts logging as the flags say and returns the commands' context.
+    fn init(&self) -> commands::Context {
+        progress::init_logging(self.verbose, self.quiet);
+        commands::Context { json: self.json }
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -71,15 +86,8 @@ pub mod harness {
 
     #[derive(Debug, clap::Parser)]
     struct Tool<A: clap::Args> {
-        /// Print results as one JSON object on stdout (logs go to stderr).
-        #[arg(long, global = true)]
-        json: bool,
-        /// More logging (-v: debug, -vv: trace). RUST_LOG overrides.
-        #[arg(short, long, action = clap::ArgAction::Count, global = true)]
-        verbose: u8,
-        /// Only warnings and errors, no progress bars.
-        #[arg(short, long, global = true)]
-        quiet: bool,
+        #[command(flatten)]
+        global: crate::GlobalArgs,
         #[command(flatten)]
         args: A,
     }
@@ -100,8 +108,7 @@ pub mod harness {
             Ok(t) => t,
             Err(e) => return crate::exit::usage(&e),
         };
-        crate::progress::init_logging(tool.verbose, tool.quiet);
-        let ctx = Context { json: tool.json };
+        let ctx = tool.global.init();
         let result =
             run(&ctx, tool.args).and_then(|()| crate::output::finish().map_err(anyhow::Error::new));
         match result {
@@ -120,8 +127,7 @@ pub fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => return exit::usage(&e),
     };
-    progress::init_logging(cli.verbose, cli.quiet);
-    let ctx = commands::Context { json: cli.json };
+    let ctx = cli.global.init();
     let result = match cli.command {
         Command::Info(a) => commands::info::run(&ctx, a),
         Command::Synth(a) => commands::synth::run(&ctx, a),

@@ -49,6 +49,16 @@ pub struct SparseModel {
 }
 
 impl SparseModel {
+    /// The points' `p_in_world` in id order, in single precision (as point clouds hold them).
+    pub fn points_in_world_f32(&self) -> Vec<[f32; 3]> {
+        self.points3d
+            .values()
+            .map(|p| p.p_in_world.map(|x| x as f32).into())
+            .collect()
+    }
+}
+
+impl SparseModel {
     /// The camera of an image.
     pub fn camera_of(&self, image: &Image) -> Option<&Camera> {
         self.cameras.get(&image.camera_id)

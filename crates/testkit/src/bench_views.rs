@@ -1,7 +1,7 @@
 //! The synthetic scene of the backbone and refine benches: textured background and foreground planes and a slanted
 //! plane, seen by a reference and four source views.
 
-use crate::planes::{Plane, look_at, render, to_rgb};
+use crate::planes::{Plane, cross_views};
 use retrofit_core::{BackboneInput, Camera, Vec3};
 
 pub const NEAR: f64 = 2.5;
@@ -31,35 +31,14 @@ pub fn camera(w: u32, h: u32) -> Camera {
     Camera::pinhole(1, w, h, f, f, f64::from(w) / 2.0, f64::from(h) / 2.0)
 }
 
-pub fn centers() -> Vec<Vec3> {
-    vec![
-        Vec3::zeros(),
-        Vec3::new(0.35, 0.0, 0.0),
-        Vec3::new(-0.35, 0.0, 0.0),
-        Vec3::new(0.0, 0.3, 0.0),
-        Vec3::new(0.0, -0.3, 0.0),
-    ]
-}
-
 /// The five views at `w × h` (view 0 is the reference with sources 1–4).
 pub fn inputs(w: u32, h: u32) -> Vec<BackboneInput> {
-    let cam = camera(w, h);
-    let target = Vec3::new(0.0, 0.0, 4.5);
-    centers()
-        .iter()
-        .enumerate()
-        .map(|(i, c)| {
-            let pose = look_at(*c, target);
-            let (g, _) = render(&planes(), &cam, &pose, 1);
-            BackboneInput {
-                index: i,
-                name: format!("view{i}"),
-                rgb: to_rgb(&g),
-                camera: Some(cam.clone()),
-                cam_from_world: Some(pose),
-                depth_range: Some((NEAR, FAR)),
-                source_views: if i == 0 { vec![1, 2, 3, 4] } else { vec![0] },
-            }
-        })
-        .collect()
+    cross_views(
+        &planes(),
+        &camera(w, h),
+        Vec3::new(0.0, 0.0, 4.5),
+        (NEAR, FAR),
+        1,
+    )
+    .0
 }

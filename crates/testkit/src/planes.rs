@@ -3,7 +3,7 @@
 //! tests of retrofit-stereo, retrofit-backbone and retrofit-refine.
 
 use retrofit_core::nalgebra::{Matrix3, Rotation3, UnitQuaternion};
-use retrofit_core::{Camera, Map2, Rigid3, Vec3};
+use retrofit_core::{BackboneInput, Camera, Map2, Rigid3, Vec3};
 
 /// A plane `n · X = offset` (world frame), optionally clipped to the half-space
 /// `clip.0 · X <= clip.1`, with a constant (untextured) region where `flat.0 · X > flat.1`.
@@ -151,4 +151,50 @@ pub fn render(
 /// A gray map as RGB (all channels equal).
 pub fn to_rgb(g: &Map2<f32>) -> Map2<[f32; 3]> {
     g.map(|&v| [v, v, v])
+}
+
+/// The centres of [`cross_views`]: the reference at the origin and four sources 0.35 m left and
+/// right and 0.3 m up and down.
+pub fn cross_centers() -> [Vec3; 5] {
+    [
+        Vec3::zeros(),
+        Vec3::new(0.35, 0.0, 0.0),
+        Vec3::new(-0.35, 0.0, 0.0),
+        Vec3::new(0.0, 0.3, 0.0),
+        Vec3::new(0.0, -0.3, 0.0),
+    ]
+}
+
+/// Five views of `planes` with camera `cam` from [`cross_centers`], all looking at `target`,
+/// rendered with `ss × ss` supersampling: view 0 is the reference with sources 1–4, each source
+/// has view 0. Returns the views and the reference's GT depth.
+pub fn cross_views(
+    planes: &[Plane],
+    cam: &Camera,
+    target: Vec3,
+    depth_range: (f64, f64),
+    ss: usize,
+) -> (Vec<BackboneInput>, Map2<f32>) {
+    let mut gt = None;
+    let views = cross_centers()
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let pose = look_at(*c, target);
+            let (g, d) = render(planes, cam, &pose, ss);
+            if i == 0 {
+                gt = Some(d);
+            }
+            BackboneInput {
+                index: i,
+                name: format!("view{i}"),
+                rgb: to_rgb(&g),
+                camera: Some(cam.clone()),
+                cam_from_world: Some(pose),
+                depth_range: Some(depth_range),
+                source_views: if i == 0 { vec![1, 2, 3, 4] } else { vec![0] },
+            }
+        })
+        .collect();
+    (views, gt.unwrap_or_else(|| Map2::filled(0, 0, f32::NAN)))
 }

@@ -311,17 +311,7 @@ pub fn write_reconstruction(
         "world/cloud",
         &points(&cloud.positions, colors, opts.max_points),
     )?;
-    let sparse: Vec<[f32; 3]> = model
-        .points3d
-        .values()
-        .map(|p| {
-            [
-                p.p_in_world.x as f32,
-                p.p_in_world.y as f32,
-                p.p_in_world.z as f32,
-            ]
-        })
-        .collect();
+    let sparse = model.points_in_world_f32();
     let sparse_rgb: Vec<[u8; 3]> = model.points3d.values().map(|p| p.rgb).collect();
     if !sparse.is_empty() {
         w.log(

@@ -12,6 +12,8 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+mod common;
+
 /// The stage crates (folder names under `crates/`).
 const STAGES: &[&str] = &[
     "backbone", "onnx", "select", "refine", "fuse", "eval", "synth",
@@ -103,11 +105,7 @@ fn no_stage_crate_depends_on_another_stage() {
         .current_dir(root())
         .output()
         .expect("cargo metadata");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::ok(&out, "cargo metadata");
     let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("metadata JSON");
     let stage_names: BTreeSet<String> = STAGES.iter().map(|s| format!("retrofit-{s}")).collect();
     let packages = meta["packages"].as_array().expect("packages");
@@ -242,11 +240,7 @@ fn without_default_features_the_cli_has_no_onnx_runtime() {
         .args(["--prefix", "none", "--format", "{p}", "--offline"])
         .output()
         .expect("cargo tree");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::ok(&out, "cargo tree");
     let tree = String::from_utf8(out.stdout).expect("utf-8");
     let names: Vec<&str> = tree
         .lines()

@@ -45,11 +45,7 @@ fn eval(recon: &Path) -> std::process::Output {
 
 fn check(recon: &Path, official: &Path) {
     let out = eval(recon);
-    assert!(
-        out.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::ok(&out, "eval");
     let ours = closing_lines(&String::from_utf8_lossy(&out.stdout));
     let theirs = closing_lines(&std::fs::read_to_string(official).expect("official output"));
     for ((k, a), (_, b)) in ours.iter().zip(&theirs) {
@@ -91,11 +87,7 @@ fn json_has_the_documented_keys() {
         .arg(small.join("gt/scan_alignment.mlp"))
         .output()
         .expect("runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::ok(&out, "eval --json");
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
     for k in ["tolerances", "precision", "recall", "f1"] {
         assert_eq!(v[k].as_array().map(Vec::len), Some(6), "{k}");
@@ -182,10 +174,6 @@ fn memory_limit_refuses_early_with_the_estimate() {
         );
         assert!(out.stdout.is_empty(), "{metric}: no scores on refusal");
         let out = run("64");
-        assert!(
-            out.status.success(),
-            "{metric}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        common::ok(&out, "eval --max-memory-gib 64");
     }
 }

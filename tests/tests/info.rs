@@ -13,11 +13,7 @@ fn fountain_has_11_pinhole_views_at_3072x2048_and_a_plausible_depth_range() {
         .arg(&scene)
         .output()
         .expect("runs");
-    assert!(
-        out.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::ok(&out, "info --json");
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
     assert_eq!(v["num_views"], 11);
     assert_eq!(v["cameras"][0]["width"], 3072);

@@ -48,12 +48,7 @@ fn run_reconstruct(scene: &Path, model: &Path, out: &Path, extra: &[&str]) -> st
 
 fn reconstruct(scene: &Path, model: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
     let o = run_reconstruct(scene, model, out, extra);
-    assert!(
-        o.status.success(),
-        "reconstruct --backbone onnx failed (is ONNX Runtime installed? run `bash scripts/test.sh`, \
-         which exports ORT_DYLIB_PATH): {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    common::ok(&o, "reconstruct --backbone onnx");
     serde_json::from_slice(&o.stdout).expect("json")
 }
 

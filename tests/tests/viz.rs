@@ -21,18 +21,7 @@ fn demo() -> &'static Demo {
     DEMO.get_or_init(|| {
         let dir = scratch().join("demo");
         let report = scratch().join("demo.html");
-        let o = retrofit()
-            .args([
-                "-q", "--json", "demo", "--width", "320", "--height", "214", "--views", "3",
-            ])
-            .args([
-                "--backbone-resolution",
-                "128",
-                "--num-depths",
-                "48",
-                "--out",
-            ])
-            .arg(&dir)
+        let o = common::small_demo(&dir)
             .arg("--report")
             .arg(&report)
             .output()
@@ -245,24 +234,8 @@ fn bad_recording_options_are_bad_input() {
 #[test]
 fn a_scene_without_gt_depth_leaves_the_error_layers_out_and_says_so() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let scene = dir.path().join("scene");
-    let s = retrofit()
-        .args([
-            "-q", "synth", "--preset", "thin", "--width", "320", "--height", "214",
-        ])
-        .args(["--views", "3", "--seed", "3", "--out"])
-        .arg(&scene)
-        .output()
-        .expect("runs");
-    ok(&s, "synth");
-    std::fs::remove_dir_all(scene.join("ground_truth_depth")).expect("remove GT depth");
     let report = dir.path().join("r.html");
-    let o = retrofit()
-        .args(["-q", "reconstruct"])
-        .arg(&scene)
-        .arg("--out")
-        .arg(dir.path().join("c.ply"))
-        .args(["--backbone-resolution", "128", "--num-depths", "48"])
+    let o = common::reconstruct_without_gt_depth(dir.path())
         .arg("--report")
         .arg(&report)
         .output()
@@ -285,19 +258,8 @@ fn eval_writes_a_report_that_renders_without_console_errors() {
     let d = demo();
     let dir = tempfile::tempdir().expect("tempdir");
     let report = dir.path().join("e.html");
-    let o = retrofit()
-        .args([
-            "-q",
-            "--json",
-            "eval",
-            "--tolerances",
-            "0.01,0.05",
-            "--reconstruction_ply_path",
-        ])
-        .arg(d.dir.join("cloud.ply"))
-        .arg("--ground_truth_mlp_path")
-        .arg(d.dir.join("scene/dslr_scan_eval/scan_alignment.mlp"))
-        .arg("--report")
+    let o = common::eval_demo(&d.dir)
+        .args(["-q", "--json", "--report"])
         .arg(&report)
         .output()
         .expect("runs");

@@ -74,18 +74,7 @@ fn demo() -> &'static Demo {
     DEMO.get_or_init(|| {
         let dir = scratch().join("demo");
         let rrd = scratch().join("demo.rrd");
-        let o = retrofit()
-            .args([
-                "-q", "--json", "demo", "--width", "320", "--height", "214", "--views", "3",
-            ])
-            .args([
-                "--backbone-resolution",
-                "128",
-                "--num-depths",
-                "48",
-                "--out",
-            ])
-            .arg(&dir)
+        let o = common::small_demo(&dir)
             .arg("--rrd")
             .arg(&rrd)
             .output()
@@ -259,32 +248,9 @@ fn rotate(q: &[f64], v: [f64; 3]) -> [f64; 3] {
 #[test]
 fn a_scene_without_gt_depth_records_no_error_layers() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let scene = dir.path().join("scene");
-    let s = retrofit()
-        .args([
-            "-q", "synth", "--preset", "thin", "--width", "320", "--height", "214",
-        ])
-        .args(["--views", "3", "--seed", "3", "--out"])
-        .arg(&scene)
-        .output()
-        .expect("runs");
-    ok(&s, "synth");
-    std::fs::remove_dir_all(scene.join("ground_truth_depth")).expect("remove GT depth");
     let rrd = dir.path().join("r.rrd");
-    let o = retrofit()
-        .args(["-q", "reconstruct"])
-        .arg(&scene)
-        .arg("--out")
-        .arg(dir.path().join("c.ply"))
-        .args([
-            "--backbone-resolution",
-            "128",
-            "--num-depths",
-            "48",
-            "--rrd-max-points",
-            "1000",
-        ])
-        .arg("--rrd")
+    let o = common::reconstruct_without_gt_depth(dir.path())
+        .args(["--rrd-max-points", "1000", "--rrd"])
         .arg(&rrd)
         .output()
         .expect("runs");
@@ -299,18 +265,8 @@ fn eval_records_accurate_inaccurate_and_unobserved_points() {
     let d = demo();
     let dir = tempfile::tempdir().expect("tempdir");
     let rrd = dir.path().join("e.rrd");
-    let o = retrofit()
-        .args([
-            "-q",
-            "eval",
-            "--tolerances",
-            "0.01,0.05",
-            "--reconstruction_ply_path",
-        ])
-        .arg(d.dir.join("cloud.ply"))
-        .arg("--ground_truth_mlp_path")
-        .arg(d.dir.join("scene/dslr_scan_eval/scan_alignment.mlp"))
-        .arg("--rrd")
+    let o = common::eval_demo(&d.dir)
+        .args(["-q", "--rrd"])
         .arg(&rrd)
         .output()
         .expect("runs");

@@ -66,3 +66,45 @@ pub fn synth(out: &Path, preset: &str, (w, h): (u32, u32), views: usize, seed: u
     ok(&o, "synth");
     out.to_path_buf()
 }
+
+/// `retrofit -q --json demo` on a small scene (3 views of 320×214, 128-px backbone, 48 depths)
+/// into `out`; the caller adds its own flags.
+pub fn small_demo(out: &Path) -> Command {
+    let mut c = retrofit();
+    c.args(["-q", "--json", "demo", "--width", "320", "--height", "214"])
+        .args(["--views", "3", "--backbone-resolution", "128"])
+        .args(["--num-depths", "48", "--out"])
+        .arg(out);
+    c
+}
+
+/// `retrofit eval` of the cloud of a [`small_demo`] in `demo_dir` against its scene's GT, at
+/// 1 and 5 cm; the caller adds its own flags.
+pub fn eval_demo(demo_dir: &Path) -> Command {
+    let mut c = retrofit();
+    c.args([
+        "eval",
+        "--tolerances",
+        "0.01,0.05",
+        "--reconstruction_ply_path",
+    ])
+    .arg(demo_dir.join("cloud.ply"))
+    .arg("--ground_truth_mlp_path")
+    .arg(demo_dir.join("scene/dslr_scan_eval/scan_alignment.mlp"));
+    c
+}
+
+/// A 3-view thin scene (320×214, seed 3) in `dir/scene` without its GT depth maps, and
+/// `retrofit -q reconstruct` of it into `dir/c.ply` (128-px backbone, 48 depths); the caller
+/// adds its own flags.
+pub fn reconstruct_without_gt_depth(dir: &Path) -> Command {
+    let scene = synth(&dir.join("scene"), "thin", (320, 214), 3, 3);
+    std::fs::remove_dir_all(scene.join("ground_truth_depth")).expect("remove GT depth");
+    let mut c = retrofit();
+    c.args(["-q", "reconstruct"])
+        .arg(&scene)
+        .arg("--out")
+        .arg(dir.join("c.ply"))
+        .args(["--backbone-resolution", "128", "--num-depths", "48"]);
+    c
+}

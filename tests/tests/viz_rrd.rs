@@ -5,11 +5,11 @@
 #![cfg(feature = "rerun")]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::sync::OnceLock;
 
 mod common;
-use common::{ok, repo_root, retrofit, scratch};
+use common::{ok, repo_root, scratch};
 
 /// `.venv/bin/rerun`, the CLI of the `rerun-sdk` wheel, with its configuration in a scratch
 /// folder.

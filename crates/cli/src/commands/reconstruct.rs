@@ -6,7 +6,6 @@ use crate::args::PipelineArgs;
 use crate::exit::BadInput;
 use crate::progress::Bars;
 use anyhow::{Context as _, Result};
-use retrofit_core::Map2;
 use retrofit_pipeline::{BackboneKind, ReconstructOptions, Reconstruction};
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -322,7 +321,7 @@ fn dump(scene: &retrofit_io::eth3d::Eth3dScene, rec: &Reconstruction, dir: &Path
         );
         let p = |suffix: &str| dir.join(format!("{stem}.{suffix}"));
         // A common colour range for every depth map of the view.
-        let range = valid_range(&m.depth);
+        let range = retrofit_viz::thumbs::depth_range(&m.depth);
         retrofit_io::eth3d::write_image_rgb(&p("image.png"), &m.rgb)?;
         write_depth_png(&p("coarse_depth.png"), &m.coarse_depth, range)?;
         write_scalar_png(&p("entropy.png"), &m.entropy, (0.0, 1.0))?;
@@ -357,16 +356,6 @@ fn dump(scene: &retrofit_io::eth3d::Eth3dScene, rec: &Reconstruction, dir: &Path
         }
     }
     Ok(())
-}
-
-fn valid_range(d: &Map2<f32>) -> Option<(f32, f32)> {
-    let v: Vec<f64> = d
-        .as_slice()
-        .iter()
-        .filter(|x| x.is_finite() && **x > 0.0)
-        .map(|&x| f64::from(x))
-        .collect();
-    retrofit_core::scene::percentile_range(&v, 2.0, 98.0).map(|(a, b)| (a as f32, b as f32))
 }
 
 pub fn summary_json(rec: &Reconstruction) -> serde_json::Value {

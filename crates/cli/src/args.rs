@@ -213,6 +213,30 @@ pub struct RefineArgs {
     /// elsewhere), e.g. 0.06; default and 0: nearest everywhere.
     #[arg(long)]
     pub coarse_smooth: Option<f64>,
+    /// Do not polish the unrefined pixels (by default each is re-matched at full resolution
+    /// over ±--polish-radius lattice steps, --polish-sub-steps per coarse plane, around its
+    /// coarse depth, and kept where the minimum is inside the window and its cost is at most
+    /// --polish-max-cost, else dropped): the coarse depth as it is.
+    #[arg(long)]
+    pub no_polish: bool,
+    /// Polish: lattice planes per coarse plane step [default: 2].
+    #[arg(long)]
+    pub polish_sub_steps: Option<usize>,
+    /// Polish: lattice steps searched on either side of the coarse depth [default: 2].
+    #[arg(long)]
+    pub polish_radius: Option<usize>,
+    /// Polish: ZNCC window side (odd) [default: 7].
+    #[arg(long)]
+    pub polish_window: Option<usize>,
+    /// Polish: the most cost (1 − ZNCC) a polished depth may have to be kept [default: 0.5].
+    #[arg(long)]
+    pub polish_max_cost: Option<f32>,
+    /// Keep the coarse depth of the pixels whose polish is not accepted (default: drop them).
+    #[arg(long)]
+    pub polish_keep_rejected: bool,
+    /// Polish: a minimum at the end of the window re-centres it at most this often [default: 2].
+    #[arg(long)]
+    pub polish_recentre: Option<usize>,
 }
 
 /// Fusion options (`--fusion`, `--voxel`).
@@ -377,11 +401,58 @@ impl PipelineArgs {
         if let Some(t) = r.coarse_smooth {
             opts.coarse_smooth_tolerance = (t != 0.0).then_some(t);
         }
+        if r.no_polish {
+            opts.polish = None;
+        }
+        if let Some(p) = opts.polish.as_mut() {
+            p.sub_steps = r.polish_sub_steps.unwrap_or(p.sub_steps);
+            p.radius = r.polish_radius.unwrap_or(p.radius);
+            p.window = r.polish_window.unwrap_or(p.window);
+            p.max_cost = r.polish_max_cost.unwrap_or(p.max_cost);
+            p.drop_rejected &= !r.polish_keep_rejected;
+            p.max_recentre = r.polish_recentre.unwrap_or(p.max_recentre);
+        }
         opts.fuse.voxel_size = f.voxel.or(opts.fuse.voxel_size);
         if let Some(n) = f.min_consistent_views {
             opts.fuse.min_consistent_views = n;
         }
         opts.validate()?;
         Ok(opts)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(extra: &[&str]) -> Result<ReconstructOptions> {
+        #[derive(clap::Parser)]
+        struct P {
+            #[command(flatten)]
+            opts: PipelineArgs,
+        }
+        let argv = std::iter::once("retrofit").chain(extra.iter().copied());
+        <P as clap::Parser>::try_parse_from(argv)?.opts.to_options()
+    }
+
+    #[test]
+    fn polish_flags_reach_the_options_and_bad_values_are_rejected() {
+        assert_eq!(parse(&["--no-polish"]).expect("off").polish, None);
+        let q = parse(&[]).expect("defaults").polish.expect("on by default");
+        assert!(q.drop_rejected);
+        let o = parse(&["--polish-radius", "3", "--polish-keep-rejected"]).expect("polish");
+        let p = o.polish.expect("polish on");
+        assert_eq!((p.radius, p.drop_rejected), (3, false));
+        // the flags not given keep the defaults
+        assert_eq!((p.sub_steps, p.window), (q.sub_steps, q.window));
+        assert_ne!(q.radius, 3);
+        for bad in [
+            &["--polish-radius", "0"][..],
+            &["--polish-window", "4"],
+            &["--polish-max-cost", "3"],
+            &["--polish-recentre", "9"],
+        ] {
+            assert!(parse(bad).is_err(), "{bad:?}");
+        }
     }
 }

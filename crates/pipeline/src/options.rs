@@ -99,6 +99,13 @@ pub struct ReconstructOptions {
     /// nearest everywhere. In [0, 1). Default `None`: 0.06 helps the synthetic thin scene but
     /// costs fountain-P11 1.5 points of points3D recall at 1 cm (issue 13, `benchmarks/RESULTS.md`).
     pub coarse_smooth_tolerance: Option<f64>,
+    /// Sparse mode: re-match every unrefined pixel at full resolution over a few planes around
+    /// its coarse depth and keep the result where the minimum is clear
+    /// ([`retrofit_refine::polish_sparse`]; by default the other unrefined pixels are dropped);
+    /// `None` keeps the coarse depth. Default on: on `synth --preset thin` at 2048×1365 it
+    /// raises ETH3D accuracy at 2 cm from 0.89–0.90 to 0.96–0.97, and fountain-P11's points3D
+    /// recall, for about 1.7× the sparse mode's CPU (issue 13, `benchmarks/RESULTS.md`).
+    pub polish: Option<retrofit_refine::PolishOptions>,
     pub fuse: retrofit_fuse::FuseOptions,
     /// Keep the per-view maps in the result (for `--dump` and benchmarks).
     pub keep_maps: bool,
@@ -131,6 +138,7 @@ impl Default for ReconstructOptions {
             refine: retrofit_refine::RefineOptions::default(),
             fusion: retrofit_select::FusionMode::Gated,
             coarse_smooth_tolerance: None,
+            polish: Some(retrofit_refine::PolishOptions::default()),
             fuse: retrofit_fuse::FuseOptions::default(),
             keep_maps: false,
             fuse_cloud: true,
@@ -191,6 +199,10 @@ impl ReconstructOptions {
             && (w.is_multiple_of(2) || !(3..=31).contains(&w))
         {
             return bad(format!("dense window = {w} must be odd in 3..=31"));
+        }
+        if let Some(p) = &self.polish {
+            p.validate()
+                .map_err(|e| PipelineError::InvalidOptions(e.to_string()))?;
         }
         if let Some(t) = self.coarse_smooth_tolerance
             && !(t.is_finite() && (0.0..1.0).contains(&t))
@@ -317,6 +329,34 @@ mod tests {
         };
         assert!(ok(None) && ok(Some(0.0)) && ok(Some(0.03)));
         assert!(!ok(Some(-0.01)) && !ok(Some(1.0)) && !ok(Some(f64::NAN)));
+    }
+
+    #[test]
+    fn polish_options_are_validated() {
+        let ok = |p| {
+            ReconstructOptions {
+                polish: p,
+                ..Default::default()
+            }
+            .validate()
+            .is_ok()
+        };
+        let p = retrofit_refine::PolishOptions::default;
+        assert!(ok(None) && ok(Some(p())));
+        for bad in [
+            retrofit_refine::PolishOptions { radius: 0, ..p() },
+            retrofit_refine::PolishOptions { window: 4, ..p() },
+            retrofit_refine::PolishOptions {
+                max_cost: -1.0,
+                ..p()
+            },
+            retrofit_refine::PolishOptions {
+                max_recentre: 9,
+                ..p()
+            },
+        ] {
+            assert!(!ok(Some(bad.clone())), "{bad:?}");
+        }
     }
 
     #[test]

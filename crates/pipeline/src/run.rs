@@ -627,6 +627,11 @@ impl SparseStage {
         };
         let mut refined_map = opts.keep_maps.then(|| Map2::filled(w, h, f32::NAN));
         let mut selected_map = opts.keep_maps.then(|| Map2::filled(w, h, false));
+        if let Some(popts) = &opts.polish
+            && !sources.is_empty()
+        {
+            polish_view(prepared, i, bv, &selected, &mut depth, popts, opts)?;
+        }
         if !selected.is_empty() && !sources.is_empty() {
             let out = match cache
                 .and_then(|c| c.per_view.get(i))
@@ -835,6 +840,69 @@ pub(crate) fn source_indices(
                 .collect()
         })
         .collect()
+}
+
+/// Polish the depth of every pixel of view `i` that is not `selected` (at full resolution,
+/// around its current `depth`), in place where the polish accepts it.
+fn polish_view(
+    prepared: &Prepared<'_>,
+    i: usize,
+    coarse: &BackboneView,
+    selected: &[(u32, u32)],
+    depth: &mut Map2<f32>,
+    popts: &retrofit_refine::PolishOptions,
+    opts: &ReconstructOptions,
+) -> Result<(), PipelineError> {
+    let views = &prepared.views;
+    let v = &views[i];
+    let (w, h) = (depth.width(), depth.height());
+    let mut is_sel = vec![false; w * h];
+    for &(c, r) in selected {
+        is_sel[r as usize * w + c as usize] = true;
+    }
+    let pixels: Vec<(u32, u32)> = (0..h as u32)
+        .flat_map(|r| (0..w as u32).map(move |c| (c, r)))
+        .filter(|&(c, r)| !is_sel[r as usize * w + c as usize])
+        .collect();
+    let centres: Vec<f32> = pixels
+        .iter()
+        .map(|&(c, r)| *depth.get(c as usize, r as usize))
+        .collect();
+    fn rv<'v>(v: &'v Loaded<'_>) -> retrofit_refine::RefineView<'v> {
+        retrofit_refine::RefineView {
+            gray: &v.gray,
+            camera: &v.camera,
+            cam_from_world: &v.image.cam_from_world,
+        }
+    }
+    let input = retrofit_refine::RefineInput {
+        reference: rv(v),
+        sources: prepared.sources[i].iter().map(|&j| rv(&views[j])).collect(),
+        coarse,
+        depth_range: v.depth_range.or(opts.depth_range).unwrap_or((0.1, 100.0)),
+        num_coarse_planes: opts.plane_sweep.num_depths,
+        selected: &pixels,
+    };
+    let out = retrofit_refine::polish_sparse(&input, &centres, popts).map_err(|source| {
+        PipelineError::Refine {
+            view: v.image.name.clone(),
+            source,
+        }
+    })?;
+    for (&(c, r), &d) in pixels.iter().zip(&out.depth) {
+        if d.is_finite() && d > 0.0 {
+            *depth.get_mut(c as usize, r as usize) = d;
+        } else if popts.drop_rejected {
+            *depth.get_mut(c as usize, r as usize) = f32::NAN;
+        }
+    }
+    tracing::debug!(
+        "{}: polished {} of {} unrefined px",
+        v.image.name,
+        out.accepted,
+        pixels.len()
+    );
+    Ok(())
 }
 
 /// Refine the `selected` full-resolution pixels of view `i` against its sources.

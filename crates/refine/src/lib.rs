@@ -40,6 +40,9 @@
 //! order, so a pixel's result does not depend on which other pixels are selected: refining a
 //! subset gives exactly the results of refining every pixel, restricted to the subset.
 
+mod polish;
+pub use polish::{PolishOptions, PolishOutput, polish_sparse};
+
 use rayon::prelude::*;
 use retrofit_core::prob::{normalized_entropy, softmax_in_place};
 use retrofit_core::{BackboneView, Camera, Map2, Rigid3};

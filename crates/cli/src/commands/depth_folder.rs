@@ -84,6 +84,13 @@ pub fn depth_options_json(a: &PipelineArgs) -> Value {
         "wide-stride": r.wide_stride.to_string(),
         "refine-tile": r.refine_tile.to_string(),
         "coarse-smooth": s(r.coarse_smooth),
+        "no-polish": r.no_polish,
+        "polish-sub-steps": s(r.polish_sub_steps),
+        "polish-radius": s(r.polish_radius),
+        "polish-window": s(r.polish_window),
+        "polish-max-cost": s(r.polish_max_cost),
+        "polish-keep-rejected": r.polish_keep_rejected,
+        "polish-recentre": s(r.polish_recentre),
         "fusion": a.fuse.fusion.to_string(),
         "resolution": s(o.resolution),
     });
@@ -155,6 +162,7 @@ fn resolved_depth_options(o: &ReconstructOptions) -> String {
             &o.refine,
             o.fusion,
             o.coarse_smooth_tolerance,
+            &o.polish,
         )
     )
 }

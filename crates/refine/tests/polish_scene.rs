@@ -1,0 +1,294 @@
+//! The full-resolution polish of unrefined depths on analytic scenes with exact GT.
+use retrofit_testkit::planes as scene;
+
+use retrofit_core::{BackboneView, Camera, Map2, Rigid3, UncertaintySource, Vec3};
+use retrofit_refine::{
+    PolishOptions, PolishOutput, RefineError, RefineInput, RefineView, polish_sparse,
+};
+use scene::{Plane, look_at, render};
+
+const NEAR: f64 = 2.5;
+const FAR: f64 = 6.0;
+const DC: usize = 64; // coarse planes
+const W: usize = 640;
+const H: usize = 480;
+const LW: usize = 160;
+const LH: usize = 120;
+
+struct Scene {
+    cam: Camera,
+    poses: Vec<Rigid3>,
+    grays: Vec<Map2<f32>>,
+    gt: Map2<f32>,
+    gt_low: Map2<f32>,
+}
+
+fn build(planes: &[Plane]) -> Scene {
+    let cam = Camera::pinhole(1, W as u32, H as u32, 600.0, 600.0, 320.0, 240.0);
+    let target = Vec3::new(0.0, 0.0, 4.0);
+    let centers = [
+        Vec3::zeros(),
+        Vec3::new(0.35, 0.0, 0.0),
+        Vec3::new(-0.35, 0.0, 0.0),
+        Vec3::new(0.0, 0.3, 0.0),
+    ];
+    let poses: Vec<Rigid3> = centers.iter().map(|c| look_at(*c, target)).collect();
+    let mut grays = vec![];
+    let mut gt = None;
+    for (i, p) in poses.iter().enumerate() {
+        let (g, d) = render(planes, &cam, p, 2);
+        grays.push(g);
+        if i == 0 {
+            gt = Some(d);
+        }
+    }
+    let low = cam.rescaled(LW as u32, LH as u32);
+    let (_, gt_low) = render(planes, &low, &poses[0], 1);
+    Scene {
+        cam,
+        poses,
+        grays,
+        gt: gt.expect("reference"),
+        gt_low,
+    }
+}
+
+fn rho_step() -> f64 {
+    (1.0 / NEAR - 1.0 / FAR) / (DC - 1) as f64
+}
+
+/// A depth `steps` coarse plane steps nearer (in inverse depth) than the nearest coarse plane.
+fn quantize_off(z: f32, steps: f64) -> f32 {
+    let k = ((1.0 / f64::from(z) - 1.0 / NEAR) / -rho_step()).round();
+    (1.0 / (1.0 / NEAR - (k - steps) * rho_step())) as f32
+}
+
+fn coarse_view(s: &Scene) -> BackboneView {
+    let depth = s.gt_low.clone();
+    BackboneView {
+        index: 0,
+        points: Map2::filled(LW, LH, [f32::NAN; 3]),
+        confidence: Map2::filled(LW, LH, 1.0),
+        entropy: Map2::filled(LW, LH, 0.0),
+        depth,
+        uncertainty_source: UncertaintySource::LogitEntropy { channels: DC },
+        camera: s.cam.rescaled(LW as u32, LH as u32),
+        cam_from_world: s.poses[0],
+        extras: vec![],
+    }
+}
+
+fn run(
+    s: &Scene,
+    pixels: &[(u32, u32)],
+    centres: &[f32],
+    opts: &PolishOptions,
+) -> Result<PolishOutput, RefineError> {
+    let reference = RefineView {
+        gray: &s.grays[0],
+        camera: &s.cam,
+        cam_from_world: &s.poses[0],
+    };
+    let sources = (1..s.grays.len())
+        .map(|i| RefineView {
+            gray: &s.grays[i],
+            camera: &s.cam,
+            cam_from_world: &s.poses[i],
+        })
+        .collect();
+    let coarse = coarse_view(s);
+    let input = RefineInput {
+        reference,
+        sources,
+        coarse: &coarse,
+        depth_range: (NEAR, FAR),
+        num_coarse_planes: DC,
+        selected: pixels,
+    };
+    polish_sparse(&input, centres, opts)
+}
+
+fn slanted() -> Scene {
+    let n = Vec3::new(0.5, 0.0, 0.75f64.sqrt());
+    build(&[Plane {
+        n,
+        offset: n.dot(&Vec3::new(0.0, 0.0, 4.0)),
+        clip: None,
+        flat: None,
+        seed: 5,
+        scale: 0.04,
+    }])
+}
+
+/// Every pixel away from the border whose GT is inside the depth range.
+fn interior(s: &Scene) -> Vec<(u32, u32)> {
+    (20..460u32)
+        .flat_map(|r| (20..620u32).map(move |c| (c, r)))
+        .filter(|&(c, r)| {
+            let z = f64::from(*s.gt.get(c as usize, r as usize));
+            z > NEAR && z < FAR
+        })
+        .collect()
+}
+
+/// Errors in coarse plane steps of inverse depth, `NaN` where `depth` is not finite.
+fn errors(s: &Scene, pixels: &[(u32, u32)], depth: &[f32]) -> Vec<f64> {
+    pixels
+        .iter()
+        .zip(depth)
+        .map(|(&(c, r), &d)| {
+            let gt = 1.0 / f64::from(*s.gt.get(c as usize, r as usize));
+            (1.0 / f64::from(d) - gt).abs() / rho_step()
+        })
+        .collect()
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+#[test]
+fn polish_makes_the_upsampled_coarse_depth_of_a_slanted_plane_accurate() {
+    let s = slanted();
+    // the coarse depth: GT at low resolution snapped to the coarse planes, upsampled nearest
+    let up = s.gt_low.map(|&z| quantize_off(z, 0.0)).resize_nearest(W, H);
+    let pixels = interior(&s);
+    assert!(pixels.len() > 200_000);
+    let centres: Vec<f32> = pixels
+        .iter()
+        .map(|&(c, r)| *up.get(c as usize, r as usize))
+        .collect();
+    let out = run(&s, &pixels, &centres, &PolishOptions::default()).expect("polish");
+    let acc = out.accepted as f64 / pixels.len() as f64;
+    assert!(acc > 0.95, "accepted {acc}");
+    let ep = errors(&s, &pixels, &out.depth);
+    let ec = errors(&s, &pixels, &centres);
+    let within = ep.iter().filter(|e| **e < 0.1).count() as f64 / out.accepted as f64;
+    assert!(within > 0.95, "{within} of the accepted within 0.1 step");
+    let (mp, mc) = (median(&ep), median(&ec));
+    assert!(
+        mp < 0.05 && mp < 0.2 * mc,
+        "median {mp} vs coarse {mc} steps"
+    );
+    // rejected pixels have no depth, accepted ones a cost within the limit
+    for (d, c) in out.depth.iter().zip(&out.best_cost) {
+        assert!(d.is_nan() || *c <= PolishOptions::default().max_cost);
+    }
+}
+
+#[test]
+fn a_depth_beyond_the_window_is_rejected_or_walked_back() {
+    let s = slanted();
+    // two coarse steps off: outside ±2 lattice steps of ½ step, so the minimum lies at the
+    // window's end
+    let pixels: Vec<(u32, u32)> = interior(&s).into_iter().step_by(13).collect();
+    let centres: Vec<f32> = pixels
+        .iter()
+        .map(|&(c, r)| quantize_off(*s.gt.get(c as usize, r as usize), 2.0))
+        .collect();
+    let stay = PolishOptions {
+        max_recentre: 0,
+        ..Default::default()
+    };
+    let out = run(&s, &pixels, &centres, &stay).expect("polish");
+    assert!(
+        (out.accepted as f64) < 0.05 * pixels.len() as f64,
+        "accepted {} of {}",
+        out.accepted,
+        pixels.len()
+    );
+    // re-centring twice walks the window the 4 lattice steps back to the surface
+    let walk = PolishOptions {
+        max_recentre: 2,
+        ..Default::default()
+    };
+    let out = run(&s, &pixels, &centres, &walk).expect("polish");
+    assert!(
+        out.accepted as f64 > 0.9 * pixels.len() as f64,
+        "accepted {} of {}",
+        out.accepted,
+        pixels.len()
+    );
+    let e = errors(&s, &pixels, &out.depth);
+    assert!(median(&e) < 0.05, "median {}", median(&e));
+}
+
+#[test]
+fn tiles_and_subsets_change_no_result() {
+    let s = build(&[
+        {
+            let mut p = Plane::z(5.0, 1);
+            p.scale = 0.04;
+            p
+        },
+        {
+            let mut p = Plane::z(3.0, 2);
+            p.scale = 0.04;
+            p.clip = Some((Vec3::x(), -0.3));
+            p
+        },
+    ]);
+    let up = s.gt_low.map(|&z| quantize_off(z, 0.0)).resize_nearest(W, H);
+    let all: Vec<(u32, u32)> = (140..200u32)
+        .flat_map(|r| (230..310u32).map(move |c| (c, r)))
+        .collect();
+    let centre = |p: &[(u32, u32)]| -> Vec<f32> {
+        p.iter()
+            .map(|&(c, r)| {
+                // every 5th pixel one step off, so that some walk and some are rejected
+                let z = *up.get(c as usize, r as usize);
+                if (c + r) % 5 == 0 {
+                    quantize_off(z, 1.5)
+                } else {
+                    z
+                }
+            })
+            .collect()
+    };
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let opts = |tile| PolishOptions {
+        tile,
+        max_recentre: 2,
+        ..Default::default()
+    };
+    let one = run(&s, &all, &centre(&all), &opts(4)).expect("polish");
+    assert!(one.accepted > 0 && one.accepted < all.len());
+    for t in [7, 16, 64] {
+        let o = run(&s, &all, &centre(&all), &opts(t)).expect("polish");
+        assert_eq!(bits(&o.depth), bits(&one.depth), "tile {t}");
+        assert_eq!(bits(&o.best_cost), bits(&one.best_cost), "tile {t}");
+    }
+    let sub: Vec<(u32, u32)> = all.iter().copied().step_by(3).collect();
+    let o = run(&s, &sub, &centre(&sub), &opts(16)).expect("polish");
+    let want: Vec<f32> = one.depth.iter().copied().step_by(3).collect();
+    assert_eq!(bits(&o.depth), bits(&want));
+}
+
+#[test]
+fn input_errors() {
+    let s = slanted();
+    let pixels = vec![(10u32, 10u32), (20, 20)];
+    let opts = PolishOptions::default();
+    assert!(matches!(
+        run(&s, &pixels, &[4.0], &opts),
+        Err(RefineError::InvalidInput(_))
+    ));
+    assert!(matches!(
+        run(&s, &[(W as u32, 0)], &[4.0], &opts),
+        Err(RefineError::PixelOutOfBounds { .. })
+    ));
+    let bad = PolishOptions {
+        radius: 0,
+        ..Default::default()
+    };
+    assert!(matches!(
+        run(&s, &pixels, &[4.0, 4.0], &bad),
+        Err(RefineError::InvalidOptions(_))
+    ));
+    // no usable centre: nothing polished, no error
+    let out = run(&s, &pixels, &[f32::NAN, -1.0], &opts).expect("polish");
+    assert_eq!(out.accepted, 0);
+    assert!(out.depth.iter().all(|d| d.is_nan()));
+}

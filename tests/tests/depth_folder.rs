@@ -120,6 +120,23 @@ fn sidecars(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
+/// The coarse-depth cache files (`.coarse/**.coarse.bin`) of a depth folder.
+fn coarse_files(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.join(".coarse")];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.to_string_lossy().ends_with(".coarse.bin") {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
 /// The one view file of `dir` ending in `suffix` (sorted, the `k`-th).
 fn view_file(dir: &Path, suffix: &str, k: usize) -> PathBuf {
     let mut v: Vec<PathBuf> = sidecars(dir)
@@ -375,6 +392,15 @@ fn sharded_runs_fused_equal_the_one_process_run() {
                 &format!("{i}/{n}"),
             ]));
             per_shard.push(sidecars(&d).len() - before);
+            if n == 3 && i == 0 {
+                // damaged coarse-depth cache files are computed again, never used
+                for f in coarse_files(&d) {
+                    let mut b = bytes(&f);
+                    let k = b.len() / 2;
+                    b[k] ^= 0x40;
+                    std::fs::write(&f, b).expect("damage");
+                }
+            }
             if sidecars(&d).len() < 6 {
                 // fusing before every shard has run: the missing views are named
                 let err = refused(&mut fuse(&scene, &d, &t.join("early.ply")));
@@ -385,6 +411,10 @@ fn sharded_runs_fused_equal_the_one_process_run() {
         // equal pixel counts: LPT deals the 6 views out as evenly as possible
         let most = per_shard.iter().max().copied().unwrap_or(0);
         assert_eq!(most, 6usize.div_ceil(n), "N = {n}: {per_shard:?}");
+        // every shard cached its views' coarse depth for the other shards' source views
+        if n > 1 {
+            assert_eq!(coarse_files(&d).len(), 6, "N = {n}");
+        }
         let fused = t.join(format!("fused{n}.ply"));
         ok(&mut fuse(&scene, &d, &fused));
         assert_same(&one, &fused);

@@ -785,19 +785,46 @@ impl Backbone for PlaneSweep {
         done: &(dyn Fn(u64) + Sync),
     ) -> Result<Vec<ViewPrediction>, retrofit_core::BackboneError> {
         Ok((0..views.len())
+            .map(|i| self.predict_one(i, views, done))
+            .collect())
+    }
+
+    /// A view's sweep reads only its own and its source views' inputs: only the wanted views
+    /// are swept.
+    fn predict_some(
+        &mut self,
+        views: &[BackboneInput],
+        wanted: &[bool],
+        done: &(dyn Fn(u64) + Sync),
+    ) -> Result<Vec<Option<ViewPrediction>>, retrofit_core::BackboneError> {
+        Ok((0..views.len())
             .map(|i| {
-                let r = if views[i].source_views.is_empty() {
-                    Err("no usable source view".to_string())
-                } else if views[i].depth_range.is_none() {
-                    Err("no sparse points bound its depth (give a depth range)".to_string())
-                } else {
-                    sweep_view(i, views, &self.opts)
-                        .map_err(|e| retrofit_core::error_chain(&e).to_string())
-                };
-                done(1);
-                r
+                wanted
+                    .get(i)
+                    .copied()
+                    .unwrap_or(false)
+                    .then(|| self.predict_one(i, views, done))
             })
             .collect())
+    }
+}
+
+impl PlaneSweep {
+    fn predict_one(
+        &self,
+        i: usize,
+        views: &[BackboneInput],
+        done: &(dyn Fn(u64) + Sync),
+    ) -> ViewPrediction {
+        let r = if views[i].source_views.is_empty() {
+            Err("no usable source view".to_string())
+        } else if views[i].depth_range.is_none() {
+            Err("no sparse points bound its depth (give a depth range)".to_string())
+        } else {
+            sweep_view(i, views, &self.opts).map_err(|e| retrofit_core::error_chain(&e).to_string())
+        };
+        done(1);
+        r
     }
 }
 

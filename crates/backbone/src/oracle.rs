@@ -113,4 +113,27 @@ impl Backbone for OracleBackbone {
             })
             .collect())
     }
+
+    /// Each view is its own GT: only the wanted ones are read.
+    fn predict_some(
+        &mut self,
+        views: &[BackboneInput],
+        wanted: &[bool],
+        done: &(dyn Fn(u64) + Sync),
+    ) -> Result<Vec<Option<ViewPrediction>>, BackboneError> {
+        if self.depths.0.is_empty() {
+            return Err("the oracle backbone was given no GT depth maps".into());
+        }
+        Ok(views
+            .iter()
+            .zip(wanted)
+            .map(|(v, &w)| {
+                w.then(|| {
+                    let r = self.predict_view(v);
+                    done(1);
+                    r
+                })
+            })
+            .collect())
+    }
 }

@@ -78,4 +78,22 @@ pub trait Backbone {
         views: &[BackboneInput],
         done: &(dyn Fn(u64) + Sync),
     ) -> Result<Vec<ViewPrediction>, BackboneError>;
+
+    /// Predict only the views with `wanted[i]` (`None` for the others; `wanted` has one entry
+    /// per view). The other views' inputs may still be read (a wanted view's source views).
+    /// `done(k)` counts wanted views only.
+    ///
+    /// A backbone that predicts each view from its own input and its source views' inputs
+    /// alone overrides this, so that a shard of the views (`reconstruct --shard`) runs only
+    /// the sweeps it needs, each wanted view's prediction bit-identical to [`Self::predict`]'s.
+    /// The default predicts every view, as a backbone that predicts the views jointly must.
+    fn predict_some(
+        &mut self,
+        views: &[BackboneInput],
+        wanted: &[bool],
+        done: &(dyn Fn(u64) + Sync),
+    ) -> Result<Vec<Option<ViewPrediction>>, BackboneError> {
+        let _ = wanted;
+        Ok(self.predict(views, done)?.into_iter().map(Some).collect())
+    }
 }

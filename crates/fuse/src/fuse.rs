@@ -3,10 +3,10 @@
 // `!(a <= b)` is deliberate: it is also true when a value is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use crate::{FuseError, FuseOptions, FuseView, FusedCloud, ViewFuseStats, voxel};
+use crate::{FuseError, FuseOptions, FuseStats, FuseView, FusedCloud, ViewFuseStats, voxel};
 use rayon::prelude::*;
 use retrofit_core::nalgebra::Matrix3;
-use retrofit_core::{Rigid3, Vec3};
+use retrofit_core::{Camera, Map2, Rigid3, Vec3};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A rigid transform as a plain matrix and vector (faster than a quaternion per point).
@@ -69,7 +69,7 @@ struct Prepared<'a> {
     /// `Some` only when the view has a confidence map and a threshold is set.
     min_conf: Option<(f32, &'a [f32])>,
     /// One bit per pixel: used by an earlier view's point.
-    used: Vec<AtomicU64>,
+    used: &'a [AtomicU64],
 }
 
 impl Prepared<'_> {
@@ -145,12 +145,7 @@ struct RowOut {
 }
 
 fn check_view(idx: usize, v: &FuseView<'_>, n: usize) -> Result<(), FuseError> {
-    let name = || v.name.to_string();
-    v.camera.validate().map_err(|source| FuseError::Camera {
-        view: idx,
-        name: name(),
-        source,
-    })?;
+    check_meta(idx, v.name, v.camera, v.cam_from_world, v.neighbours, n)?;
     let (w, h) = (v.camera.width as usize, v.camera.height as usize);
     let size_err = |what: &'static str| {
         move |source| FuseError::Size {
@@ -167,26 +162,152 @@ fn check_view(idx: usize, v: &FuseView<'_>, n: usize) -> Result<(), FuseError> {
     if let Some(c) = v.colors {
         c.check_size(w, h).map_err(size_err("colors"))?;
     }
-    let q = v.cam_from_world.rotation.quaternion();
+    Ok(())
+}
+
+/// The checks of a view that need none of its maps: camera, pose, neighbour indices.
+fn check_meta(
+    idx: usize,
+    name: &str,
+    camera: &Camera,
+    cam_from_world: &Rigid3,
+    neighbours: &[usize],
+    n: usize,
+) -> Result<(), FuseError> {
+    camera.validate().map_err(|source| FuseError::Camera {
+        view: idx,
+        name: name.to_string(),
+        source,
+    })?;
+    let q = cam_from_world.rotation.quaternion();
     let finite = [q.w, q.i, q.j, q.k]
         .iter()
-        .chain(v.cam_from_world.translation.iter())
+        .chain(cam_from_world.translation.iter())
         .all(|x| x.is_finite());
     if !finite {
         return Err(FuseError::NonFinitePose {
             view: idx,
-            name: name(),
+            name: name.to_string(),
         });
     }
-    if let Some(&bad) = v.neighbours.iter().find(|&&j| j >= n) {
+    if let Some(&bad) = neighbours.iter().find(|&&j| j >= n) {
         return Err(FuseError::NeighbourOutOfRange {
             view: idx,
-            name: name(),
+            name: name.to_string(),
             neighbour: bad,
             num_views: n,
         });
     }
     Ok(())
+}
+
+fn intrinsics(c: &Camera) -> Intr {
+    Intr {
+        w: c.width as usize,
+        h: c.height as usize,
+        fx: c.fx,
+        fy: c.fy,
+        cx: c.cx,
+        cy: c.cy,
+    }
+}
+
+/// A used-mask of one bit per pixel of `c`, all clear.
+fn used_mask(c: &Camera) -> Vec<AtomicU64> {
+    (0..(c.width as usize * c.height as usize).div_ceil(64))
+        .map(|_| AtomicU64::new(0))
+        .collect()
+}
+
+fn prepare<'a>(v: &FuseView<'a>, used: &'a [AtomicU64], opts: &FuseOptions) -> Prepared<'a> {
+    Prepared {
+        k: intrinsics(v.camera),
+        depth: v.depth.as_slice(),
+        confidence: v.confidence.map(|c| c.as_slice()),
+        colors: v.colors.map(|c| c.as_slice()),
+        world_from_cam: Affine::from_rigid(&v.cam_from_world.inverse()),
+        min_conf: opts.min_confidence.zip(v.confidence.map(|c| c.as_slice())),
+        used,
+    }
+}
+
+/// The neighbours of view `i`: `list`, or every view when it is empty; without `i` and
+/// without repeats, in order.
+fn neighbours_of(i: usize, list: &[usize], n: usize) -> Vec<usize> {
+    let mut nbrs: Vec<usize> = Vec::new();
+    let candidates: Box<dyn Iterator<Item = usize>> = if list.is_empty() {
+        Box::new(0..n)
+    } else {
+        Box::new(list.iter().copied())
+    };
+    for j in candidates {
+        if j != i && !nbrs.contains(&j) {
+            nbrs.push(j);
+        }
+    }
+    nbrs
+}
+
+/// Fuse seed view `i` (every view in `nbrs` prepared with its maps) and append its points to
+/// `cloud`; `pose(j)` is view `j`'s `cam_from_world`.
+#[allow(clippy::too_many_arguments)]
+fn fuse_seed_view<'p>(
+    prepared: &[Prepared<'_>],
+    pose: impl Fn(usize) -> &'p Rigid3,
+    name: &str,
+    i: usize,
+    nbrs: &[usize],
+    opts: &FuseOptions,
+    any_colors: bool,
+    cloud: &mut FusedCloud,
+) -> ViewFuseStats {
+    let seed = &prepared[i];
+    let pairs: Vec<Pair> = nbrs
+        .iter()
+        .map(|&j| {
+            let j_from_i = pose(j).compose(&pose(i).inverse());
+            Pair::new(j, &seed.k, &prepared[j].k, &j_from_i)
+        })
+        .collect();
+
+    let valid_pixels = (0..seed.k.h)
+        .into_par_iter()
+        .map(|r| {
+            (0..seed.k.w)
+                .filter(|&c| seed.depth_at(r * seed.k.w + c).is_some())
+                .count()
+        })
+        .sum::<usize>();
+
+    let rows: Vec<usize> = (0..seed.k.h).step_by(opts.pixel_stride).collect();
+    let outs: Vec<RowOut> = rows
+        .par_chunks(BAND)
+        .map(|band| fuse_band(prepared, i, &pairs, band, opts, any_colors))
+        .collect();
+
+    let mut vs = ViewFuseStats {
+        name: name.to_string(),
+        valid_pixels,
+        ..Default::default()
+    };
+    for o in outs {
+        vs.seeds_tested += o.tested;
+        vs.seeds_used_before += o.used_before;
+        vs.consistent += o.positions.len();
+        cloud.positions.extend_from_slice(&o.positions);
+        cloud.colors.extend_from_slice(&o.colors);
+        cloud.confidence.extend_from_slice(&o.confidence);
+        cloud.support.extend_from_slice(&o.support);
+    }
+    tracing::debug!(
+        view = %vs.name,
+        valid = vs.valid_pixels,
+        tested = vs.seeds_tested,
+        used_before = vs.seeds_used_before,
+        consistent = vs.consistent,
+        "fused view"
+    );
+    vs
 }
 
 /// Fuse the depth maps of `views` into one cloud (see the crate documentation for the method).
@@ -199,95 +320,26 @@ pub fn fuse(views: &[FuseView<'_>], opts: &FuseOptions) -> Result<FusedCloud, Fu
     for (i, v) in views.iter().enumerate() {
         check_view(i, v, n)?;
     }
+    let used: Vec<Vec<AtomicU64>> = views.iter().map(|v| used_mask(v.camera)).collect();
     let prepared: Vec<Prepared<'_>> = views
         .iter()
-        .map(|v| {
-            let c = v.camera;
-            let k = Intr {
-                w: c.width as usize,
-                h: c.height as usize,
-                fx: c.fx,
-                fy: c.fy,
-                cx: c.cx,
-                cy: c.cy,
-            };
-            Prepared {
-                k,
-                depth: v.depth.as_slice(),
-                confidence: v.confidence.map(|c| c.as_slice()),
-                colors: v.colors.map(|c| c.as_slice()),
-                world_from_cam: Affine::from_rigid(&v.cam_from_world.inverse()),
-                min_conf: opts.min_confidence.zip(v.confidence.map(|c| c.as_slice())),
-                used: (0..(k.w * k.h).div_ceil(64))
-                    .map(|_| AtomicU64::new(0))
-                    .collect(),
-            }
-        })
+        .zip(&used)
+        .map(|(v, u)| prepare(v, u, opts))
         .collect();
     let any_colors = views.iter().any(|v| v.colors.is_some());
 
     let mut cloud = FusedCloud::default();
     for i in 0..n {
-        let seed = &prepared[i];
-        let view = &views[i];
-        // Neighbour list: explicit or all, without the view itself and without repeats.
-        let mut nbrs: Vec<usize> = Vec::new();
-        let candidates: Box<dyn Iterator<Item = usize>> = if view.neighbours.is_empty() {
-            Box::new(0..n)
-        } else {
-            Box::new(view.neighbours.iter().copied())
-        };
-        for j in candidates {
-            if j != i && !nbrs.contains(&j) {
-                nbrs.push(j);
-            }
-        }
-        let pairs: Vec<Pair> = nbrs
-            .iter()
-            .map(|&j| {
-                let j_from_i = views[j]
-                    .cam_from_world
-                    .compose(&view.cam_from_world.inverse());
-                Pair::new(j, &seed.k, &prepared[j].k, &j_from_i)
-            })
-            .collect();
-
-        let valid_pixels = (0..seed.k.h)
-            .into_par_iter()
-            .map(|r| {
-                (0..seed.k.w)
-                    .filter(|&c| seed.depth_at(r * seed.k.w + c).is_some())
-                    .count()
-            })
-            .sum::<usize>();
-
-        let rows: Vec<usize> = (0..seed.k.h).step_by(opts.pixel_stride).collect();
-        let outs: Vec<RowOut> = rows
-            .par_chunks(BAND)
-            .map(|band| fuse_band(&prepared, i, &pairs, band, opts, any_colors))
-            .collect();
-
-        let mut vs = ViewFuseStats {
-            name: view.name.to_string(),
-            valid_pixels,
-            ..Default::default()
-        };
-        for o in outs {
-            vs.seeds_tested += o.tested;
-            vs.seeds_used_before += o.used_before;
-            vs.consistent += o.positions.len();
-            cloud.positions.extend_from_slice(&o.positions);
-            cloud.colors.extend_from_slice(&o.colors);
-            cloud.confidence.extend_from_slice(&o.confidence);
-            cloud.support.extend_from_slice(&o.support);
-        }
-        tracing::debug!(
-            view = %vs.name,
-            valid = vs.valid_pixels,
-            tested = vs.seeds_tested,
-            used_before = vs.seeds_used_before,
-            consistent = vs.consistent,
-            "fused view"
+        let nbrs = neighbours_of(i, views[i].neighbours, n);
+        let vs = fuse_seed_view(
+            &prepared,
+            |j| views[j].cam_from_world,
+            views[i].name,
+            i,
+            &nbrs,
+            opts,
+            any_colors,
+            &mut cloud,
         );
         cloud.stats.views.push(vs);
     }
@@ -303,6 +355,139 @@ pub fn fuse(views: &[FuseView<'_>], opts: &FuseOptions) -> Result<FusedCloud, Fu
         "fusion done"
     );
     Ok(cloud)
+}
+
+/// One view of [`fuse_stream`]: what fusion knows of it before its maps are loaded.
+#[derive(Debug, Clone, Copy)]
+pub struct StreamView<'a> {
+    pub name: &'a str,
+    /// The camera at the depth map's resolution.
+    pub camera: &'a Camera,
+    pub cam_from_world: &'a Rigid3,
+    /// As [`FuseView::neighbours`] (empty: every other view, all loaded at once).
+    pub neighbours: &'a [usize],
+    /// Whether its loaded maps have colours.
+    pub has_colors: bool,
+}
+
+/// A view's maps, loaded on demand by [`fuse_stream`] (sizes as in [`FuseView`]).
+#[derive(Debug, Clone)]
+pub struct LoadedMaps {
+    pub depth: Map2<f32>,
+    pub confidence: Option<Map2<f32>>,
+    pub colors: Option<Map2<[u8; 3]>>,
+}
+
+/// [`fuse`] in bounded memory: view `i`'s maps are loaded with `load(i)` when view `i` or a
+/// view it is a neighbour of is fused, and at most `max_loaded` views' maps are held at once
+/// (more only while one seed view and its neighbours need more), the least recently used
+/// dropped first; each seed view's points are handed to `emit` as soon as the view is fused
+/// (its stats empty). Besides the maps, fusion keeps one bit per pixel of every view.
+///
+/// The points, in emission order, are exactly [`fuse`]'s before its voxel downsampling, which
+/// is the caller's here (`opts.voxel_size` is ignored; see [`crate::VoxelStream`]). Returns
+/// the statistics (`output_points` = `fused_points`).
+pub fn fuse_stream<E: From<FuseError>>(
+    views: &[StreamView<'_>],
+    opts: &FuseOptions,
+    max_loaded: usize,
+    mut load: impl FnMut(usize) -> Result<LoadedMaps, E>,
+    mut emit: impl FnMut(&FusedCloud) -> Result<(), E>,
+) -> Result<FuseStats, E> {
+    opts.validate()?;
+    let n = views.len();
+    for (i, v) in views.iter().enumerate() {
+        check_meta(i, v.name, v.camera, v.cam_from_world, v.neighbours, n)?;
+    }
+    let used: Vec<Vec<AtomicU64>> = views.iter().map(|v| used_mask(v.camera)).collect();
+    let any_colors = views.iter().any(|v| v.has_colors);
+    let mut loaded: Vec<Option<LoadedMaps>> = (0..n).map(|_| None).collect();
+    let mut last_use = vec![0usize; n];
+    let mut stats = FuseStats::default();
+    for i in 0..n {
+        let nbrs = neighbours_of(i, views[i].neighbours, n);
+        let need: Vec<usize> = std::iter::once(i).chain(nbrs.iter().copied()).collect();
+        for &j in &need {
+            last_use[j] = i + 1;
+            if loaded[j].is_some() {
+                continue;
+            }
+            // make room: the least recently used view that this seed does not need
+            while loaded.iter().filter(|m| m.is_some()).count() >= max_loaded.max(1) {
+                let Some(old) = (0..n)
+                    .filter(|&k| loaded[k].is_some() && !need.contains(&k))
+                    .min_by_key(|&k| (last_use[k], k))
+                else {
+                    break;
+                };
+                loaded[old] = None;
+            }
+            let m = load(j)?;
+            let v = &views[j];
+            check_view(
+                j,
+                &FuseView {
+                    name: v.name,
+                    camera: v.camera,
+                    cam_from_world: v.cam_from_world,
+                    depth: &m.depth,
+                    confidence: m.confidence.as_ref(),
+                    colors: m.colors.as_ref(),
+                    neighbours: v.neighbours,
+                },
+                n,
+            )?;
+            loaded[j] = Some(m);
+        }
+        let prepared: Vec<Prepared<'_>> = (0..n)
+            .map(|j| {
+                let v = &views[j];
+                match &loaded[j] {
+                    Some(m) => prepare(
+                        &FuseView {
+                            name: v.name,
+                            camera: v.camera,
+                            cam_from_world: v.cam_from_world,
+                            depth: &m.depth,
+                            confidence: m.confidence.as_ref(),
+                            colors: m.colors.as_ref(),
+                            neighbours: v.neighbours,
+                        },
+                        &used[j],
+                        opts,
+                    ),
+                    // never read: only the seed and its neighbours are
+                    None => Prepared {
+                        k: intrinsics(v.camera),
+                        depth: &[],
+                        confidence: None,
+                        colors: None,
+                        world_from_cam: Affine::from_rigid(&v.cam_from_world.inverse()),
+                        min_conf: None,
+                        used: &used[j],
+                    },
+                }
+            })
+            .collect();
+        let mut part = FusedCloud::default();
+        let vs = fuse_seed_view(
+            &prepared,
+            |j| views[j].cam_from_world,
+            views[i].name,
+            i,
+            &nbrs,
+            opts,
+            any_colors,
+            &mut part,
+        );
+        drop(prepared);
+        stats.fused_points += part.positions.len();
+        stats.views.push(vs);
+        emit(&part)?;
+    }
+    stats.output_points = stats.fused_points;
+    tracing::info!(views = n, fused = stats.fused_points, "fusion done");
+    Ok(stats)
 }
 
 /// Running means of one seed's observations.
@@ -600,7 +785,7 @@ mod tests {
             colors: None,
             world_from_cam: Affine::from_rigid(&Rigid3::identity()),
             min_conf: None,
-            used: Vec::new(),
+            used: &[],
         }
     }
 

@@ -36,7 +36,7 @@ mod fuse;
 mod voxel;
 mod voxel_stream;
 
-pub use fuse::{fuse, unproject_view};
+pub use fuse::{LoadedMaps, StreamView, fuse, fuse_stream, unproject_view};
 pub use voxel::voxel_downsample;
 pub use voxel_stream::{VoxelStream, VoxelStreamError, VoxelStreamOptions, VoxelStreamStats};
 

@@ -6,6 +6,7 @@
 //! formats. Every writer is atomic ([`atomic::write_atomic`]).
 
 pub mod atomic;
+pub mod coarse_cache;
 pub mod colmap;
 pub mod depth;
 pub mod depthdir;

@@ -62,12 +62,19 @@ pub(crate) type BackboneRun = (
     Option<f64>,
 );
 
-/// Runs `backbone` on every view; aligns its prediction to the calibration unless it is metric.
+/// What a view that the backbone was not asked for gets instead of a prediction.
+pub(crate) const NOT_PREDICTED: &str = "not predicted (a view that this run does not compute)";
+
+/// Runs `backbone` on every view, or (`wanted`) on those a shard needs where the backbone
+/// predicts views independently (the others get [`NOT_PREDICTED`]); aligns its prediction to
+/// the calibration unless it is metric. A backbone that is not metric always predicts every
+/// view: its alignment uses them all.
 pub(crate) fn run_backbone(
     backbone: &mut dyn Backbone,
     sparse: &SparseModel,
     views: &[Loaded<'_>],
     inputs: &[BackboneInput],
+    wanted: Option<&[bool]>,
     opts: &ReconstructOptions,
     progress: &dyn Progress,
 ) -> Result<BackboneRun, PipelineError> {
@@ -76,10 +83,20 @@ pub(crate) fn run_backbone(
         (_, true) => "backbone",
         (_, false) => "backbone (up to scale)",
     };
-    progress.stage(stage, inputs.len() as u64);
-    let preds = backbone
-        .predict(inputs, &|k| progress.advance(k))
-        .map_err(PipelineError::Backbone)?;
+    let wanted = wanted.filter(|w| backbone.is_metric() && w.iter().any(|&x| !x));
+    let count = wanted.map_or(inputs.len(), |w| w.iter().filter(|&&x| x).count());
+    progress.stage(stage, count as u64);
+    let preds = match wanted {
+        None => backbone.predict(inputs, &|k| progress.advance(k)),
+        Some(w) => backbone
+            .predict_some(inputs, w, &|k| progress.advance(k))
+            .map(|p| {
+                p.into_iter()
+                    .map(|p| p.unwrap_or_else(|| Err(NOT_PREDICTED.to_string())))
+                    .collect()
+            }),
+    }
+    .map_err(PipelineError::Backbone)?;
     progress.finish();
     if preds.len() != inputs.len() {
         return Err(PipelineError::Backbone(

@@ -29,8 +29,9 @@ pub use backbones::make_backbone;
 pub use options::{BackboneKind, Mode, ReconstructOptions};
 pub use progress::{NoProgress, Progress};
 pub use run::{
-    MapSource, Prepared, Reconstruction, RefineCache, StageTimes, StoreError, StoredMaps, ViewMaps,
-    ViewReport, ViewSink, finish, finish_to_sink, fuse_stored, prepare, reconstruct,
+    CoarseCache, DEFAULT_MAPS_IN_MEMORY, MapSource, Prepared, Reconstruction, RefineCache,
+    StageTimes, StoreError, StoredMaps, ViewMaps, ViewReport, ViewSink, finish, finish_to_sink,
+    fuse_stored, fuse_stored_to, prepare, prepare_for, reconstruct,
 };
 pub use upsample::upsample_depth_smooth;
 
@@ -68,7 +69,7 @@ pub enum PipelineError {
         source: retrofit_refine::RefineError,
     },
     #[error("fusion")]
-    Fuse(#[source] retrofit_fuse::FuseError),
+    Fuse(#[from] retrofit_fuse::FuseError),
     /// Storing or reading back a view's maps (the caller's depth folder).
     #[error("the depth maps of view {view}")]
     Store {

@@ -4,6 +4,7 @@ use retrofit_core::{
     BackboneInput, BackboneView, Camera, Image, Map2, SparseModel, UncertaintySource,
 };
 use retrofit_fuse::{FuseView, FusedCloud};
+use retrofit_io::coarse_cache::CachedPrediction;
 use retrofit_io::eth3d::Eth3dScene;
 use std::time::Instant;
 
@@ -246,6 +247,39 @@ pub fn prepare<'s>(
     opts: &ReconstructOptions,
     progress: &dyn Progress,
 ) -> Result<Prepared<'s>, PipelineError> {
+    prepare_for(scene, opts, progress, &|_| true, None)
+}
+
+/// A store of views' backbone predictions, shared by the runs over one depth folder: a shard
+/// puts every prediction it makes there and reads the ones it needs from it instead of running
+/// the backbone again (see [`prepare_for`]). Failures are the store's to report; a view it
+/// cannot give is computed.
+pub trait CoarseCache: Sync {
+    /// View `name`'s stored prediction, if there is one (and it is valid).
+    fn get(&self, name: &str) -> Option<CachedPrediction>;
+    /// Store view `name`'s prediction.
+    fn put(&self, name: &str, prediction: &CachedPrediction);
+}
+
+/// [`prepare`] for a run that computes only the views `computes(name)` says (a shard, or a
+/// resumed run): the backbone predicts just the views whose predictions those views' per-view
+/// stage reads (the views themselves, and in sparse mode their source views, for the
+/// selector's cross-view consistency), where the backbone predicts views independently (the
+/// plane sweep, the oracle; not a joint, up-to-scale model, which predicts every view).
+///
+/// With `cache` (metric backbones, sparse mode), every prediction made is put into it, and a
+/// needed view that it holds is read from it instead of predicted: this run's own views
+/// first, then (so that shards running side by side find each other's) their source views.
+/// Shards run one after the other thus sweep every view once in all. The computed views'
+/// results are bit-identical to [`prepare`]'s; [`finish_to_sink`] with a sink that wants only
+/// them is the caller's part.
+pub fn prepare_for<'s>(
+    scene: &'s Eth3dScene,
+    opts: &ReconstructOptions,
+    progress: &dyn Progress,
+    computes: &dyn Fn(&str) -> bool,
+    cache: Option<&dyn CoarseCache>,
+) -> Result<Prepared<'s>, PipelineError> {
     opts.validate()?;
     let model = &scene.model;
     let images = scene.views();
@@ -289,9 +323,82 @@ pub fn prepare<'s>(
         .enumerate()
         .map(|(i, v)| backbone_input(i, v, &sources[i], opts, full_resolution))
         .collect();
+    let own: Vec<bool> = views.iter().map(|v| computes(&v.image.name)).collect();
+    let wanted = predictions_needed(&own, &sources, opts.mode);
     let mut backbone = crate::make_backbone(opts)?;
-    let (predictions, backbone_name, uncertainty, sim3_rms) =
-        crate::backbones::run_backbone(backbone.as_mut(), model, &views, &inputs, opts, progress)?;
+    let cache = cache.filter(|_| backbone.is_metric() && opts.mode == Mode::Sparse);
+    let (predictions, backbone_name, uncertainty, sim3_rms) = match cache {
+        None => crate::backbones::run_backbone(
+            backbone.as_mut(),
+            model,
+            &views,
+            &inputs,
+            Some(&wanted),
+            opts,
+            progress,
+        )?,
+        Some(cache) => {
+            // this run's own views first, then their source views: from the cache where they
+            // are there, else predicted (and put there)
+            let mut preds: Vec<Result<BackboneView, String>> = (0..views.len())
+                .map(|_| Err(crate::backbones::NOT_PREDICTED.to_string()))
+                .collect();
+            let mut name = String::new();
+            let (mut uncertainty, mut rms) = (None, None);
+            let foreign: Vec<bool> = (0..views.len()).map(|i| wanted[i] && !own[i]).collect();
+            for group in [&own, &foreign] {
+                let mut missing = vec![false; views.len()];
+                for i in (0..views.len()).filter(|&i| group[i]) {
+                    let hit = cache
+                        .get(&views[i].image.name)
+                        .and_then(|c| from_cached(c, &inputs[i], i));
+                    match hit {
+                        Some(bv) => preds[i] = Ok(bv),
+                        None => missing[i] = true,
+                    }
+                }
+                let n_missing = missing.iter().filter(|&&m| m).count();
+                tracing::debug!(
+                    "backbone: {} views from the cache, {n_missing} to predict",
+                    group.iter().filter(|&&g| g).count() - n_missing
+                );
+                if n_missing == 0 {
+                    continue;
+                }
+                let (more, n, u, r) = crate::backbones::run_backbone(
+                    backbone.as_mut(),
+                    model,
+                    &views,
+                    &inputs,
+                    Some(&missing),
+                    opts,
+                    progress,
+                )?;
+                (name, uncertainty, rms) = (n, u.or(uncertainty), r.or(rms));
+                for (i, p) in more.into_iter().enumerate().filter(|(i, _)| missing[*i]) {
+                    if let Ok(bv) = &p
+                        && let Some(c) = to_cached(bv, &inputs[i])
+                    {
+                        cache.put(&views[i].image.name, &c);
+                    }
+                    preds[i] = p;
+                }
+            }
+            if name.is_empty() {
+                name = backbone.name().to_string();
+                // as run_backbone reports it for the plane sweep (the oracle's is the views')
+                uncertainty = match &opts.backbone {
+                    crate::BackboneKind::PlaneSweep => Some(UncertaintySource::LogitEntropy {
+                        channels: opts.plane_sweep.num_depths,
+                    }),
+                    _ => preds
+                        .iter()
+                        .find_map(|p| p.as_ref().ok().map(|p| p.uncertainty_source)),
+                };
+            }
+            (preds, name, uncertainty, rms)
+        }
+    };
     Ok(Prepared {
         views,
         skipped,
@@ -303,6 +410,117 @@ pub fn prepare<'s>(
         sim3_rms,
         load_s,
         backbone_s: t.elapsed().as_secs_f64(),
+    })
+}
+
+/// The views whose backbone predictions the per-view stage of the `own` views reads: those
+/// views, and in sparse mode their source views (see [`Prepared::features`]).
+fn predictions_needed(own: &[bool], sources: &[Vec<usize>], mode: Mode) -> Vec<bool> {
+    let mut wanted = own.to_vec();
+    for (i, _) in own.iter().enumerate().filter(|(_, o)| **o) {
+        if mode == Mode::Sparse {
+            for &j in &sources[i] {
+                wanted[j] = true;
+            }
+        }
+    }
+    wanted
+}
+
+/// A prediction as the cache keeps it: every map (the camera and the pose are the input's,
+/// so a prediction with another camera or pose is not cached), with the uncertainty's source
+/// as the tag.
+fn to_cached(bv: &BackboneView, input: &BackboneInput) -> Option<CachedPrediction> {
+    use retrofit_io::coarse_cache::CachedMap;
+    if input.camera.as_ref() != Some(&bv.camera) || input.cam_from_world != Some(bv.cam_from_world)
+    {
+        return None;
+    }
+    let one = |name: String, m: &Map2<f32>| CachedMap {
+        name,
+        width: m.width(),
+        height: m.height(),
+        channels: 1,
+        data: m.as_slice().to_vec(),
+    };
+    let mut maps = vec![
+        one("depth".into(), &bv.depth),
+        CachedMap {
+            name: "points".into(),
+            width: bv.points.width(),
+            height: bv.points.height(),
+            channels: 3,
+            data: bv.points.as_slice().iter().flatten().copied().collect(),
+        },
+        one("confidence".into(), &bv.confidence),
+        one("entropy".into(), &bv.entropy),
+    ];
+    for (name, m) in &bv.extras {
+        if name.is_empty() || name.contains(char::is_whitespace) {
+            return None;
+        }
+        maps.push(one(format!("extra:{name}"), m));
+    }
+    let tag = match bv.uncertainty_source {
+        UncertaintySource::LogitEntropy { channels } => format!("logit-entropy {channels}"),
+        UncertaintySource::Confidence => "confidence".into(),
+    };
+    Some(CachedPrediction { tag, maps })
+}
+
+/// A prediction rebuilt from the cache ([`to_cached`]), or `None` when the entry does not fit
+/// view `index`'s input.
+fn from_cached(c: CachedPrediction, input: &BackboneInput, index: usize) -> Option<BackboneView> {
+    let (camera, cam_from_world) = (input.camera.clone()?, input.cam_from_world?);
+    let uncertainty_source = match c.tag.split_once(' ') {
+        Some(("logit-entropy", n)) => UncertaintySource::LogitEntropy {
+            channels: n.parse().ok()?,
+        },
+        None if c.tag == "confidence" => UncertaintySource::Confidence,
+        _ => return None,
+    };
+    let mut maps = c.maps.into_iter();
+    fn one(
+        maps: &mut impl Iterator<Item = retrofit_io::coarse_cache::CachedMap>,
+        name: &str,
+    ) -> Option<Map2<f32>> {
+        let m = maps.next()?;
+        (m.name == name && m.channels == 1)
+            .then(|| Map2::from_vec(m.width, m.height, m.data).ok())
+            .flatten()
+    }
+    let depth = one(&mut maps, "depth")?;
+    let points = {
+        let m = maps.next()?;
+        if m.name != "points" || m.channels != 3 {
+            return None;
+        }
+        let px: Vec<[f32; 3]> = m.data.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+        Map2::from_vec(m.width, m.height, px).ok()?
+    };
+    let confidence = one(&mut maps, "confidence")?;
+    let entropy = one(&mut maps, "entropy")?;
+    let mut extras = Vec::new();
+    for m in maps {
+        let name = m.name.strip_prefix("extra:")?.to_string();
+        if m.channels != 1 {
+            return None;
+        }
+        extras.push((name, Map2::from_vec(m.width, m.height, m.data).ok()?));
+    }
+    if (depth.width(), depth.height()) != (input.rgb.width(), input.rgb.height()) {
+        return None;
+    }
+    Some(BackboneView {
+        index,
+        depth,
+        points,
+        confidence,
+        entropy,
+        uncertainty_source,
+        camera,
+        cam_from_world,
+        extras,
     })
 }
 
@@ -333,6 +551,11 @@ pub trait MapSource {
     /// View `name`'s depth and confidence; `Ok(None)` when the view has none (its per-view
     /// stage failed, or the caller leaves it out).
     fn maps(&self, name: &str) -> Result<Option<StoredMaps>, StoreError>;
+    /// Whether view `name` has maps (without reading them, where the source can tell):
+    /// [`fuse_stored_to`] asks every view first, then reads the maps when fusion needs them.
+    fn has_maps(&self, name: &str) -> Result<bool, StoreError> {
+        Ok(self.maps(name)?.is_some())
+    }
 }
 
 /// One view's result of the per-view stage.
@@ -745,19 +968,76 @@ fn fuse_works(
     Ok(cloud)
 }
 
-/// Fuse stored per-view maps (`retrofit fuse`, and `reconstruct` after its per-view stage).
-/// The views are loaded as [`prepare`] loads them, so they have the same source views,
-/// colours and cameras; their maps come from `maps`. The cloud is bit-identical to
-/// [`finish`]'s when the maps are.
+/// Fuse stored per-view maps (`retrofit fuse`, and `reconstruct` after its per-view stage)
+/// into one cloud in memory: [`fuse_stored_to`] collecting the points, then the voxel
+/// downsampling if asked for. The cloud is bit-identical to [`finish`]'s when the maps are.
 pub fn fuse_stored(
     scene: &Eth3dScene,
     opts: &ReconstructOptions,
     maps: &dyn MapSource,
     progress: &dyn Progress,
 ) -> Result<FusedCloud, PipelineError> {
+    let mut cloud = FusedCloud::default();
+    let stats = fuse_stored_to(
+        scene,
+        opts,
+        maps,
+        progress,
+        DEFAULT_MAPS_IN_MEMORY,
+        &mut |part| {
+            cloud.positions.extend_from_slice(&part.positions);
+            cloud.colors.extend_from_slice(&part.colors);
+            cloud.confidence.extend_from_slice(&part.confidence);
+            cloud.support.extend_from_slice(&part.support);
+            Ok(())
+        },
+    )?;
+    cloud.stats = stats;
+    if let Some(voxel) = opts.fuse.voxel_size
+        && opts.fuse_cloud
+    {
+        cloud = retrofit_fuse::voxel_downsample(&cloud, voxel);
+    }
+    Ok(cloud)
+}
+
+/// How many views' maps (and images) [`fuse_stored`] holds at once, at the least (a seed view
+/// and its neighbours are always held together).
+pub const DEFAULT_MAPS_IN_MEMORY: usize = 6;
+
+/// Fuse stored per-view maps in bounded memory, handing each seed view's points to `emit` as
+/// soon as it is fused (`retrofit_fuse::fuse_stream`): a view's maps are read from `maps`, and
+/// its image loaded again for its colours, only while it or a view it is a neighbour of is
+/// fused, at most `max_loaded` views at once (more while one seed view's neighbours need it).
+/// The views are first loaded as [`prepare`] loads them (then their pixels dropped), so they
+/// have the same source views, colours and cameras. The points, in order, are [`finish`]'s
+/// before its voxel downsampling, which is the caller's here (`retrofit_fuse::VoxelStream`);
+/// with `opts.fuse_cloud` off nothing is fused.
+pub fn fuse_stored_to(
+    scene: &Eth3dScene,
+    opts: &ReconstructOptions,
+    maps: &dyn MapSource,
+    progress: &dyn Progress,
+    max_loaded: usize,
+    emit: &mut dyn FnMut(&FusedCloud) -> Result<(), StoreError>,
+) -> Result<retrofit_fuse::FuseStats, PipelineError> {
     opts.validate()?;
     let images = scene.views();
-    let loaded = load_views(scene, &images, opts, progress);
+    // every view as `prepare` loads it, without its pixels (they are loaded again on demand)
+    progress.stage("load", images.len() as u64);
+    let loaded: Vec<Result<Loaded<'_>, String>> = images
+        .par_iter()
+        .map(|image| {
+            let r = load_view(scene, image, opts).map(|mut v| {
+                v.rgb = Map2::filled(0, 0, [0; 3]);
+                v.gray = Map2::filled(0, 0, 0.0);
+                v
+            });
+            progress.advance(1);
+            r
+        })
+        .collect();
+    progress.finish();
     let mut views = Vec::new();
     let mut why = Vec::new();
     for (image, r) in images.iter().zip(loaded) {
@@ -770,36 +1050,106 @@ pub fn fuse_stored(
         }
     }
     let sources = source_indices(&scene.model, &views, opts.num_sources);
-    let mut works = Vec::with_capacity(views.len());
-    for v in &views {
+    let store = |name: &str| {
+        let name = name.to_string();
+        move |source| PipelineError::Store { view: name, source }
+    };
+    // the views with maps, and each one's camera at its maps' size (see `coarse_view`, …)
+    let mut kept: Vec<(usize, Camera)> = Vec::new();
+    for (i, v) in views.iter().enumerate() {
         let name = &v.image.name;
-        let stored = maps.maps(name).map_err(|source| PipelineError::Store {
-            view: name.clone(),
-            source,
-        })?;
-        let Some((depth, confidence)) = stored else {
+        if !maps.has_maps(name).map_err(store(name))? {
             why.push(format!("{name}: no depth map"));
-            works.push(None);
             continue;
+        }
+        let camera = match opts.mode {
+            Mode::Sparse => v.camera.clone(),
+            Mode::Dense => v.camera.rescaled(v.camera.width, v.camera.height),
+            Mode::Coarse => {
+                let (w, h) = v.camera.size_with_longer_side(opts.backbone_longer_side);
+                v.camera.rescaled(w, h)
+            }
         };
-        let (w, h) = (depth.width(), depth.height());
-        // the cameras and colours the per-view stage fused with (see `coarse_view`, …)
-        let (camera, colors_low) = match opts.mode {
-            Mode::Sparse => (v.camera.clone(), None),
-            Mode::Dense => (v.camera.rescaled(w as u32, h as u32), None),
-            Mode::Coarse => (
-                v.camera.rescaled(w as u32, h as u32),
-                Some(resize_rgb(&v.rgb, w, h)),
-            ),
-        };
-        works.push(Some(Work {
-            depth,
-            confidence,
-            camera,
-            colors_low,
-        }));
+        kept.push((i, camera));
     }
-    fuse_works(&views, &sources, &works, || why.join("; "), opts, progress)
+    progress.stage("fuse", 1);
+    if kept.is_empty() {
+        return Err(PipelineError::NoUsableView(format!(
+            "no view produced a depth map ({})",
+            why.join("; ")
+        )));
+    }
+    if !opts.fuse_cloud {
+        progress.advance(1);
+        progress.finish();
+        return Ok(retrofit_fuse::FuseStats::default());
+    }
+    let neighbours: Vec<Vec<usize>> = kept
+        .iter()
+        .map(|&(i, _)| {
+            sources[i]
+                .iter()
+                .filter_map(|j| kept.iter().position(|(k, _)| k == j))
+                .collect()
+        })
+        .collect();
+    let stream_views: Vec<retrofit_fuse::StreamView<'_>> = kept
+        .iter()
+        .zip(&neighbours)
+        .map(|((i, camera), n)| retrofit_fuse::StreamView {
+            name: &views[*i].image.name,
+            camera,
+            cam_from_world: &views[*i].image.cam_from_world,
+            neighbours: n,
+            has_colors: true,
+        })
+        .collect();
+    let load = |k: usize| -> Result<retrofit_fuse::LoadedMaps, PipelineError> {
+        let (i, camera) = &kept[k];
+        let v = &views[*i];
+        let name = &v.image.name;
+        let Some((depth, confidence)) = maps.maps(name).map_err(store(name))? else {
+            return Err(PipelineError::Store {
+                view: name.clone(),
+                source: "its maps are no longer there".into(),
+            });
+        };
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        if (depth.width(), depth.height()) != (w, h) {
+            return Err(PipelineError::Store {
+                view: name.clone(),
+                source: format!(
+                    "its depth map is {}x{}, the run's maps are {w}x{h}",
+                    depth.width(),
+                    depth.height()
+                )
+                .into(),
+            });
+        }
+        let full = load_view(scene, v.image, opts).map_err(|e| PipelineError::Store {
+            view: name.clone(),
+            source: format!("loading its image again for the colours: {e}").into(),
+        })?;
+        let colors = match opts.mode {
+            Mode::Coarse => resize_rgb(&full.rgb, w, h),
+            Mode::Sparse | Mode::Dense => full.rgb,
+        };
+        Ok(retrofit_fuse::LoadedMaps {
+            depth,
+            confidence: Some(confidence),
+            colors: Some(colors),
+        })
+    };
+    let emit = |part: &FusedCloud| -> Result<(), PipelineError> {
+        emit(part).map_err(|source| PipelineError::Store {
+            view: "(the fused cloud)".into(),
+            source,
+        })
+    };
+    let stats = retrofit_fuse::fuse_stream(&stream_views, &opts.fuse, max_loaded, load, emit)?;
+    progress.advance(1);
+    progress.finish();
+    Ok(stats)
 }
 
 /// The cached refinement of every pixel (row-major, image width `w`) at `selected`.

@@ -20,6 +20,7 @@ use crate::args::PipelineArgs;
 use crate::exit::BadInput;
 use anyhow::{Context as _, Result};
 use retrofit_core::{Image, Map2};
+use retrofit_io::coarse_cache::CachedPrediction;
 use retrofit_io::depthdir::{self, DepthDirError, DepthDirErrorKind, Expected, Fingerprint};
 use retrofit_io::eth3d::Eth3dScene;
 use retrofit_pipeline::{BackboneKind, Mode, ReconstructOptions, StoreError};
@@ -200,6 +201,8 @@ pub struct Folder {
     options: Value,
     /// Every view of the scene with a camera, in the scene's order: name and map size.
     pub views: Vec<(String, (usize, usize))>,
+    /// The fingerprint's digest, for the coarse-depth cache.
+    digest: String,
     run_id: String,
     /// Removed when dropped (the temporary folder of a run without --depth-dir).
     temporary: bool,
@@ -267,6 +270,7 @@ impl Folder {
         fp.add("version", env!("CARGO_PKG_VERSION").as_bytes());
         Ok(Self {
             dir,
+            digest: fp.digest(),
             fingerprint: fp,
             options: depth_options_json(args),
             views,
@@ -366,6 +370,34 @@ impl Folder {
     }
 }
 
+/// The backbone-prediction cache of the folder (`DIR/.coarse/`, see
+/// `retrofit_io::coarse_cache`): a damaged or foreign entry is predicted again (with a
+/// warning), a failed write only warned about (the cache saves time; no map depends on it).
+impl retrofit_pipeline::CoarseCache for Folder {
+    fn get(&self, name: &str) -> Option<CachedPrediction> {
+        match retrofit_io::coarse_cache::read_coarse(&self.dir, name, &self.digest) {
+            Ok(m) => m,
+            Err(e) => {
+                tracing::warn!(
+                    "{}; running the backbone on view {name} again",
+                    retrofit_core::error_chain(&e)
+                );
+                None
+            }
+        }
+    }
+    fn put(&self, name: &str, prediction: &CachedPrediction) {
+        if let Err(e) =
+            retrofit_io::coarse_cache::write_coarse(&self.dir, name, prediction, &self.digest)
+        {
+            tracing::warn!(
+                "caching the backbone's prediction of view {name}: {}",
+                retrofit_core::error_chain(&e)
+            );
+        }
+    }
+}
+
 /// The views of `folder` that shard `index` of `count` computes (all for `None`).
 pub fn shard_views(folder: &Folder, shard: Option<(usize, usize)>) -> Result<BTreeSet<String>> {
     let Some((index, count)) = shard else {
@@ -428,6 +460,18 @@ impl retrofit_pipeline::MapSource for Source<'_> {
         }
         let m = depthdir::read_view(&self.folder.dir, name, &expect)?;
         Ok(Some((m.depth, m.confidence)))
+    }
+    /// Without reading the maps: a view of the scene that is not left out and has no failure
+    /// marker (its maps are read, and checked, when fusion needs them).
+    fn has_maps(&self, name: &str) -> Result<bool, StoreError> {
+        if self.absent.contains(name) {
+            return Ok(false);
+        }
+        let Some(size) = self.folder.size_of(name) else {
+            return Ok(false);
+        };
+        let expect = self.folder.expected(size);
+        Ok(depthdir::read_failed(&self.folder.dir, name, &expect)?.is_none())
     }
 }
 

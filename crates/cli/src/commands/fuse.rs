@@ -116,14 +116,14 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         folder: &folder,
         absent: missing,
     };
-    let cloud = retrofit_pipeline::fuse_stored(&scene, &opts, &source, &bars)
-        .map_err(|e| anyhow::Error::new(e).context("fusion failed"))?;
-    super::reconstruct::write_cloud(&cloud, &args.out)?;
+    // streamed: the maps read on demand, the points straight into the PLY
+    let stats = super::reconstruct::fuse_to_ply(&scene, &opts, &source, &bars, &args.out)?;
+    let points = stats.output_points;
     let fused = folder.views.len() - n_missing - failed;
     let secs = t0.elapsed().as_secs_f64();
     if ctx.json {
         return print_json(&json!({
-            "points": cloud.positions.len(),
+            "points": points,
             "views_fused": fused,
             "views_failed": failed,
             "views_missing": n_missing,
@@ -134,7 +134,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     out(format!(
         "views         {fused} fused, {failed} without a depth map, {n_missing} missing"
     ));
-    out(format!("points        {}", cloud.positions.len()));
+    out(format!("points        {points}"));
     out(format!("time          {secs:.1} s"));
     out(format!("wrote         {}", args.out.display()));
     Ok(())

@@ -43,6 +43,7 @@ pub fn reconstruct_scene(
         args,
         Some(out_ply),
         &DepthArgs::default(),
+        false,
     )
 }
 
@@ -78,6 +79,7 @@ pub fn reconstruct_scene_with(
     args: &PipelineArgs,
     out_ply: Option<&Path>,
     depth: &DepthArgs,
+    stream: bool,
 ) -> Result<(retrofit_io::eth3d::Eth3dScene, Reconstruction)> {
     let mut opts = args.to_options()?;
     // the shard first: it is the cheapest to get wrong
@@ -143,7 +145,13 @@ pub fn reconstruct_scene_with(
             sim3_residual_rms: None,
         }
     } else {
-        let prepared = retrofit_pipeline::prepare(&scene, &opts, &bars).map_err(pipeline_error)?;
+        // the backbone runs only where these views need it (a shard's, a resumed run's); the
+        // source views' coarse depth comes from the folder's cache where another run left it
+        let cache: Option<&dyn retrofit_pipeline::CoarseCache> =
+            (!temporary).then_some(&folder as &dyn retrofit_pipeline::CoarseCache);
+        let prepared =
+            retrofit_pipeline::prepare_for(&scene, &opts, &bars, &|n| todo.contains(n), cache)
+                .map_err(pipeline_error)?;
         let mut sink = depth_folder::Sink {
             folder: &folder,
             todo,
@@ -182,13 +190,99 @@ pub fn reconstruct_scene_with(
         folder: &folder,
         absent: std::collections::BTreeSet::new(),
     };
-    rec.cloud =
-        retrofit_pipeline::fuse_stored(&scene, &opts, &source, &bars).map_err(pipeline_error)?;
+    if stream {
+        rec.cloud.stats = fuse_to_ply(&scene, &opts, &source, &bars, out_ply)?;
+    } else {
+        rec.cloud = retrofit_pipeline::fuse_stored(&scene, &opts, &source, &bars)
+            .map_err(pipeline_error)?;
+    }
     rec.times.fuse_s = t.elapsed().as_secs_f64();
     rec.times.total_s += rec.times.fuse_s;
-    write_cloud(&rec.cloud, out_ply)?;
+    if !stream {
+        write_cloud(&rec.cloud, out_ply)?;
+    }
     drop(folder);
     Ok((scene, rec))
+}
+
+/// The number of points of a reconstruction's cloud: the cloud's, or where it was streamed
+/// into the PLY and not kept, the count written.
+pub fn points_of(cloud: &retrofit_fuse::FusedCloud) -> usize {
+    cloud.positions.len().max(cloud.stats.output_points)
+}
+
+/// Fuse the stored maps of `source` straight into the PLY `out_ply`, in bounded memory
+/// (`retrofit_pipeline::fuse_stored_to`): each seed view's points go into the streaming PLY
+/// writer as soon as the view is fused, or with --voxel into the out-of-core voxel grid
+/// (spilled to a temporary folder next to `out_ply`), then into the writer. The bytes are
+/// those of [`write_cloud`] of the in-memory cloud. Returns the fusion's statistics with
+/// `output_points` the count written; an empty cloud is written and then refused (exit 1).
+pub(crate) fn fuse_to_ply(
+    scene: &retrofit_io::eth3d::Eth3dScene,
+    opts: &ReconstructOptions,
+    source: &dyn retrofit_pipeline::MapSource,
+    bars: &Bars,
+    out_ply: &Path,
+) -> Result<retrofit_fuse::FuseStats> {
+    use retrofit_io::ply_stream::{PlyLayout, PlyStreamWriter, PointBatch};
+    let mut writer = PlyStreamWriter::create(out_ply, PlyLayout::FUSED)?;
+    let push = |w: &mut PlyStreamWriter, c: &retrofit_fuse::FusedCloud| {
+        w.push(PointBatch {
+            positions: &c.positions,
+            colors: Some(&c.colors),
+            confidence: Some(&c.confidence),
+            normals: None,
+        })
+    };
+    let mut stats = match opts.fuse.voxel_size.filter(|_| opts.fuse_cloud) {
+        None => retrofit_pipeline::fuse_stored_to(
+            scene,
+            opts,
+            source,
+            bars,
+            retrofit_pipeline::DEFAULT_MAPS_IN_MEMORY,
+            &mut |part| Ok(push(&mut writer, part)?),
+        )
+        .map_err(pipeline_error)?,
+        Some(voxel) => {
+            let parent = match out_ply.parent() {
+                Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+                _ => PathBuf::from("."),
+            };
+            let spill = retrofit_io::spill::SpillDir::new_in(&parent)?;
+            let mut grid = retrofit_fuse::VoxelStream::new(
+                retrofit_fuse::VoxelStreamOptions::new(voxel),
+                true,
+                spill,
+            )?;
+            let stats = retrofit_pipeline::fuse_stored_to(
+                scene,
+                opts,
+                source,
+                bars,
+                retrofit_pipeline::DEFAULT_MAPS_IN_MEMORY,
+                &mut |part| Ok(grid.push(part)?),
+            )
+            .map_err(pipeline_error)?;
+            grid.finish(|c| push(&mut writer, &c))?;
+            stats
+        }
+    };
+    let written = writer.finish()?;
+    stats.output_points = written as usize;
+    if written == 0 {
+        tracing::warn!(
+            "the reconstruction has no points: {} written empty",
+            out_ply.display()
+        );
+        return Err(BadInput(format!(
+            "the reconstruction yielded 0 points ({} is empty): check the depth range and the \
+             views' overlap",
+            out_ply.display()
+        ))
+        .into());
+    }
+    Ok(stats)
 }
 
 /// Write the fused cloud; an empty cloud is written and then refused (exit 1).
@@ -373,7 +467,7 @@ pub fn summary_json(rec: &Reconstruction) -> serde_json::Value {
     json!({
         "backbone": rec.backbone,
         "uncertainty": rec.uncertainty,
-        "points": rec.cloud.positions.len(),
+        "points": points_of(&rec.cloud),
         "selected_fraction": rec.selected_fraction,
         "selected_pixels": rec.views.iter().map(|v| v.selected_pixels).sum::<usize>(),
         "times_s": rec.times,
@@ -413,7 +507,7 @@ pub fn print_summary(rec: &Reconstruction) {
         "selected      {:.1} % of pixels",
         100.0 * rec.selected_fraction
     ));
-    out(format!("points        {}", rec.cloud.positions.len()));
+    out(format!("points        {}", points_of(&rec.cloud)));
     out(format!(
         "time          {:.1} s (load {:.1}, backbone {:.1}, select {:.1}, refine {:.1}, gate {:.2}, fuse {:.1})",
         t.total_s, t.load_s, t.backbone_s, t.select_s, t.refine_s, t.gate_s, t.fuse_s
@@ -427,12 +521,15 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
     args.viz.check()?;
     args.opts.output.keep_maps |= args.viz.keeps_maps();
     let out_ply = args.out.as_deref().filter(|_| !args.depth.no_fuse);
+    // the cloud is streamed into the PLY unless a recording or report needs it in memory
+    let stream = !args.viz.keeps_maps();
     let (scene, rec) = reconstruct_scene_with(
         &args.scene,
         args.calibration.as_deref(),
         &args.opts,
         out_ply,
         &args.depth,
+        stream,
     )?;
     let title = format!("retrofit reconstruct {}", args.scene.display());
     let written = super::viz::write_reconstruction(&args.viz, &scene, &rec, &title, Vec::new())?;

@@ -5,6 +5,7 @@
 # the one-process cloud (cmp).
 #
 #   bash benchmarks/shard-overhead.sh [--width W --height H --views V] [-- RECONSTRUCT FLAGS...]
+#   RETROFIT=path/to/retrofit bash benchmarks/shard-overhead.sh   # a given binary, no build
 #
 # Defaults: `retrofit synth --preset thin --width 1024 --height 683 --views 12 --seed 7`, written
 # to out/shard-overhead/scene-WxH-V, and N = 1 2 3 4. CPU times from GNU time
@@ -23,8 +24,13 @@ while [[ $# -gt 0 ]]; do
   esac
 done
 flags=("$@")
-cargo build --release -p retrofit-cli
-bin="${CARGO_TARGET_DIR:-target}/release/retrofit"
+# RETROFIT=path/to/retrofit measures that binary instead of building one
+if [[ -n "${RETROFIT:-}" ]]; then
+  bin=$RETROFIT
+else
+  cargo build --release -p retrofit-cli
+  bin="${CARGO_TARGET_DIR:-target}/release/retrofit"
+fi
 out=out/shard-overhead
 scene="$out/scene-${width}x${height}-$views"
 mkdir -p "$out"

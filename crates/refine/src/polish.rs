@@ -14,10 +14,9 @@
 //! sources, not on the tile or on which other pixels are polished, so the output is the same
 //! at any thread count and tile size.
 
-use super::{
-    Lattice, PixelResult, RefStats, RefineError, RefineInput, RefineOptions, Refiner, Scratch,
-    check_view,
-};
+use crate::kernel::{PixelResult, RefStats, Refiner, Scratch};
+use crate::lattice::Lattice;
+use crate::{RefineError, RefineInput, RefineOptions, check_view};
 use rayon::prelude::*;
 use retrofit_stereo::FrontoParallelWarp;
 

@@ -174,6 +174,107 @@ impl FrontoParallelWarp {
             }
         }
     }
+
+    /// Warps the inside part (`rows` × `cols`, patch coordinates) of the patch whose top-left
+    /// pixel is `origin` (reference pixel indices) at inverse depth `rho` into `val` / `valid`
+    /// (row stride `pw`). The map is evaluated at absolute reference coordinates, so a pixel's
+    /// sample does not depend on the patch (the refiner's tiles share warps this way; `warp_block`
+    /// steps from the block's own first column, which the plane sweep needs, and rounds
+    /// differently). Returns true when every warped pixel is valid (the
+    /// corners map well inside the source, so by convexity every pixel does).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub fn warp_patch(
+        &self,
+        src: &Map2<f32>,
+        rho: f64,
+        origin: (isize, isize),
+        pw: usize,
+        rows: (usize, usize),
+        cols: (usize, usize),
+        val: &mut [f32],
+        valid: &mut [f32],
+    ) -> bool {
+        let (sw, sh) = (src.width(), src.height());
+        let (i0, i1) = rows;
+        let (j0, j1) = cols;
+        if i0 >= i1 || j0 >= j1 {
+            return true;
+        }
+        if sw < 2 || sh < 2 {
+            for i in i0..i1 {
+                val[i * pw + j0..i * pw + j1].fill(0.0);
+                valid[i * pw + j0..i * pw + j1].fill(0.0);
+            }
+            return false;
+        }
+        let data = src.as_slice();
+        let a = &self.a;
+        let (wf, hf) = (sw as f32, sh as f32);
+        let (xmax, ymax) = ((sw - 1) as f32, (sh - 1) as f32);
+        let (s0, s1, s2) = (a[0][0] as f32, a[1][0] as f32, a[2][0] as f32);
+        // per row: the map at absolute column 0 (continuous x = 0.5), in f64, then f32 steps
+        let row_base = |r: isize| {
+            let y = r as f64 + 0.5;
+            let b = |k: usize| (a[k][0] * 0.5 + a[k][1] * y + a[k][2] + rho * self.b[k]) as f32;
+            (b(0), b(1), b(2))
+        };
+        let at = |base: (f32, f32, f32), c: f32| {
+            let h2 = base.2 + c * s2;
+            let inv = 1.0 / h2;
+            (h2, (base.0 + c * s0) * inv, (base.1 + c * s1) * inv)
+        };
+        // corner test with a one-pixel margin (f32 rounding cannot cross it)
+        let (cl, cr) = (
+            (origin.0 + j0 as isize) as f32,
+            (origin.0 + j1 as isize - 1) as f32,
+        );
+        let mut all = true;
+        for r in [origin.1 + i0 as isize, origin.1 + i1 as isize - 1] {
+            let base = row_base(r);
+            for c in [cl, cr] {
+                let (h2, u, w) = at(base, c);
+                all &= h2 > 1e-6 && u >= 1.0 && w >= 1.0 && u <= wf - 1.0 && w <= hf - 1.0;
+            }
+        }
+        for i in i0..i1 {
+            let base = row_base(origin.1 + i as isize);
+            let vrow = &mut val[i * pw + j0..i * pw + j1];
+            let mrow = &mut valid[i * pw + j0..i * pw + j1];
+            let cstart = (origin.0 + j0 as isize) as f32;
+            if all {
+                // every sample maps at least a pixel inside the source (corner test): the clamps of
+                // the general path below are no-ops, so this gives the same bits
+                for (j, (v, m)) in vrow.iter_mut().zip(mrow.iter_mut()).enumerate() {
+                    let (_, u, w) = at(base, cstart + j as f32);
+                    let (sx, sy) = (u - 0.5, w - 0.5);
+                    let (x0, y0) = (sx as usize, sy as usize);
+                    let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
+                    let r0 = y0 * sw + x0;
+                    let r1 = r0 + sw;
+                    let top = data[r0] + fx * (data[r0 + 1] - data[r0]);
+                    let bot = data[r1] + fx * (data[r1 + 1] - data[r1]);
+                    *v = top + fy * (bot - top);
+                    *m = 1.0;
+                }
+                continue;
+            }
+            for (j, (v, m)) in vrow.iter_mut().zip(mrow.iter_mut()).enumerate() {
+                let (h2, u, w) = at(base, cstart + j as f32);
+                let inside = h2 > 0.0 && u >= 0.0 && w >= 0.0 && u <= wf && w <= hf;
+                if inside {
+                    let sx = (u - 0.5).clamp(0.0, xmax);
+                    let sy = (w - 0.5).clamp(0.0, ymax);
+                    *v = bilinear_in_range(data, sw, sh, sx, sy);
+                    *m = 1.0;
+                } else {
+                    *v = 0.0;
+                    *m = 0.0;
+                }
+            }
+        }
+        all
+    }
 }
 
 /// Bilinear interpolation at array coordinates already clamped to `[0, w − 1] × [0, h − 1]`

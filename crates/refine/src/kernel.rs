@@ -1,0 +1,694 @@
+//! The tiled matching kernel: per low-resolution cell, the candidate planes' patches are warped
+//! once per source and summed per pixel at its own candidates (see the crate docs).
+
+use crate::lattice::Lattice;
+use crate::{RefineInput, RefineOptions};
+use retrofit_core::prob::{normalized_entropy, softmax_in_place};
+use retrofit_stereo::{FrontoParallelWarp, zncc_from_sums};
+
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PixelResult {
+    pub(crate) depth: f32,
+    pub(crate) entropy: f32,
+    pub(crate) confidence: f32,
+    pub(crate) cost: f32,
+    /// The best candidate lies at the end of a candidate window (the cost may still fall
+    /// outside it).
+    pub(crate) at_window_end: bool,
+    /// Lattice index of the best candidate.
+    pub(crate) k: u32,
+}
+
+impl PixelResult {
+    const INVALID: Self = Self {
+        depth: f32::NAN,
+        entropy: 1.0,
+        confidence: 0.0,
+        cost: f32::NAN,
+        at_window_end: false,
+        k: 0,
+    };
+
+    /// Whether `self` has a lower (valid) cost than `other`.
+    pub(crate) fn better_than(&self, other: &Self) -> bool {
+        self.cost.is_finite() && (other.cost.is_nan() || self.cost < other.cost)
+    }
+}
+
+/// A low-resolution cell `(col, row)`.
+pub(crate) type Cell = (usize, usize);
+/// A selected pixel: its index in `selected` and its full-resolution `(col, row)`.
+pub(crate) type Member = (usize, (usize, usize));
+
+/// Most source views the kernel aggregates per pixel without allocating.
+pub(crate) const MAX_STACK_SOURCES: usize = 16;
+
+pub(crate) struct Refiner<'a> {
+    pub(crate) input: &'a RefineInput<'a>,
+    pub(crate) opts: &'a RefineOptions,
+    pub(crate) warps: Vec<FrontoParallelWarp>,
+    pub(crate) lattice: Lattice,
+    pub(crate) half: usize,
+    pub(crate) w: usize,
+    pub(crate) h: usize,
+}
+
+/// Ref-side window statistics of one pixel.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RefStats {
+    pub(crate) n: f32,
+    pub(crate) sum: f32,
+    pub(crate) sum_sq: f32,
+}
+
+impl RefStats {
+    /// The window's intensity variance.
+    pub(crate) fn variance(&self) -> f32 {
+        let m = self.sum / self.n;
+        (self.sum_sq / self.n - m * m).max(0.0)
+    }
+}
+
+/// Per-thread working memory of the kernel, reused across cells (no per-pixel allocation).
+#[derive(Default)]
+pub(crate) struct Scratch {
+    /// Reference patch (0 outside the image).
+    pub(crate) a: Vec<f32>,
+    /// Warped source patch and its validity (0 / 1); 0 outside the reference image.
+    pub(crate) val: Vec<f32>,
+    pub(crate) valid: Vec<f32>,
+    /// Horizontal window sums (b, b², a·b, valid).
+    pub(crate) hs: Vec<[f32; 4]>,
+    /// Per-pixel source costs of the current candidate, `[pixel][source]`.
+    pub(crate) src: Vec<f32>,
+    /// Aggregated costs `[pixel][candidate]`.
+    pub(crate) costs: Vec<f32>,
+    /// Softmax buffer.
+    pub(crate) q: Vec<f32>,
+    /// One pixel's merged candidates and costs of the coarse-to-fine search.
+    pub(crate) merged_cands: Vec<u32>,
+    pub(crate) merged_costs: Vec<f32>,
+}
+
+/// Counters of one refinement.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Counts {
+    pub(crate) wide: usize,
+    pub(crate) recentred: usize,
+}
+
+impl Refiner<'_> {
+    pub(crate) fn ref_stats(&self, col: usize, row: usize) -> RefStats {
+        let g = self.input.reference.gray;
+        let (c0, c1) = (
+            col.saturating_sub(self.half),
+            (col + self.half + 1).min(self.w),
+        );
+        let (r0, r1) = (
+            row.saturating_sub(self.half),
+            (row + self.half + 1).min(self.h),
+        );
+        let (mut s, mut ss) = (0.0f32, 0.0f32);
+        for r in r0..r1 {
+            for &v in &g.row(r)[c0..c1] {
+                s += v;
+                ss += v * v;
+            }
+        }
+        RefStats {
+            n: ((c1 - c0) * (r1 - r0)) as f32,
+            sum: s,
+            sum_sq: ss,
+        }
+    }
+
+    /// Aggregated costs `sc.costs[pixel · |cands| + candidate]` of `pixels` (full-res
+    /// (col, row)) over the lattice indices `cands`, sharing one warped patch (the pixels'
+    /// bounding box grown by half a window) per candidate and source.
+    ///
+    /// A pixel's cost depends only on the pixel, the candidate and the sources, not on the other
+    /// pixels of the tile: the warp is evaluated at absolute coordinates and the window sums
+    /// are added in the same order whatever the tile, so refining a subset gives bit-identical
+    /// results to refining everything.
+    #[allow(clippy::needless_range_loop)]
+    pub(crate) fn costs(
+        &self,
+        sc: &mut Scratch,
+        pixels: &[(usize, usize)],
+        stats: &[RefStats],
+        cands: &[u32],
+    ) {
+        let half = self.half;
+        let win = 2 * half + 1;
+        let ns = self.warps.len();
+        let np = pixels.len();
+        let nc = cands.len();
+        sc.costs.clear();
+        sc.costs.resize(np * nc, f32::NAN);
+        if np == 0 || nc == 0 {
+            return;
+        }
+        let cmin = pixels.iter().map(|p| p.0).min().unwrap_or(0);
+        let cmax = pixels.iter().map(|p| p.0).max().unwrap_or(0);
+        let rmin = pixels.iter().map(|p| p.1).min().unwrap_or(0);
+        let rmax = pixels.iter().map(|p| p.1).max().unwrap_or(0);
+        let bw = cmax - cmin + 1; // output columns of the horizontal sums
+        let pw = bw + 2 * half;
+        let ph = rmax - rmin + 1 + 2 * half;
+        let c0 = cmin as isize - half as isize;
+        let r0 = rmin as isize - half as isize;
+        // the part of the patch inside the reference image, in patch coordinates
+        let j0 = (-c0).max(0) as usize;
+        let j1 = ((self.w as isize - c0).min(pw as isize)).max(0) as usize;
+        let i0 = (-r0).max(0) as usize;
+        let i1 = ((self.h as isize - r0).min(ph as isize)).max(0) as usize;
+        let g = self.input.reference.gray;
+        sc.a.clear();
+        sc.a.resize(pw * ph, 0.0);
+        for i in i0..i1 {
+            let r = (r0 + i as isize) as usize;
+            let grow = g.row(r);
+            for j in j0..j1 {
+                sc.a[i * pw + j] = grow[(c0 + j as isize) as usize];
+            }
+        }
+        // outside the reference image val / valid stay 0 for every candidate
+        sc.val.clear();
+        sc.val.resize(pw * ph, 0.0);
+        sc.valid.clear();
+        sc.valid.resize(pw * ph, 0.0);
+        // a full grid of horizontal sums pays off when the tile is dense; otherwise each pixel
+        // sums its own rows (the same additions in the same order)
+        let grid = ph * bw <= np * win;
+        if grid {
+            sc.hs.clear();
+            sc.hs.resize(bw * ph, [0.0; 4]);
+        }
+        sc.src.clear();
+        sc.src.resize(np * ns, f32::NAN);
+        let mut per_src = [0.0f32; MAX_STACK_SOURCES];
+        let mut per_src_heap = if ns > MAX_STACK_SOURCES {
+            vec![0.0f32; ns]
+        } else {
+            Vec::new()
+        };
+        for (ci, &k) in cands.iter().enumerate() {
+            let rho = self.lattice.rho(f64::from(k));
+            for (si, warp) in self.warps.iter().enumerate() {
+                let all_valid = warp.warp_patch(
+                    self.input.sources[si].gray,
+                    rho,
+                    (c0, r0),
+                    pw,
+                    (i0, i1),
+                    (j0, j1),
+                    &mut sc.val,
+                    &mut sc.valid,
+                );
+                let (a, val, valid) = (&sc.a, &sc.val, &sc.valid);
+                // horizontal window sum of row `i` at output column `j` (patch column j .. j+win)
+                let hsum = |i: usize, j: usize| {
+                    let mut acc = [0.0f32; 4];
+                    let x0 = i * pw + j;
+                    for t in 0..win {
+                        let x = x0 + t;
+                        let b = val[x];
+                        acc[0] += b;
+                        acc[1] += b * b;
+                        acc[2] += a[x] * b;
+                        acc[3] += valid[x];
+                    }
+                    acc
+                };
+                if grid {
+                    for i in 0..ph {
+                        for j in 0..bw {
+                            sc.hs[i * bw + j] = hsum(i, j);
+                        }
+                    }
+                }
+                for (pi, (&(col, row), st)) in pixels.iter().zip(stats).enumerate() {
+                    let (j, iy) = (col - cmin, row - rmin);
+                    let mut acc = [0.0f32; 4];
+                    for t in 0..win {
+                        let s = if grid {
+                            sc.hs[(iy + t) * bw + j]
+                        } else {
+                            hsum(iy + t, j)
+                        };
+                        acc[0] += s[0];
+                        acc[1] += s[1];
+                        acc[2] += s[2];
+                        acc[3] += s[3];
+                    }
+                    sc.src[pi * ns + si] = if all_valid || acc[3] + 0.5 >= st.n {
+                        1.0 - zncc_from_sums(st.n, st.sum, st.sum_sq, acc[0], acc[1], acc[2])
+                    } else {
+                        f32::NAN
+                    };
+                }
+            }
+            for pi in 0..np {
+                let buf: &mut [f32] = if ns > MAX_STACK_SOURCES {
+                    &mut per_src_heap
+                } else {
+                    &mut per_src[..ns]
+                };
+                buf.copy_from_slice(&sc.src[pi * ns..(pi + 1) * ns]);
+                sc.costs[pi * nc + ci] = mean_best_k(buf, self.opts.best_k);
+            }
+        }
+    }
+
+    /// The per-pixel result from its costs over `cands` (sorted lattice indices).
+    pub(crate) fn decide(&self, q: &mut Vec<f32>, costs: &[f32], cands: &[u32]) -> PixelResult {
+        let mut best = usize::MAX;
+        let mut best_c = f32::INFINITY;
+        for (i, &c) in costs.iter().enumerate() {
+            if c < best_c {
+                best_c = c;
+                best = i;
+            }
+        }
+        if best == usize::MAX {
+            return PixelResult::INVALID;
+        }
+        let k = cands[best];
+        let mut off = 0.0f32;
+        if best > 0
+            && best + 1 < cands.len()
+            && cands[best - 1] + 1 == k
+            && cands[best + 1] == k + 1
+        {
+            off = parabola_offset(costs[best - 1], best_c, costs[best + 1]);
+        }
+        q.clear();
+        q.extend(costs.iter().map(|c| -c));
+        softmax_in_place(q, self.opts.temperature);
+        let rho = self.lattice.rho(f64::from(k) + f64::from(off));
+        let has = |x: u32| cands.binary_search(&x).is_ok();
+        let at_window_end =
+            (k > 0 && !has(k - 1)) || ((k as usize) + 1 < self.lattice.len && !has(k + 1));
+        PixelResult {
+            depth: (1.0 / rho) as f32,
+            entropy: normalized_entropy(q),
+            confidence: q[best],
+            cost: best_c,
+            at_window_end,
+            k,
+        }
+    }
+
+    /// The aggregated cost of every pixel at every candidate of its own list, aligned with
+    /// `lists.cands`.
+    ///
+    /// The candidates needed by the same pixels go through one [`Self::costs`] call: per
+    /// candidate and source one warped patch over those pixels' box. So the cells of a tile
+    /// that need the same plane warp it once, and a pixel is only summed at its own
+    /// candidates. A pixel's costs do not depend on the other pixels (see [`Self::costs`]).
+    pub(crate) fn costs_lists(
+        &self,
+        sc: &mut Scratch,
+        pixels: &[(usize, usize)],
+        stats: &[RefStats],
+        lists: &Lists,
+    ) -> Vec<f32> {
+        let mut out = vec![f32::NAN; lists.cands.len()];
+        // (candidate, pixel, slot in `out`), by candidate then pixel: a counting sort over the
+        // lattice, filled in pixel order
+        let mut start = vec![0u32; self.lattice.len + 1];
+        for &k in &lists.cands {
+            start[k as usize + 1] += 1;
+        }
+        for k in 0..self.lattice.len {
+            start[k + 1] += start[k];
+        }
+        let mut entries = vec![(0u32, 0u32, 0u32); lists.cands.len()];
+        for p in 0..lists.len() {
+            for slot in lists.range(p) {
+                let k = lists.cands[slot];
+                let at = &mut start[k as usize];
+                entries[*at as usize] = (k, p as u32, slot as u32);
+                *at += 1;
+            }
+        }
+        // one run of entries per candidate, ordered by its pixel set (then candidate)
+        let mut runs: Vec<std::ops::Range<usize>> = Vec::new();
+        for (i, e) in entries.iter().enumerate() {
+            match runs.last_mut() {
+                Some(r) if entries[r.start].0 == e.0 => r.end = i + 1,
+                _ => runs.push(i..i + 1),
+            }
+        }
+        let pixel_set = |r: &std::ops::Range<usize>| entries[r.clone()].iter().map(|e| e.1);
+        runs.sort_by(|a, b| {
+            pixel_set(a)
+                .cmp(pixel_set(b))
+                .then(entries[a.start].0.cmp(&entries[b.start].0))
+        });
+        let (mut gp, mut gs, mut ks) = (Vec::new(), Vec::new(), Vec::new());
+        let mut g0 = 0;
+        while g0 < runs.len() {
+            let mut g1 = g0 + 1;
+            while g1 < runs.len() && pixel_set(&runs[g1]).eq(pixel_set(&runs[g0])) {
+                g1 += 1;
+            }
+            gp.clear();
+            gs.clear();
+            ks.clear();
+            for p in pixel_set(&runs[g0]) {
+                gp.push(pixels[p as usize]);
+                gs.push(stats[p as usize]);
+            }
+            ks.extend(runs[g0..g1].iter().map(|r| entries[r.start].0));
+            self.costs(sc, &gp, &gs, &ks);
+            let nk = ks.len();
+            for (ki, r) in runs[g0..g1].iter().enumerate() {
+                for (pi, e) in entries[r.clone()].iter().enumerate() {
+                    out[e.2 as usize] = sc.costs[pi * nk + ki];
+                }
+            }
+            g0 = g1;
+        }
+        out
+    }
+
+    /// Decides every pixel over its own list and costs.
+    pub(crate) fn decide_lists(
+        &self,
+        sc: &mut Scratch,
+        lists: &Lists,
+        costs: &[f32],
+    ) -> Vec<PixelResult> {
+        let mut q = std::mem::take(&mut sc.q);
+        let out = (0..lists.len())
+            .map(|p| self.decide(&mut q, &costs[lists.range(p)], lists.get(p)))
+            .collect();
+        sc.q = q;
+        out
+    }
+
+    /// Searches each pixel `pixels[i]` over its own window `windows[i] = [lo, hi]` of lattice
+    /// indices and returns the per-pixel results (each as if the pixel had been searched
+    /// alone).
+    pub(crate) fn search_windows(
+        &self,
+        sc: &mut Scratch,
+        pixels: &[(usize, usize)],
+        stats: &[RefStats],
+        windows: &[(u32, u32)],
+    ) -> Vec<PixelResult> {
+        let mut lists = Lists::default();
+        for &(lo, hi) in windows {
+            lists.push(lo..=hi);
+        }
+        let costs = self.costs_lists(sc, pixels, stats, &lists);
+        self.decide_lists(sc, &lists, &costs)
+    }
+
+    /// The coarse-to-fine local search: each pixel's grid candidates (`grids[cell_of[i]]`,
+    /// every `coarse_stride` steps over its cell's centre windows, shared by the cell), then
+    /// the steps between its best and the next grid candidates. Each pixel decides over the
+    /// union of the two (sorted), so its result depends only on the pixel and its cell's
+    /// centres.
+    pub(crate) fn coarse_to_fine(
+        &self,
+        sc: &mut Scratch,
+        pixels: &[(usize, usize)],
+        stats: &[RefStats],
+        grids: &[Vec<u32>],
+        cell_of: &[usize],
+        results: &mut [PixelResult],
+    ) {
+        let stride = self.opts.coarse_stride;
+        let mut l1 = Lists::default();
+        for &c in cell_of {
+            l1.push(grids[c].iter().copied());
+        }
+        let c1 = self.costs_lists(sc, pixels, stats, &l1);
+        // each pixel's best grid candidate and its fine steps (the grid points excluded)
+        let mut l2 = Lists::default();
+        let mut has_best = Vec::with_capacity(pixels.len());
+        for (p, &c) in cell_of.iter().enumerate() {
+            let (grid, row) = (&grids[c], &c1[l1.range(p)]);
+            let mut best = None;
+            for (i, &cost) in row.iter().enumerate() {
+                if cost.is_finite() && best.is_none_or(|(_, b)| cost < b) {
+                    best = Some((i, cost));
+                }
+            }
+            has_best.push(best.is_some());
+            match best {
+                Some((i, _)) => {
+                    let (lo, hi) = self.window_around(grid[i], stride - 1);
+                    l2.push((lo..=hi).filter(|k| grid.binary_search(k).is_err()));
+                }
+                None => l2.push(std::iter::empty()),
+            }
+        }
+        let c2 = self.costs_lists(sc, pixels, stats, &l2);
+        let mut q = std::mem::take(&mut sc.q);
+        let (mut mk, mut mc) = (
+            std::mem::take(&mut sc.merged_cands),
+            std::mem::take(&mut sc.merged_costs),
+        );
+        for (p, res) in results.iter_mut().enumerate() {
+            if !has_best[p] {
+                continue;
+            }
+            // merge the grid and the pixel's fine steps (both sorted, disjoint) by index
+            let (gk, gc) = (l1.get(p), &c1[l1.range(p)]);
+            let (fk, fc) = (l2.get(p), &c2[l2.range(p)]);
+            mk.clear();
+            mc.clear();
+            let (mut i, mut j) = (0, 0);
+            while i < gk.len() || j < fk.len() {
+                if j == fk.len() || (i < gk.len() && gk[i] < fk[j]) {
+                    mk.push(gk[i]);
+                    mc.push(gc[i]);
+                    i += 1;
+                } else {
+                    mk.push(fk[j]);
+                    mc.push(fc[j]);
+                    j += 1;
+                }
+            }
+            *res = self.decide(&mut q, &mc, &mk);
+        }
+        sc.q = q;
+        sc.merged_cands = mk;
+        sc.merged_costs = mc;
+    }
+
+    /// The window `k ± r`, clipped to the lattice.
+    pub(crate) fn window_around(&self, k: u32, r: usize) -> (u32, u32) {
+        let lo = (k as usize).saturating_sub(r);
+        let hi = (k as usize + r).min(self.lattice.len - 1);
+        (lo as u32, hi as u32)
+    }
+
+    /// `(lattice index, search radius)` of the cell's own coarse depth and its neighbours'.
+    pub(crate) fn centres(&self, cell: Cell) -> Vec<(usize, usize)> {
+        let opts = self.opts;
+        let coarse = &self.input.coarse.depth;
+        let (lw, lh) = (coarse.width(), coarse.height());
+        let nb = opts.neighbourhood;
+        let radius = opts.radius_steps * opts.sub_steps;
+        let neighbour_radius = opts.neighbour_radius_steps * opts.sub_steps;
+        let mut centres = Vec::new();
+        for y in cell.1.saturating_sub(nb)..(cell.1 + nb + 1).min(lh) {
+            for x in cell.0.saturating_sub(nb)..(cell.0 + nb + 1).min(lw) {
+                if let Some(k) = self.lattice.index_of_depth(f64::from(*coarse.get(x, y))) {
+                    let own = (x, y) == cell;
+                    centres.push((k, if own { radius } else { neighbour_radius }));
+                }
+            }
+        }
+        centres
+    }
+
+    /// Refines the selected pixels of one tile of low-res cells (each cell with its members
+    /// `(original index, (col, row))`). A pixel's result depends only on the pixel and its
+    /// own cell; the tile only shares work between its cells.
+    pub(crate) fn tile(
+        &self,
+        sc: &mut Scratch,
+        cells: &[(Cell, Vec<Member>)],
+    ) -> (Vec<(usize, PixelResult)>, Counts) {
+        let opts = self.opts;
+        let mut counts = Counts::default();
+        let radius = opts.radius_steps * opts.sub_steps;
+        let stride = opts.coarse_stride;
+        let centres: Vec<Vec<(usize, usize)>> =
+            cells.iter().map(|(c, _)| self.centres(*c)).collect();
+        let members = cells.iter().flat_map(|(_, m)| m);
+        let pixels: Vec<(usize, usize)> = members.clone().map(|m| m.1).collect();
+        let cell_of: Vec<usize> = cells
+            .iter()
+            .enumerate()
+            .flat_map(|(c, (_, m))| std::iter::repeat_n(c, m.len()))
+            .collect();
+        let stats: Vec<RefStats> = pixels.iter().map(|&(c, r)| self.ref_stats(c, r)).collect();
+        let mut results = vec![PixelResult::INVALID; pixels.len()];
+        if stride > 1 {
+            let grids: Vec<Vec<u32>> = centres
+                .iter()
+                .map(|c| self.lattice.grid_windows(c, stride))
+                .collect();
+            self.coarse_to_fine(sc, &pixels, &stats, &grids, &cell_of, &mut results);
+        } else {
+            let windows: Vec<Vec<u32>> = centres.iter().map(|c| self.lattice.windows(c)).collect();
+            let mut lists = Lists::default();
+            for &c in &cell_of {
+                lists.push(windows[c].iter().copied());
+            }
+            let costs = self.costs_lists(sc, &pixels, &stats, &lists);
+            // a cell without centres has empty lists: its pixels stay invalid
+            results = self.decide_lists(sc, &lists, &costs);
+        }
+        // a well-matched minimum at the end of its window: re-centre the window on it (the
+        // minimum may lie just outside), at most `max_recentre` times
+        for _ in 0..opts.max_recentre {
+            let idx: Vec<usize> = (0..pixels.len())
+                .filter(|&i| {
+                    let r = &results[i];
+                    r.at_window_end && r.cost.is_finite() && r.cost <= opts.wide_search_threshold
+                })
+                .collect();
+            if idx.is_empty() {
+                break;
+            }
+            counts.recentred += idx.len();
+            let px: Vec<(usize, usize)> = idx.iter().map(|&i| pixels[i]).collect();
+            let st: Vec<RefStats> = idx.iter().map(|&i| stats[i]).collect();
+            let wins: Vec<(u32, u32)> = idx
+                .iter()
+                .map(|&i| self.window_around(results[i].k, radius))
+                .collect();
+            let rs = self.search_windows(sc, &px, &st, &wins);
+            for (&i, r) in idx.iter().zip(rs) {
+                if r.better_than(&results[i]) {
+                    results[i] = r;
+                } else {
+                    // the window end is a genuine (boundary) minimum: stop walking
+                    results[i].at_window_end = false;
+                }
+            }
+        }
+        // wide search for the pixels whose local best is genuinely poor (or that have none:
+        // their cell had no usable coarse depth)
+        let min_var = opts.wide_search_min_std * opts.wide_search_min_std;
+        let poor: Vec<usize> = (0..pixels.len())
+            .filter(|&i| {
+                (opts.wide_search_threshold < 2.0 || centres[cell_of[i]].is_empty())
+                    && (results[i].cost.is_nan() || results[i].cost > opts.wide_search_threshold)
+                    && stats[i].variance() >= min_var
+            })
+            .collect();
+        if !poor.is_empty() {
+            counts.wide += poor.len();
+            let px: Vec<(usize, usize)> = poor.iter().map(|&i| pixels[i]).collect();
+            let st: Vec<RefStats> = poor.iter().map(|&i| stats[i]).collect();
+            // every poor pixel needs the same planes: one kernel call for all of them
+            let coarse_set = self.lattice.coarse(opts.wide_stride);
+            self.costs(sc, &px, &st, &coarse_set);
+            let nc = coarse_set.len();
+            // each poor pixel's best coarse plane, then a local search around it
+            let mut wins = Vec::with_capacity(px.len());
+            let mut which = Vec::with_capacity(px.len());
+            for (pi, &i) in poor.iter().enumerate() {
+                let c = &sc.costs[pi * nc..(pi + 1) * nc];
+                if let Some((bi, _)) = c
+                    .iter()
+                    .enumerate()
+                    .filter(|x| x.1.is_finite())
+                    .min_by(|x, y| x.1.total_cmp(y.1))
+                {
+                    let r = (opts.sub_steps * opts.wide_stride).max(radius);
+                    wins.push(self.window_around(coarse_set[bi], r));
+                    which.push((pi, i));
+                }
+            }
+            if !wins.is_empty() {
+                let px2: Vec<(usize, usize)> = which.iter().map(|&(pi, _)| px[pi]).collect();
+                let st2: Vec<RefStats> = which.iter().map(|&(pi, _)| st[pi]).collect();
+                let rs = self.search_windows(sc, &px2, &st2, &wins);
+                for (&(_, i), r) in which.iter().zip(rs) {
+                    if r.better_than(&results[i]) {
+                        results[i] = r;
+                    }
+                }
+            }
+        }
+        (members.map(|m| m.0).zip(results).collect(), counts)
+    }
+}
+
+/// Per-pixel candidate lists: pixel `p`'s sorted lattice indices are
+/// `cands[off[p]..off[p + 1]]`.
+#[derive(Debug, Clone)]
+pub(crate) struct Lists {
+    pub(crate) off: Vec<usize>,
+    pub(crate) cands: Vec<u32>,
+}
+
+impl Default for Lists {
+    fn default() -> Self {
+        Self {
+            off: vec![0],
+            cands: Vec::new(),
+        }
+    }
+}
+
+impl Lists {
+    /// Appends the next pixel's list (sorted).
+    pub(crate) fn push(&mut self, cands: impl IntoIterator<Item = u32>) {
+        self.cands.extend(cands);
+        self.off.push(self.cands.len());
+    }
+    pub(crate) fn len(&self) -> usize {
+        self.off.len() - 1
+    }
+    pub(crate) fn range(&self, p: usize) -> std::ops::Range<usize> {
+        self.off[p]..self.off[p + 1]
+    }
+    pub(crate) fn get(&self, p: usize) -> &[u32] {
+        &self.cands[self.range(p)]
+    }
+}
+
+/// Mean of the `k` smallest finite values of `v` (fewer if fewer are finite), summed in
+/// ascending order; NaN if none. Reorders `v`.
+pub(crate) fn mean_best_k(v: &mut [f32], k: usize) -> f32 {
+    let mut n = 0;
+    for i in 0..v.len() {
+        let x = v[i];
+        if x.is_finite() {
+            // insertion into the sorted prefix v[..n]
+            let mut j = n;
+            while j > 0 && v[j - 1] > x {
+                v[j] = v[j - 1];
+                j -= 1;
+            }
+            v[j] = x;
+            n += 1;
+        }
+    }
+    if n == 0 {
+        return f32::NAN;
+    }
+    let k = k.min(n);
+    v[..k].iter().sum::<f32>() / k as f32
+}
+
+pub(crate) fn parabola_offset(cm: f32, c0: f32, cp: f32) -> f32 {
+    if !(cm.is_finite() && cp.is_finite()) {
+        return 0.0;
+    }
+    let den = cm - 2.0 * c0 + cp;
+    if den <= 1e-9 {
+        return 0.0;
+    }
+    (0.5 * (cm - cp) / den).clamp(-0.5, 0.5)
+}

@@ -8,28 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-fn retrofit() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_retrofit-e2e"));
-    for v in [
-        "SLURM_ARRAY_TASK_ID",
-        "SLURM_ARRAY_TASK_COUNT",
-        "SLURM_ARRAY_TASK_MIN",
-        "SLURM_ARRAY_TASK_MAX",
-        "SLURM_ARRAY_TASK_STEP",
-        "JOB_COMPLETION_INDEX",
-    ] {
-        c.env_remove(v);
-    }
-    c
-}
-
-fn run(c: &mut Command) -> Output {
-    c.output().expect("runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+mod common;
+use common::{retrofit, run, stderr};
 
 fn ok(c: &mut Command) {
     let o = run(c);
@@ -54,20 +34,7 @@ const OPTS: [&str; 6] = [
 ];
 
 fn synth(dir: &Path, name: &str, seed: u64, views: usize) -> PathBuf {
-    let out = dir.join(name);
-    ok(retrofit()
-        .args([
-            "-q", "synth", "--preset", "thin", "--width", "320", "--height", "214",
-        ])
-        .args([
-            "--views",
-            &views.to_string(),
-            "--seed",
-            &seed.to_string(),
-            "--out",
-        ])
-        .arg(&out));
-    out
+    common::synth(&dir.join(name), "thin", (320, 214), views, seed)
 }
 
 fn reconstruct(scene: &Path) -> Command {

@@ -224,6 +224,15 @@ pub(crate) fn fuse_to_ply(
     out_ply: &Path,
 ) -> Result<retrofit_fuse::FuseStats> {
     use retrofit_io::ply_stream::{PlyLayout, PlyStreamWriter, PointBatch};
+    // A device (`/dev/null`, `/dev/full`) cannot be seeked back to patch the vertex count: it
+    // gets the in-memory cloud, which the atomic writer writes in place (directories and FIFOs
+    // were refused before any work).
+    if std::fs::metadata(out_ply).is_ok_and(|m| !m.is_file()) {
+        let cloud =
+            retrofit_pipeline::fuse_stored(scene, opts, source, bars).map_err(pipeline_error)?;
+        write_cloud(&cloud, out_ply)?;
+        return Ok(cloud.stats);
+    }
     let mut writer = PlyStreamWriter::create(out_ply, PlyLayout::FUSED)?;
     let push = |w: &mut PlyStreamWriter, c: &retrofit_fuse::FusedCloud| {
         w.push(PointBatch {

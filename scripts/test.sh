@@ -68,7 +68,7 @@ args=()
 if [ "${1:-}" = "--" ]; then shift; args=("$@"); fi
 # `rerun` is not a default feature of the CLI (it doubles a clean build); the tests build it
 echo "==> cargo test --workspace --features retrofit-tests/rerun"
-cargo test --workspace --locked --features retrofit-tests/rerun "${args[@]}"
+cargo test --workspace --locked --no-fail-fast --features retrofit-tests/rerun "${args[@]}"
 
 echo "==> scheduler scripts: shell syntax, Kubernetes manifests"
 for f in scripts/slurm/*.sh scripts/slurm/*.sbatch scripts/k8s/*.sh; do

@@ -401,6 +401,8 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     let mut pargs = args.pipeline.clone();
     let weights_dir = pargs.select.weights.take();
     let mut base = pargs.to_options()?;
+    // `--backbone oracle`: the scene's GT depth maps, as `retrofit reconstruct` reads them
+    retrofit_cli::harness::with_oracle_depths(&scene, &mut base)?;
     base.mode = Mode::Sparse;
     base.keep_maps = gt.is_some();
     let bars = Bars::default();

@@ -78,6 +78,7 @@ pub fn command() -> clap::Command {
 /// codes and stdout handling as `retrofit`.
 pub mod harness {
     pub use crate::args::{PipelineArgs, PresetArg, parse_number, read_weights};
+    pub use crate::commands::reconstruct::with_oracle_depths;
     pub use crate::commands::synth::{Args as SynthArgs, options as synth_options};
     pub use crate::commands::{Context, out, print_json};
     pub use crate::procstat;

@@ -2,7 +2,7 @@
 //! once per source and summed per pixel at its own candidates (see the crate docs).
 
 use crate::lattice::Lattice;
-use crate::{RefineInput, RefineOptions};
+use crate::{RefineError, RefineInput, RefineOptions, check_view};
 use retrofit_core::prob::{normalized_entropy, softmax_in_place};
 use retrofit_stereo::{FrontoParallelWarp, zncc_from_sums};
 
@@ -95,6 +95,77 @@ pub(crate) struct Scratch {
 pub(crate) struct Counts {
     pub(crate) wide: usize,
     pub(crate) recentred: usize,
+}
+
+impl<'a> Refiner<'a> {
+    /// Checks `input` (sources, views, depth range, plane count, pixels inside the reference)
+    /// and builds the kernel: the lattice of `opts.sub_steps` planes per coarse step over the
+    /// depth range and one warp per source.
+    pub(crate) fn new(
+        input: &'a RefineInput<'a>,
+        opts: &'a RefineOptions,
+    ) -> Result<Self, RefineError> {
+        if input.sources.is_empty() {
+            return Err(RefineError::NoSources);
+        }
+        check_view("reference", &input.reference)?;
+        for (i, s) in input.sources.iter().enumerate() {
+            check_view(&format!("source {i}"), s)?;
+        }
+        let (near, far) = input.depth_range;
+        if !(near.is_finite() && far.is_finite() && near > 0.0 && far > near) {
+            return Err(RefineError::InvalidInput(format!(
+                "depth range ({near}, {far}) is invalid"
+            )));
+        }
+        if input.num_coarse_planes < 2 {
+            return Err(RefineError::InvalidInput(format!(
+                "num_coarse_planes = {} must be at least 2",
+                input.num_coarse_planes
+            )));
+        }
+        let (w, h) = (input.reference.gray.width(), input.reference.gray.height());
+        for &(c, r) in input.selected {
+            if c as usize >= w || r as usize >= h {
+                return Err(RefineError::PixelOutOfBounds {
+                    col: c,
+                    row: r,
+                    width: w,
+                    height: h,
+                });
+            }
+        }
+        let sub = opts.sub_steps;
+        let len = (input.num_coarse_planes - 1) * sub + 1;
+        let (rho0, rho1) = (1.0 / near, 1.0 / far);
+        let lattice = Lattice {
+            rho0,
+            step: (rho1 - rho0) / (len - 1) as f64,
+            len,
+            sub,
+        };
+        let warps = input
+            .sources
+            .iter()
+            .map(|s| {
+                FrontoParallelWarp::new(
+                    input.reference.camera,
+                    input.reference.cam_from_world,
+                    s.camera,
+                    s.cam_from_world,
+                )
+            })
+            .collect();
+        Ok(Self {
+            input,
+            opts,
+            warps,
+            lattice,
+            half: opts.window / 2,
+            w,
+            h,
+        })
+    }
 }
 
 impl Refiner<'_> {

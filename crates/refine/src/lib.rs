@@ -51,11 +51,9 @@ pub use options::RefineOptions;
 pub use polish::{PolishOptions, PolishOutput, polish_sparse};
 
 use kernel::{Cell, Counts, Member, PixelResult, Refiner, Scratch};
-use lattice::Lattice;
 
 use rayon::prelude::*;
 use retrofit_core::{BackboneView, Camera, Map2, Rigid3};
-use retrofit_stereo::FrontoParallelWarp;
 
 /// A full-resolution view: gray image, its camera at that resolution, its pose.
 #[derive(Debug, Clone, Copy)]
@@ -124,72 +122,14 @@ pub fn refine_sparse(
     opts: &RefineOptions,
 ) -> Result<RefineOutput, RefineError> {
     opts.validate()?;
-    if input.sources.is_empty() {
-        return Err(RefineError::NoSources);
-    }
-    check_view("reference", &input.reference)?;
-    for (i, s) in input.sources.iter().enumerate() {
-        check_view(&format!("source {i}"), s)?;
-    }
-    let (near, far) = input.depth_range;
-    if !(near.is_finite() && far.is_finite() && near > 0.0 && far > near) {
-        return Err(RefineError::InvalidInput(format!(
-            "depth range ({near}, {far}) is invalid"
-        )));
-    }
-    if input.num_coarse_planes < 2 {
-        return Err(RefineError::InvalidInput(format!(
-            "num_coarse_planes = {} must be at least 2",
-            input.num_coarse_planes
-        )));
-    }
+    let refiner = Refiner::new(input, opts)?;
     let coarse = &input.coarse.depth;
     if coarse.is_empty() {
         return Err(RefineError::InvalidInput(
             "the coarse depth map is empty".into(),
         ));
     }
-    let (w, h) = (input.reference.gray.width(), input.reference.gray.height());
-    for &(c, r) in input.selected {
-        if c as usize >= w || r as usize >= h {
-            return Err(RefineError::PixelOutOfBounds {
-                col: c,
-                row: r,
-                width: w,
-                height: h,
-            });
-        }
-    }
-    let sub = opts.sub_steps;
-    let len = (input.num_coarse_planes - 1) * sub + 1;
-    let (rho0, rho1) = (1.0 / near, 1.0 / far);
-    let lattice = Lattice {
-        rho0,
-        step: (rho1 - rho0) / (len - 1) as f64,
-        len,
-        sub,
-    };
-    let warps = input
-        .sources
-        .iter()
-        .map(|s| {
-            FrontoParallelWarp::new(
-                input.reference.camera,
-                input.reference.cam_from_world,
-                s.camera,
-                s.cam_from_world,
-            )
-        })
-        .collect();
-    let refiner = Refiner {
-        input,
-        opts,
-        warps,
-        lattice,
-        half: opts.window / 2,
-        w,
-        h,
-    };
+    let (w, h) = (refiner.w, refiner.h);
     // group the selected pixels by low-res cell (same mapping as Map2::resize_nearest)
     let (lw, lh) = (coarse.width(), coarse.height());
     let cell_of = |c: u32, r: u32| {

@@ -15,10 +15,8 @@
 //! at any thread count and tile size.
 
 use crate::kernel::{PixelResult, RefStats, Refiner, Scratch};
-use crate::lattice::Lattice;
-use crate::{RefineError, RefineInput, RefineOptions, check_view};
+use crate::{RefineError, RefineInput, RefineOptions};
 use rayon::prelude::*;
-use retrofit_stereo::FrontoParallelWarp;
 
 /// A pixel to polish: its tile `(row, col)`, its `(row, col)` and its index in the input.
 type Entry = ((usize, usize), (usize, usize), usize);
@@ -129,9 +127,6 @@ pub fn polish_sparse(
     opts: &PolishOptions,
 ) -> Result<PolishOutput, RefineError> {
     opts.validate()?;
-    if input.sources.is_empty() {
-        return Err(RefineError::NoSources);
-    }
     if centres.len() != input.selected.len() {
         return Err(RefineError::InvalidInput(format!(
             "{} centre depths for {} pixels",
@@ -139,64 +134,9 @@ pub fn polish_sparse(
             input.selected.len()
         )));
     }
-    check_view("reference", &input.reference)?;
-    for (i, s) in input.sources.iter().enumerate() {
-        check_view(&format!("source {i}"), s)?;
-    }
-    let (near, far) = input.depth_range;
-    if !(near.is_finite() && far.is_finite() && near > 0.0 && far > near) {
-        return Err(RefineError::InvalidInput(format!(
-            "depth range ({near}, {far}) is invalid"
-        )));
-    }
-    if input.num_coarse_planes < 2 {
-        return Err(RefineError::InvalidInput(format!(
-            "num_coarse_planes = {} must be at least 2",
-            input.num_coarse_planes
-        )));
-    }
-    let (w, h) = (input.reference.gray.width(), input.reference.gray.height());
-    for &(c, r) in input.selected {
-        if c as usize >= w || r as usize >= h {
-            return Err(RefineError::PixelOutOfBounds {
-                col: c,
-                row: r,
-                width: w,
-                height: h,
-            });
-        }
-    }
     let kopts = opts.kernel();
-    let sub = opts.sub_steps;
-    let len = (input.num_coarse_planes - 1) * sub + 1;
-    let (rho0, rho1) = (1.0 / near, 1.0 / far);
-    let lattice = Lattice {
-        rho0,
-        step: (rho1 - rho0) / (len - 1) as f64,
-        len,
-        sub,
-    };
-    let warps = input
-        .sources
-        .iter()
-        .map(|s| {
-            FrontoParallelWarp::new(
-                input.reference.camera,
-                input.reference.cam_from_world,
-                s.camera,
-                s.cam_from_world,
-            )
-        })
-        .collect();
-    let refiner = Refiner {
-        input,
-        opts: &kopts,
-        warps,
-        lattice,
-        half: opts.window / 2,
-        w,
-        h,
-    };
+    let refiner = Refiner::new(input, &kopts)?;
+    let lattice = refiner.lattice;
     // pixels with a usable centre, by tile then row then column
     let t = opts.tile;
     let mut order: Vec<Entry> = input

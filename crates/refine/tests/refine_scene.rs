@@ -1,59 +1,12 @@
 //! Sparse refinement on analytic scenes with exact GT.
 use retrofit_testkit::planes as scene;
 
-use retrofit_core::{BackboneView, Camera, Map2, Rigid3, UncertaintySource, Vec3};
+use retrofit_core::{BackboneView, Map2, UncertaintySource, Vec3};
 use retrofit_refine::{RefineError, RefineInput, RefineOptions, RefineView, refine_sparse};
-use scene::{Plane, look_at, render};
+use scene::Plane;
 
-const NEAR: f64 = 2.5;
-const FAR: f64 = 6.0;
-const DC: usize = 64; // coarse planes
-const W: usize = 640;
-const H: usize = 480;
-const LW: usize = 160;
-const LH: usize = 120;
-
-struct Scene {
-    cam: Camera,
-    poses: Vec<Rigid3>,
-    grays: Vec<Map2<f32>>,
-    gt: Map2<f32>,
-    gt_low: Map2<f32>,
-}
-
-fn build(planes: &[Plane]) -> Scene {
-    let cam = Camera::pinhole(1, W as u32, H as u32, 600.0, 600.0, 320.0, 240.0);
-    let target = Vec3::new(0.0, 0.0, 4.0);
-    let centers = [
-        Vec3::zeros(),
-        Vec3::new(0.35, 0.0, 0.0),
-        Vec3::new(-0.35, 0.0, 0.0),
-        Vec3::new(0.0, 0.3, 0.0),
-    ];
-    let poses: Vec<Rigid3> = centers.iter().map(|c| look_at(*c, target)).collect();
-    let mut grays = vec![];
-    let mut gt = None;
-    for (i, p) in poses.iter().enumerate() {
-        let (g, d) = render(planes, &cam, p, 2);
-        grays.push(g);
-        if i == 0 {
-            gt = Some(d);
-        }
-    }
-    let low = cam.rescaled(LW as u32, LH as u32);
-    let (_, gt_low) = render(planes, &low, &poses[0], 1);
-    Scene {
-        cam,
-        poses,
-        grays,
-        gt: gt.expect("reference"),
-        gt_low,
-    }
-}
-
-fn rho_step() -> f64 {
-    (1.0 / NEAR - 1.0 / FAR) / (DC - 1) as f64
-}
+mod support;
+use support::*;
 
 /// Snap a depth to the nearest coarse plane.
 fn quantize(z: f32) -> f32 {

@@ -935,15 +935,7 @@ fn fuse_works(
             why_none()
         )));
     }
-    let neighbours: Vec<Vec<usize>> = kept
-        .iter()
-        .map(|&(i, _)| {
-            sources[i]
-                .iter()
-                .filter_map(|j| kept.iter().position(|(k, _)| k == j))
-                .collect()
-        })
-        .collect();
+    let neighbours = kept_neighbours(&kept, sources);
     let fuse_views: Vec<FuseView<'_>> = kept
         .iter()
         .zip(&neighbours)
@@ -1083,15 +1075,7 @@ pub fn fuse_stored_to(
         progress.finish();
         return Ok(retrofit_fuse::FuseStats::default());
     }
-    let neighbours: Vec<Vec<usize>> = kept
-        .iter()
-        .map(|&(i, _)| {
-            sources[i]
-                .iter()
-                .filter_map(|j| kept.iter().position(|(k, _)| k == j))
-                .collect()
-        })
-        .collect();
+    let neighbours = kept_neighbours(&kept, &sources);
     let stream_views: Vec<retrofit_fuse::StreamView<'_>> = kept
         .iter()
         .zip(&neighbours)
@@ -1450,6 +1434,18 @@ pub(crate) fn keypoint_pairs<'a>(
     }
     let step = pairs.len().div_ceil(max.max(1)).max(1);
     pairs.into_iter().step_by(step).unzip()
+}
+
+/// Each kept view's source views, as indices into `kept` (sources that were not kept dropped).
+fn kept_neighbours<T>(kept: &[(usize, T)], sources: &[Vec<usize>]) -> Vec<Vec<usize>> {
+    kept.iter()
+        .map(|&(i, _)| {
+            sources[i]
+                .iter()
+                .filter_map(|j| kept.iter().position(|(k, _)| k == j))
+                .collect()
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -279,16 +279,7 @@ pub(crate) fn fuse_to_ply(
     let written = writer.finish()?;
     stats.output_points = written as usize;
     if written == 0 {
-        tracing::warn!(
-            "the reconstruction has no points: {} written empty",
-            out_ply.display()
-        );
-        return Err(BadInput(format!(
-            "the reconstruction yielded 0 points ({} is empty): check the depth range and the \
-             views' overlap",
-            out_ply.display()
-        ))
-        .into());
+        return Err(empty_cloud(out_ply));
     }
     Ok(stats)
 }
@@ -303,20 +294,24 @@ pub(crate) fn write_cloud(fused: &retrofit_fuse::FusedCloud, out_ply: &Path) -> 
     };
     retrofit_io::ply::write_ply(out_ply, &cloud)?;
     if cloud.positions.is_empty() {
-        // COLMAP's fusion warns and fails on an empty cloud too: the (empty) PLY is written,
-        // and the run exits 1 so that a script notices.
-        tracing::warn!(
-            "the reconstruction has no points: {} written empty",
-            out_ply.display()
-        );
-        return Err(BadInput(format!(
-            "the reconstruction yielded 0 points ({} is empty): check the depth range and the \
-             views' overlap",
-            out_ply.display()
-        ))
-        .into());
+        return Err(empty_cloud(out_ply));
     }
     Ok(())
+}
+
+/// The error of an empty cloud, once its (empty) PLY is written: COLMAP's fusion warns and fails
+/// on an empty cloud too, and the run exits 1 so that a script notices.
+fn empty_cloud(out_ply: &Path) -> anyhow::Error {
+    tracing::warn!(
+        "the reconstruction has no points: {} written empty",
+        out_ply.display()
+    );
+    BadInput(format!(
+        "the reconstruction yielded 0 points ({} is empty): check the depth range and the \
+         views' overlap",
+        out_ply.display()
+    ))
+    .into()
 }
 
 /// For `--backbone oracle`: every view's GT depth from the scene's `ground_truth_depth/`, or a

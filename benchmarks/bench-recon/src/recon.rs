@@ -405,6 +405,9 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     retrofit_cli::harness::with_oracle_depths(&scene, &mut base)?;
     base.mode = Mode::Sparse;
     base.keep_maps = gt.is_some();
+    // every variant runs on one preparation: hold every view's images, not a few (the same
+    // bits either way; only the time of loading them again differs)
+    base.images_in_memory = Some(usize::MAX);
     let bars = Bars::default();
 
     // Dense first: its own (full-resolution) preparation, dropped before the rest.
@@ -568,7 +571,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
             .collect();
         let err_stack = stack(&err_full).context("views of different widths")?;
         let features: Vec<retrofit_select::PixelFeatures> = (0..prepared.len())
-            .map(|i| prepared.features(i).context("no features"))
+            .map(|i| prepared.features(i)?.context("no features"))
             .collect::<Result<_>>()?;
         let mut curves = Vec::new();
         for k in kinds {

@@ -62,6 +62,8 @@ fn is_bad_input(cause: &(dyn std::error::Error + 'static)) -> bool {
                 | P::NoUsableView(_)
                 | P::NoDepthRange
                 | P::Align(_)
+                | P::Reload { .. }
+                | P::OverBudget { .. }
         );
     }
     // a model that is missing or breaks the contract, a runtime that is not installed, a

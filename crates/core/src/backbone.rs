@@ -81,7 +81,9 @@ pub trait Backbone {
 
     /// Predict only the views with `wanted[i]` (`None` for the others; `wanted` has one entry
     /// per view). The other views' inputs may still be read (a wanted view's source views).
-    /// `done(k)` counts wanted views only.
+    /// `done(k)` counts wanted views only. A backbone that overrides this reads the pixels of
+    /// the wanted views and of their source views only: the pipeline leaves the others' `rgb`
+    /// empty (0 × 0) when it predicts one view at a time, so that its memory stays bounded.
     ///
     /// A backbone that predicts each view from its own input and its source views' inputs
     /// alone overrides this, so that a shard of the views (`reconstruct --shard`) runs only

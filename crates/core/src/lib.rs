@@ -19,6 +19,7 @@ pub mod pose;
 pub mod prob;
 pub mod scene;
 pub mod spill;
+pub mod views;
 
 pub use backbone::{
     Backbone, BackboneError, BackboneInput, BackboneView, UncertaintySource, ViewPrediction,
@@ -29,6 +30,7 @@ pub use map::Map2;
 pub use pose::{Rigid3, Sim3};
 pub use scene::{Image, Point2D, Point3D, SparseModel};
 pub use spill::{MemorySpill, SpillError, SpillStore};
+pub use views::{ViewSource, ViewSourceError};
 
 /// Re-exported so that every crate uses the same nalgebra.
 pub use nalgebra;

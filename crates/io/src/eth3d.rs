@@ -125,6 +125,21 @@ impl Eth3dScene {
     }
 }
 
+/// The pipeline reads a scene's views through this: the model as opened, each image read from
+/// `root/images/<NAME>` when a stage needs it ([`read_image_rgb`]; errors name the file).
+impl retrofit_core::ViewSource for Eth3dScene {
+    fn model(&self) -> &SparseModel {
+        &self.model
+    }
+
+    fn load_rgb(
+        &self,
+        image: &Image,
+    ) -> std::result::Result<Map2<[u8; 3]>, retrofit_core::ViewSourceError> {
+        Ok(read_image_rgb(&self.image_path(image))?)
+    }
+}
+
 /// Where a complete JPEG's end-of-image marker ends, walking its marker segments (lengths
 /// skipped, entropy-coded data scanned for the next marker); `None` if the data ends first.
 /// Bytes after the marker (some cameras append data) are allowed; an embedded EXIF thumbnail's

@@ -161,6 +161,21 @@ pub fn available_memory() -> Option<MemoryLimit> {
     smallest(memory_limits())
 }
 
+/// A run's default memory budget: 75 % of physical memory (`MemTotal`), or the process's limit
+/// ([`memory_limits`] but `MemAvailable`: `ulimit -v`, `ulimit -d`, the cgroup) where it is
+/// lower; `None` where the system says nothing.
+pub fn default_budget() -> Option<MemoryLimit> {
+    let meminfo = std::fs::read_to_string("/proc/meminfo").unwrap_or_default();
+    let physical = parse_kib_field(&meminfo, "MemTotal").map(|b| MemoryLimit {
+        bytes: b / 4 * 3,
+        source: "75 % of physical memory",
+    });
+    let limits = memory_limits()
+        .into_iter()
+        .filter(|l| !l.source.starts_with("available memory"));
+    smallest(physical.into_iter().chain(limits).collect())
+}
+
 /// The tightest of `limits` (the first of equal ones).
 fn smallest(limits: Vec<MemoryLimit>) -> Option<MemoryLimit> {
     limits.into_iter().min_by_key(|l| l.bytes)

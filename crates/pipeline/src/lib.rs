@@ -15,10 +15,17 @@
 //! `Mode::Coarse` stops after step 2; `Mode::Dense` replaces steps 2–4 by the same plane sweep at
 //! full resolution, the baseline the paper compares against.
 //!
-//! File access goes through `retrofit-io` only.
+//! The views come through a `retrofit_core::ViewSource` (`retrofit-io`'s ETH3D scene, or one in
+//! memory), which loads a view's image when a stage needs it: a bounded number of views'
+//! images are held at once (`ReconstructOptions::images_in_memory`). File access goes through
+//! `retrofit-io` only.
 
 mod backbones;
+mod budget;
+mod images;
+mod lru;
 mod options;
+mod predictions;
 mod progress;
 mod run;
 pub mod stats;
@@ -26,6 +33,7 @@ pub mod training;
 mod upsample;
 
 pub use backbones::make_backbone;
+pub use budget::{MemoryPlan, plan_memory};
 pub use options::{BackboneKind, Mode, ReconstructOptions};
 pub use progress::{NoProgress, Progress};
 pub use run::{
@@ -77,6 +85,22 @@ pub enum PipelineError {
         #[source]
         source: crate::run::StoreError,
     },
+    /// One view cannot be worked within the memory budget (estimated before any work).
+    #[error(
+        "view {view} ({width}x{height}) needs about {:.2} GiB, more than the memory budget of {:.2} GiB",
+        *need_bytes as f64 / (1u64 << 30) as f64,
+        *budget_bytes as f64 / (1u64 << 30) as f64
+    )]
+    OverBudget {
+        view: String,
+        width: u32,
+        height: u32,
+        need_bytes: u64,
+        budget_bytes: u64,
+    },
+    /// A view's image, read at the start of the run, could not be read again.
+    #[error("reading the image of view {view} again: {why}")]
+    Reload { view: String, why: String },
     #[error("alignment to the calibrated frame")]
     Align(#[source] retrofit_align::AlignError),
     /// A defect: an invariant of the pipeline does not hold.

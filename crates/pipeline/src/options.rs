@@ -107,6 +107,12 @@ pub struct ReconstructOptions {
     /// recall, for about 1.7× the sparse mode's CPU (issue 13, `benchmarks/RESULTS.md`).
     pub polish: Option<retrofit_refine::PolishOptions>,
     pub fuse: retrofit_fuse::FuseOptions,
+    /// How many views' full-resolution images (RGB and grey) are held at once; the others are
+    /// loaded again when a stage needs them (bit-identical), so that memory does not grow with
+    /// the number of views. `None` (default): the views one view's per-view stage reads, that
+    /// is [`Self::num_sources`] + 1, and one more. At least 1; `Some(usize::MAX)` holds every
+    /// view (benchmarks that run many variants on one preparation).
+    pub images_in_memory: Option<usize>,
     /// Keep the per-view maps in the result (for `--dump` and benchmarks).
     pub keep_maps: bool,
     /// Fuse the depth maps into a cloud (default); false stops at the per-view depth maps
@@ -140,6 +146,7 @@ impl Default for ReconstructOptions {
             coarse_smooth_tolerance: None,
             polish: Some(retrofit_refine::PolishOptions::default()),
             fuse: retrofit_fuse::FuseOptions::default(),
+            images_in_memory: None,
             keep_maps: false,
             fuse_cloud: true,
             selector_model: None,
@@ -149,6 +156,11 @@ impl Default for ReconstructOptions {
 }
 
 impl ReconstructOptions {
+    /// How many views' images are held at once ([`Self::images_in_memory`]).
+    pub fn images_held(&self) -> usize {
+        self.images_in_memory.unwrap_or(self.num_sources + 2)
+    }
+
     /// The selector `select` describes, with [`Self::selector_model`] or else the committed
     /// weights.
     pub fn selector_with(
@@ -191,6 +203,9 @@ impl ReconstructOptions {
         }
         if self.num_sources == 0 {
             return bad("at least one source view is needed".into());
+        }
+        if self.images_in_memory == Some(0) {
+            return bad("at least one view's image must be held in memory".into());
         }
         if self.dense_num_depths < 2 {
             return bad("the dense sweep needs at least 2 depth hypotheses".into());

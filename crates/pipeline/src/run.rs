@@ -1,11 +1,13 @@
+use crate::images::{ImageCache, Pixels};
+use crate::predictions::{Frame, Predictions, Slot, from_cached, to_cached};
 use crate::{Mode, PipelineError, Progress, ReconstructOptions};
 use rayon::prelude::*;
 use retrofit_core::{
-    BackboneInput, BackboneView, Camera, Image, Map2, SparseModel, UncertaintySource,
+    BackboneInput, BackboneView, Camera, Image, Map2, SparseModel, UncertaintySource, ViewSource,
 };
 use retrofit_fuse::{FuseView, FusedCloud};
 use retrofit_io::coarse_cache::CachedPrediction;
-use retrofit_io::eth3d::Eth3dScene;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Wall-clock seconds per stage.
@@ -67,13 +69,15 @@ pub struct Reconstruction {
     pub sim3_residual_rms: Option<f64>,
 }
 
-/// One loaded view.
+/// One loaded view: what the run keeps of it for the whole run. Its full-resolution pixels
+/// are [`Prepared::pixels`], loaded again when they are no longer held.
 pub(crate) struct Loaded<'a> {
     pub(crate) image: &'a Image,
-    /// Output-resolution camera and RGB.
+    /// Output-resolution camera.
     pub(crate) camera: Camera,
-    pub(crate) rgb: Map2<[u8; 3]>,
-    pub(crate) gray: Map2<f32>,
+    /// RGB at the backbone's resolution (the output resolution in dense mode): the backbone's
+    /// input. Empty where no backbone runs (fusion of stored maps).
+    pub(crate) rgb_low: Map2<[u8; 3]>,
     pub(crate) depth_range: Option<(f64, f64)>,
 }
 
@@ -114,10 +118,14 @@ fn resize_rgb(rgb: &Map2<[u8; 3]>, w: usize, h: usize) -> Map2<[u8; 3]> {
 /// benchmark harness evaluates many selector / fusion variants on one backbone pass).
 pub struct Prepared<'s> {
     pub(crate) views: Vec<Loaded<'s>>,
+    /// The views' full-resolution pixels, a bounded number of them held at once.
+    pub(crate) images: ImageCache<'s>,
+    /// The output resolution the pixels are loaded at (`ReconstructOptions::output_longer_side`).
+    pub(crate) output_longer_side: Option<u32>,
     /// Reports of the views that failed to load.
     pub(crate) skipped: Vec<ViewReport>,
     pub(crate) sources: Vec<Vec<usize>>,
-    pub(crate) predictions: Vec<Result<BackboneView, String>>,
+    pub(crate) predictions: Predictions<'s>,
     /// Whether the backbone ran at full resolution (dense mode).
     pub(crate) full_resolution: bool,
     pub(crate) backbone_name: String,
@@ -154,9 +162,10 @@ impl Prepared<'_> {
     pub fn camera(&self, i: usize) -> &Camera {
         &self.views[i].camera
     }
-    /// The backbone's prediction for view `i` (or why it failed).
-    pub fn prediction(&self, i: usize) -> Result<&BackboneView, &str> {
-        self.predictions[i].as_ref().map_err(String::as_str)
+    /// The backbone's prediction for view `i`, or why it has none; an error where a
+    /// prediction stored earlier in the run cannot be read back.
+    pub fn prediction(&self, i: usize) -> Result<Result<Arc<BackboneView>, &str>, PipelineError> {
+        self.predictions.get(i)
     }
     /// Source views of view `i` (indices of loaded views).
     pub fn sources(&self, i: usize) -> &[usize] {
@@ -167,23 +176,59 @@ impl Prepared<'_> {
         (self.load_s, self.backbone_s)
     }
 
+    /// Loaded view `i`'s full-resolution pixels: held, or loaded again (bit-identical).
+    pub(crate) fn pixels(&self, i: usize) -> Result<Arc<Pixels>, PipelineError> {
+        let v = &self.views[i];
+        self.images.held.get_or_load(v.image.id, || {
+            load_pixels(self.images.source, v.image, self.output_longer_side)
+                .map(|(_, p)| p)
+                .map_err(|why| PipelineError::Reload {
+                    view: v.image.name.clone(),
+                    why,
+                })
+        })
+    }
+
+    /// The full-resolution pixels of view `i` and of its source views, in order.
+    fn pixels_with_sources(
+        &self,
+        i: usize,
+        sources: &[usize],
+    ) -> Result<(Arc<Pixels>, Vec<Arc<Pixels>>), PipelineError> {
+        let own = self.pixels(i)?;
+        let src = sources
+            .iter()
+            .map(|&j| self.pixels(j))
+            .collect::<Result<_, _>>()?;
+        Ok((own, src))
+    }
+
     /// The selector features of view `i` at backbone resolution: the backbone's maps, the
     /// image gradient and the cross-view consistency with its source views' predictions.
-    pub fn features(&self, i: usize) -> Option<retrofit_select::PixelFeatures> {
-        let bv = self.predictions[i].as_ref().ok()?;
-        let v = &self.views[i];
-        let gray_low = retrofit_stereo::resize_area(&v.gray, bv.depth.width(), bv.depth.height());
-        let nbs: Vec<&BackboneView> = self.sources[i]
-            .iter()
-            .filter_map(|&j| self.predictions[j].as_ref().ok())
-            .collect();
+    /// `None` where the view has no prediction.
+    pub fn features(
+        &self,
+        i: usize,
+    ) -> Result<Option<retrofit_select::PixelFeatures>, PipelineError> {
+        let Ok(bv) = self.predictions.get(i)? else {
+            return Ok(None);
+        };
+        let gray = &self.pixels(i)?.gray;
+        let gray_low = retrofit_stereo::resize_area(gray, bv.depth.width(), bv.depth.height());
+        let mut nbs: Vec<Arc<BackboneView>> = Vec::new();
+        for &j in &self.sources[i] {
+            if let Ok(p) = self.predictions.get(j)? {
+                nbs.push(p);
+            }
+        }
+        let nbs: Vec<&BackboneView> = nbs.iter().map(|p| p.as_ref()).collect();
         let consistency =
-            (!nbs.is_empty()).then(|| retrofit_select::cross_view_consistency(bv, &nbs));
-        Some(retrofit_select::compute_features(
-            bv,
+            (!nbs.is_empty()).then(|| retrofit_select::cross_view_consistency(&bv, &nbs));
+        Ok(Some(retrofit_select::compute_features(
+            &bv,
             &gray_low,
             consistency.as_ref(),
-        ))
+        )))
     }
 
     /// Refine **every** pixel of every view (for benchmarks): because a pixel's refinement does
@@ -197,19 +242,12 @@ impl Prepared<'_> {
         progress.stage("refine every pixel", self.views.len() as u64);
         let mut per_view = Vec::with_capacity(self.views.len());
         for (i, v) in self.views.iter().enumerate() {
-            let out = match &self.predictions[i] {
+            let out = match self.predictions.get(i)? {
                 Ok(bv) if !self.sources[i].is_empty() => {
                     let (w, h) = (v.camera.width, v.camera.height);
                     let all: Vec<(u32, u32)> =
                         (0..h).flat_map(|r| (0..w).map(move |c| (c, r))).collect();
-                    Some(refine_view(
-                        &self.views,
-                        i,
-                        &self.sources[i],
-                        bv,
-                        &all,
-                        opts,
-                    )?)
+                    Some(refine_view(self, i, &self.sources[i], &bv, &all, opts)?)
                 }
                 _ => None,
             };
@@ -229,7 +267,7 @@ pub struct RefineCache {
 
 /// Run the pipeline on a scene: [`prepare`] then [`finish`].
 pub fn reconstruct(
-    scene: &Eth3dScene,
+    scene: &dyn ViewSource,
     opts: &ReconstructOptions,
     progress: &dyn Progress,
 ) -> Result<Reconstruction, PipelineError> {
@@ -243,7 +281,7 @@ pub fn reconstruct(
 /// Load the scene and run the backbone for every view: at low resolution, or at full
 /// resolution for `Mode::Dense`.
 pub fn prepare<'s>(
-    scene: &'s Eth3dScene,
+    scene: &'s dyn ViewSource,
     opts: &ReconstructOptions,
     progress: &dyn Progress,
 ) -> Result<Prepared<'s>, PipelineError> {
@@ -267,21 +305,23 @@ pub trait CoarseCache: Sync {
 /// selector's cross-view consistency), where the backbone predicts views independently (the
 /// plane sweep, the oracle; not a joint, up-to-scale model, which predicts every view).
 ///
-/// With `cache` (metric backbones, sparse mode), every prediction made is put into it, and a
-/// needed view that it holds is read from it instead of predicted: this run's own views
-/// first, then (so that shards running side by side find each other's) their source views.
-/// Shards run one after the other thus sweep every view once in all. The computed views'
+/// With `cache` (metric backbones, sparse mode), the views are predicted one at a time and
+/// every prediction made is put into it as soon as it is made, then read back from it when a
+/// stage needs it (a few are held): so the run's memory does not grow with the number of
+/// views. A needed view that the cache holds is read from it instead of predicted: this run's
+/// own views first, then (so that shards running side by side find each other's) their source
+/// views. Shards run one after the other thus sweep every view once in all. The computed views'
 /// results are bit-identical to [`prepare`]'s; [`finish_to_sink`] with a sink that wants only
 /// them is the caller's part.
 pub fn prepare_for<'s>(
-    scene: &'s Eth3dScene,
+    scene: &'s dyn ViewSource,
     opts: &ReconstructOptions,
     progress: &dyn Progress,
     computes: &dyn Fn(&str) -> bool,
-    cache: Option<&dyn CoarseCache>,
+    cache: Option<&'s dyn CoarseCache>,
 ) -> Result<Prepared<'s>, PipelineError> {
     opts.validate()?;
-    let model = &scene.model;
+    let model = scene.model();
     let images = scene.views();
     if images.is_empty() {
         return Err(PipelineError::NoUsableView(
@@ -289,9 +329,15 @@ pub fn prepare_for<'s>(
         ));
     }
 
-    // 1. Load.
+    // 1. Load: every view once, for its calibration, its depth range and its backbone input;
+    // the pixels of the last few stay held for the per-view stage.
     let t = Instant::now();
-    let loaded = load_views(scene, &images, opts, progress);
+    let full_resolution = opts.mode == Mode::Dense;
+    let held = ImageCache::new(scene, opts.images_held());
+    let loaded = load_views(scene, &images, opts, progress, &|v, px| {
+        v.rgb_low = backbone_rgb(v, &px.rgb, opts, full_resolution);
+        held.held.insert(v.image.id, Arc::new(px));
+    });
     let mut views: Vec<Loaded<'_>> = Vec::new();
     let mut skipped = Vec::new();
     for (image, r) in images.iter().zip(loaded) {
@@ -317,90 +363,57 @@ pub fn prepare_for<'s>(
 
     // 2. Backbone (or the dense sweep) for every view.
     let t = Instant::now();
-    let full_resolution = opts.mode == Mode::Dense;
-    let inputs: Vec<BackboneInput> = views
-        .iter()
-        .enumerate()
-        .map(|(i, v)| backbone_input(i, v, &sources[i], opts, full_resolution))
-        .collect();
     let own: Vec<bool> = views.iter().map(|v| computes(&v.image.name)).collect();
     let wanted = predictions_needed(&own, &sources, opts.mode);
     let mut backbone = crate::make_backbone(opts)?;
-    let cache = cache.filter(|_| backbone.is_metric() && opts.mode == Mode::Sparse);
-    let (predictions, backbone_name, uncertainty, sim3_rms) = match cache {
-        None => crate::backbones::run_backbone(
-            backbone.as_mut(),
-            model,
-            &views,
-            &inputs,
-            Some(&wanted),
-            opts,
-            progress,
-        )?,
-        Some(cache) => {
-            // this run's own views first, then their source views: from the cache where they
-            // are there, else predicted (and put there)
-            let mut preds: Vec<Result<BackboneView, String>> = (0..views.len())
-                .map(|_| Err(crate::backbones::NOT_PREDICTED.to_string()))
+    let frames: Vec<Frame> = views.iter().map(frame_of).collect();
+    let capacity = opts.images_held();
+    let store = cache.filter(|_| backbone.is_metric() && opts.mode == Mode::Sparse);
+    let (predictions, backbone_name, uncertainty, sim3_rms) = match store {
+        None => {
+            let inputs: Vec<BackboneInput> = views
+                .iter()
+                .enumerate()
+                .map(|(i, v)| backbone_input(i, v, &sources[i], true))
                 .collect();
-            let mut name = String::new();
-            let (mut uncertainty, mut rms) = (None, None);
-            let foreign: Vec<bool> = (0..views.len()).map(|i| wanted[i] && !own[i]).collect();
-            for group in [&own, &foreign] {
-                let mut missing = vec![false; views.len()];
-                for i in (0..views.len()).filter(|&i| group[i]) {
-                    let hit = cache
-                        .get(&views[i].image.name)
-                        .and_then(|c| from_cached(c, &inputs[i], i));
-                    match hit {
-                        Some(bv) => preds[i] = Ok(bv),
-                        None => missing[i] = true,
-                    }
-                }
-                let n_missing = missing.iter().filter(|&&m| m).count();
-                tracing::debug!(
-                    "backbone: {} views from the cache, {n_missing} to predict",
-                    group.iter().filter(|&&g| g).count() - n_missing
-                );
-                if n_missing == 0 {
-                    continue;
-                }
-                let (more, n, u, r) = crate::backbones::run_backbone(
-                    backbone.as_mut(),
-                    model,
-                    &views,
-                    &inputs,
-                    Some(&missing),
-                    opts,
-                    progress,
-                )?;
-                (name, uncertainty, rms) = (n, u.or(uncertainty), r.or(rms));
-                for (i, p) in more.into_iter().enumerate().filter(|(i, _)| missing[*i]) {
-                    if let Ok(bv) = &p
-                        && let Some(c) = to_cached(bv, &inputs[i])
-                    {
-                        cache.put(&views[i].image.name, &c);
-                    }
-                    preds[i] = p;
-                }
-            }
-            if name.is_empty() {
-                name = backbone.name().to_string();
-                // as run_backbone reports it for the plane sweep (the oracle's is the views')
-                uncertainty = match &opts.backbone {
-                    crate::BackboneKind::PlaneSweep => Some(UncertaintySource::LogitEntropy {
-                        channels: opts.plane_sweep.num_depths,
-                    }),
-                    _ => preds
-                        .iter()
-                        .find_map(|p| p.as_ref().ok().map(|p| p.uncertainty_source)),
-                };
-            }
+            let (preds, name, uncertainty, rms) = crate::backbones::run_backbone(
+                backbone.as_mut(),
+                model,
+                &views,
+                &inputs,
+                Some(&wanted),
+                opts,
+                progress,
+            )?;
+            let slots = preds.into_iter().map(Slot::from).collect();
+            let preds = Predictions::new(slots, frames, None, capacity);
             (preds, name, uncertainty, rms)
+        }
+        Some(store) => {
+            let (preds, uncertainty) = predict_into_store(
+                backbone.as_mut(),
+                &views,
+                &sources,
+                &own,
+                &wanted,
+                frames,
+                store,
+                progress,
+            )?;
+            // as run_backbone reports it for the plane sweep (the oracle's is the views')
+            let uncertainty = match &opts.backbone {
+                crate::BackboneKind::PlaneSweep => Some(UncertaintySource::LogitEntropy {
+                    channels: opts.plane_sweep.num_depths,
+                }),
+                _ => uncertainty,
+            };
+            (preds, backbone.name().to_string(), uncertainty, None)
         }
     };
     Ok(Prepared {
         views,
+        images: held,
+        output_longer_side: opts.output_longer_side,
         skipped,
         sources,
         predictions,
@@ -411,6 +424,101 @@ pub fn prepare_for<'s>(
         load_s,
         backbone_s: t.elapsed().as_secs_f64(),
     })
+}
+
+/// A metric backbone's predictions of the `wanted` views, one view at a time, each put into
+/// `store` as soon as it is made and not held (only the last few are): this run's own views
+/// first, then their source views, each read from the store instead where it is there (a
+/// shard running beside this one may have put it there). Only the inputs of the view
+/// predicted and of its source views are built (a backbone that predicts views independently
+/// reads no others; see `Backbone::predict_some`). Returns the predictions and the first
+/// uncertainty source seen.
+#[allow(clippy::too_many_arguments)]
+fn predict_into_store<'s>(
+    backbone: &mut dyn retrofit_core::Backbone,
+    views: &[Loaded<'_>],
+    sources: &[Vec<usize>],
+    own: &[bool],
+    wanted: &[bool],
+    frames: Vec<Frame>,
+    store: &'s dyn CoarseCache,
+    progress: &dyn Progress,
+) -> Result<(Predictions<'s>, Option<UncertaintySource>), PipelineError> {
+    let n = views.len();
+    let slots = (0..n)
+        .map(|_| Slot::Failed(crate::backbones::NOT_PREDICTED.to_string()))
+        .collect();
+    let capacity = sources.iter().map(Vec::len).max().unwrap_or(0) + 2;
+    let mut preds = Predictions::new(slots, frames, Some(store), capacity);
+    let mut uncertainty = None;
+    let order = (0..n)
+        .filter(|&i| own[i])
+        .chain((0..n).filter(|&i| wanted[i] && !own[i]));
+    let (mut hits, mut made) = (0usize, 0usize);
+    progress.stage("backbone", wanted.iter().filter(|&&w| w).count() as u64);
+    for i in order {
+        let frame = &preds.frames[i];
+        if let Some(bv) = store
+            .get(&frame.name)
+            .and_then(|c| from_cached(c, frame, i))
+        {
+            uncertainty = uncertainty.or(Some(bv.uncertainty_source));
+            preds.slots[i] = Slot::Stored;
+            hits += 1;
+            progress.advance(1);
+            continue;
+        }
+        // this view's input and its source views'; the others' pixels are left empty
+        let inputs: Vec<BackboneInput> = views
+            .iter()
+            .enumerate()
+            .map(|(j, v)| {
+                let pixels = j == i || sources[i].contains(&j);
+                backbone_input(j, v, &sources[j], pixels)
+            })
+            .collect();
+        let mut mask = vec![false; n];
+        mask[i] = true;
+        let mut out = backbone
+            .predict_some(&inputs, &mask, &|k| progress.advance(k))
+            .map_err(PipelineError::Backbone)?;
+        let p = out
+            .get_mut(i)
+            .and_then(Option::take)
+            .ok_or(PipelineError::Internal(
+                "a backbone left out a view it was asked for",
+            ))?;
+        made += 1;
+        preds.slots[i] = match p {
+            Err(why) => Slot::Failed(why),
+            Ok(bv) => {
+                uncertainty = uncertainty.or(Some(bv.uncertainty_source));
+                match to_cached(&bv, &preds.frames[i]) {
+                    Some(c) => {
+                        store.put(&preds.frames[i].name, &c);
+                        preds.hold(i, Arc::new(bv));
+                        Slot::Stored
+                    }
+                    // not storable (another frame, an odd channel name): held
+                    None => Slot::Held(Arc::new(bv)),
+                }
+            }
+        };
+    }
+    progress.finish();
+    tracing::debug!("backbone: {hits} views from the depth folder's cache, {made} predicted");
+    Ok((preds, uncertainty))
+}
+
+/// The frame of view `v`'s prediction: its camera at the backbone's resolution (the size of
+/// its backbone input) and its calibrated pose.
+fn frame_of(v: &Loaded<'_>) -> Frame {
+    let (w, h) = (v.rgb_low.width() as u32, v.rgb_low.height() as u32);
+    Frame {
+        name: v.image.name.clone(),
+        camera: v.camera.rescaled(w, h),
+        cam_from_world: v.image.cam_from_world,
+    }
 }
 
 /// The views whose backbone predictions the per-view stage of the `own` views reads: those
@@ -425,103 +533,6 @@ fn predictions_needed(own: &[bool], sources: &[Vec<usize>], mode: Mode) -> Vec<b
         }
     }
     wanted
-}
-
-/// A prediction as the cache keeps it: every map (the camera and the pose are the input's,
-/// so a prediction with another camera or pose is not cached), with the uncertainty's source
-/// as the tag.
-fn to_cached(bv: &BackboneView, input: &BackboneInput) -> Option<CachedPrediction> {
-    use retrofit_io::coarse_cache::CachedMap;
-    if input.camera.as_ref() != Some(&bv.camera) || input.cam_from_world != Some(bv.cam_from_world)
-    {
-        return None;
-    }
-    let one = |name: String, m: &Map2<f32>| CachedMap {
-        name,
-        width: m.width(),
-        height: m.height(),
-        channels: 1,
-        data: m.as_slice().to_vec(),
-    };
-    let mut maps = vec![
-        one("depth".into(), &bv.depth),
-        CachedMap {
-            name: "points".into(),
-            width: bv.points.width(),
-            height: bv.points.height(),
-            channels: 3,
-            data: bv.points.as_slice().iter().flatten().copied().collect(),
-        },
-        one("confidence".into(), &bv.confidence),
-        one("entropy".into(), &bv.entropy),
-    ];
-    for (name, m) in &bv.extras {
-        if name.is_empty() || name.contains(char::is_whitespace) {
-            return None;
-        }
-        maps.push(one(format!("extra:{name}"), m));
-    }
-    let tag = match bv.uncertainty_source {
-        UncertaintySource::LogitEntropy { channels } => format!("logit-entropy {channels}"),
-        UncertaintySource::Confidence => "confidence".into(),
-    };
-    Some(CachedPrediction { tag, maps })
-}
-
-/// A prediction rebuilt from the cache ([`to_cached`]), or `None` when the entry does not fit
-/// view `index`'s input.
-fn from_cached(c: CachedPrediction, input: &BackboneInput, index: usize) -> Option<BackboneView> {
-    let (camera, cam_from_world) = (input.camera.clone()?, input.cam_from_world?);
-    let uncertainty_source = match c.tag.split_once(' ') {
-        Some(("logit-entropy", n)) => UncertaintySource::LogitEntropy {
-            channels: n.parse().ok()?,
-        },
-        None if c.tag == "confidence" => UncertaintySource::Confidence,
-        _ => return None,
-    };
-    let mut maps = c.maps.into_iter();
-    fn one(
-        maps: &mut impl Iterator<Item = retrofit_io::coarse_cache::CachedMap>,
-        name: &str,
-    ) -> Option<Map2<f32>> {
-        let m = maps.next()?;
-        (m.name == name && m.channels == 1)
-            .then(|| Map2::from_vec(m.width, m.height, m.data).ok())
-            .flatten()
-    }
-    let depth = one(&mut maps, "depth")?;
-    let points = {
-        let m = maps.next()?;
-        if m.name != "points" || m.channels != 3 {
-            return None;
-        }
-        let px: Vec<[f32; 3]> = m.data.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
-        Map2::from_vec(m.width, m.height, px).ok()?
-    };
-    let confidence = one(&mut maps, "confidence")?;
-    let entropy = one(&mut maps, "entropy")?;
-    let mut extras = Vec::new();
-    for m in maps {
-        let name = m.name.strip_prefix("extra:")?.to_string();
-        if m.channels != 1 {
-            return None;
-        }
-        extras.push((name, Map2::from_vec(m.width, m.height, m.data).ok()?));
-    }
-    if (depth.width(), depth.height()) != (input.rgb.width(), input.rgb.height()) {
-        return None;
-    }
-    Some(BackboneView {
-        index,
-        depth,
-        points,
-        confidence,
-        entropy,
-        uncertainty_source,
-        camera,
-        cam_from_world,
-        extras,
-    })
 }
 
 /// Errors of a [`ViewSink`] or a [`MapSource`]: the caller's storage (a depth folder).
@@ -592,7 +603,6 @@ pub fn finish(
     let t_total = Instant::now();
     let pv = per_view_stage(prepared, opts, progress, cache, None)?;
     let t = Instant::now();
-    let views = &prepared.views;
     let why_none = || {
         pv.reports
             .iter()
@@ -602,7 +612,7 @@ pub fn finish(
             .join("; ")
     };
     let cloud = fuse_works(
-        views,
+        prepared,
         &prepared.sources,
         &pv.works,
         why_none,
@@ -699,7 +709,7 @@ fn per_view_stage(
     if opts.mode == Mode::Sparse {
         progress.stage("refine", views.len() as u64);
     }
-    for (i, (v, pred)) in views.iter().zip(&prepared.predictions).enumerate() {
+    for (i, v) in views.iter().enumerate() {
         let name = &v.image.name;
         if sink.as_ref().is_some_and(|s| !s.wants(name)) {
             pv.works.push(None);
@@ -720,7 +730,7 @@ fn per_view_stage(
                 .map(|&j| views[j].image.name.clone())
                 .collect(),
         };
-        let bv = match pred {
+        let bv = match prepared.predictions.get(i)? {
             Ok(bv) => bv,
             Err(why) => {
                 tracing::warn!("view {name}: {why}; skipped");
@@ -731,7 +741,7 @@ fn per_view_stage(
                     })?;
                 }
                 pv.reports.push(report(
-                    Some(why.clone()),
+                    Some(why.to_string()),
                     0,
                     v.camera.width,
                     v.camera.height,
@@ -741,10 +751,10 @@ fn per_view_stage(
             }
         };
         let out = match (opts.mode, &sparse) {
-            (Mode::Coarse, _) => coarse_view(v, bv, opts.keep_maps),
-            (Mode::Dense, _) => dense_view(v, bv, opts.keep_maps),
+            (Mode::Coarse, _) => coarse_view(v, &*prepared.pixels(i)?, &bv, opts.keep_maps),
+            (Mode::Dense, _) => dense_view(prepared, i, &bv, opts.keep_maps)?,
             (Mode::Sparse, Some(stage)) => {
-                let out = stage.view(prepared, i, bv, opts, cache, &mut pv.times)?;
+                let out = stage.view(prepared, i, &bv, opts, cache, &mut pv.times)?;
                 progress.advance(1);
                 out
             }
@@ -778,25 +788,43 @@ fn per_view_stage(
 }
 
 /// Coarse mode: the backbone's maps, fused at the backbone's resolution.
-fn coarse_view(v: &Loaded<'_>, bv: &BackboneView, keep_maps: bool) -> ViewOut {
+fn coarse_view(v: &Loaded<'_>, px: &Pixels, bv: &BackboneView, keep_maps: bool) -> ViewOut {
     let (w, h) = (bv.depth.width(), bv.depth.height());
     ViewOut {
         work: Work {
             depth: bv.depth.clone(),
             confidence: bv.confidence.clone(),
             camera: bv.camera.clone(),
-            colors_low: Some(resize_rgb(&v.rgb, w, h)),
+            colors_low: Some(resize_rgb(&px.rgb, w, h)),
         },
         width: w as u32,
         height: h as u32,
         selected: 0,
-        maps: keep_maps.then(|| view_maps(v, bv, None, None, None, bv.depth.clone())),
+        maps: keep_maps.then(|| view_maps(v, px, bv, None, None, None, bv.depth.clone())),
     }
 }
 
 /// Dense mode: the full-resolution sweep's maps as they are.
-fn dense_view(v: &Loaded<'_>, bv: &BackboneView, keep_maps: bool) -> ViewOut {
-    ViewOut {
+fn dense_view(
+    prepared: &Prepared<'_>,
+    i: usize,
+    bv: &BackboneView,
+    keep_maps: bool,
+) -> Result<ViewOut, PipelineError> {
+    let v = &prepared.views[i];
+    let maps = match keep_maps {
+        true => Some(view_maps(
+            v,
+            &*prepared.pixels(i)?,
+            bv,
+            None,
+            None,
+            None,
+            bv.depth.clone(),
+        )),
+        false => None,
+    };
+    Ok(ViewOut {
         work: Work {
             depth: bv.depth.clone(),
             confidence: bv.confidence.clone(),
@@ -806,8 +834,8 @@ fn dense_view(v: &Loaded<'_>, bv: &BackboneView, keep_maps: bool) -> ViewOut {
         width: v.camera.width,
         height: v.camera.height,
         selected: 0,
-        maps: keep_maps.then(|| view_maps(v, bv, None, None, None, bv.depth.clone())),
-    }
+        maps,
+    })
 }
 
 /// Sparse mode's selector and gate.
@@ -833,7 +861,7 @@ impl SparseStage {
         let (w, h) = (v.camera.width as usize, v.camera.height as usize);
         let t = Instant::now();
         let features = prepared
-            .features(i)
+            .features(i)?
             .ok_or(PipelineError::Internal("a prepared view without features"))?;
         let score_low = self.selector.score(&features);
         let score_full = score_low.resize_nearest(w, h);
@@ -861,7 +889,7 @@ impl SparseStage {
                 .and_then(|o| o.as_ref())
             {
                 Some(all) => lookup(all, w, &selected),
-                None => refine_view(&prepared.views, i, sources, bv, &selected, opts)?,
+                None => refine_view(prepared, i, sources, bv, &selected, opts)?,
             };
             times.refine_s += t.elapsed().as_secs_f64();
             let t = Instant::now();
@@ -886,16 +914,18 @@ impl SparseStage {
             }
             times.gate_s += t.elapsed().as_secs_f64();
         }
-        let maps = opts.keep_maps.then(|| {
-            view_maps(
+        let maps = match opts.keep_maps {
+            true => Some(view_maps(
                 v,
+                &*prepared.pixels(i)?,
                 bv,
                 Some(score_low),
                 selected_map,
                 refined_map,
                 depth.clone(),
-            )
-        });
+            )),
+            false => None,
+        };
         Ok(ViewOut {
             work: Work {
                 depth,
@@ -914,7 +944,7 @@ impl SparseStage {
 /// Fuse the views that have a depth map (`works[i]` for loaded view `i`) with the source
 /// views as neighbours; `why_none` says why no view has one.
 fn fuse_works(
-    views: &[Loaded<'_>],
+    prepared: &Prepared<'_>,
     sources: &[Vec<usize>],
     works: &[Option<Work>],
     why_none: impl FnOnce() -> String,
@@ -935,17 +965,28 @@ fn fuse_works(
             why_none()
         )));
     }
+    let views = &prepared.views;
     let neighbours = kept_neighbours(&kept, sources);
+    // the full-resolution colours of the views fused at full resolution (this fusion holds
+    // every view's maps, so their images too)
+    let pixels: Vec<Option<Arc<Pixels>>> = kept
+        .iter()
+        .map(|&(i, w)| match w.colors_low {
+            Some(_) => Ok(None),
+            None => prepared.pixels(i).map(Some),
+        })
+        .collect::<Result<_, _>>()?;
     let fuse_views: Vec<FuseView<'_>> = kept
         .iter()
         .zip(&neighbours)
-        .map(|(&(i, w), n)| FuseView {
+        .zip(&pixels)
+        .map(|((&(i, w), n), px)| FuseView {
             name: &views[i].image.name,
             camera: &w.camera,
             cam_from_world: &views[i].image.cam_from_world,
             depth: &w.depth,
             confidence: Some(&w.confidence),
-            colors: Some(w.colors_low.as_ref().unwrap_or(&views[i].rgb)),
+            colors: w.colors_low.as_ref().or(px.as_ref().map(|p| &p.rgb)),
             neighbours: n,
         })
         .collect();
@@ -963,7 +1004,7 @@ fn fuse_works(
 /// into one cloud in memory: [`fuse_stored_to`] collecting the points, then the voxel
 /// downsampling if asked for. The cloud is bit-identical to [`finish`]'s when the maps are.
 pub fn fuse_stored(
-    scene: &Eth3dScene,
+    scene: &dyn ViewSource,
     opts: &ReconstructOptions,
     maps: &dyn MapSource,
     progress: &dyn Progress,
@@ -1005,7 +1046,7 @@ pub const DEFAULT_MAPS_IN_MEMORY: usize = 6;
 /// before its voxel downsampling, which is the caller's here (`retrofit_fuse::VoxelStream`);
 /// with `opts.fuse_cloud` off nothing is fused.
 pub fn fuse_stored_to(
-    scene: &Eth3dScene,
+    scene: &dyn ViewSource,
     opts: &ReconstructOptions,
     maps: &dyn MapSource,
     progress: &dyn Progress,
@@ -1019,11 +1060,7 @@ pub fn fuse_stored_to(
     let loaded: Vec<Result<Loaded<'_>, String>> = images
         .par_iter()
         .map(|image| {
-            let r = load_view(scene, image, opts).map(|mut v| {
-                v.rgb = Map2::filled(0, 0, [0; 3]);
-                v.gray = Map2::filled(0, 0, 0.0);
-                v
-            });
+            let r = load_view(scene, image, opts).map(|(v, _)| v);
             progress.advance(1);
             r
         })
@@ -1040,7 +1077,7 @@ pub fn fuse_stored_to(
             }
         }
     }
-    let sources = source_indices(&scene.model, &views, opts.num_sources);
+    let sources = source_indices(scene.model(), &views, opts.num_sources);
     let store = |name: &str| {
         let name = name.to_string();
         move |source| PipelineError::Store { view: name, source }
@@ -1109,9 +1146,11 @@ pub fn fuse_stored_to(
                 .into(),
             });
         }
-        let full = load_view(scene, v.image, opts).map_err(|e| PipelineError::Store {
-            view: name.clone(),
-            source: format!("loading its image again for the colours: {e}").into(),
+        let (_, full) = load_pixels(scene, v.image, opts.output_longer_side).map_err(|why| {
+            PipelineError::Reload {
+                view: name.clone(),
+                why,
+            }
         })?;
         let colors = match opts.mode {
             Mode::Coarse => resize_rgb(&full.rgb, w, h),
@@ -1181,8 +1220,7 @@ fn polish_view(
     popts: &retrofit_refine::PolishOptions,
     opts: &ReconstructOptions,
 ) -> Result<(), PipelineError> {
-    let views = &prepared.views;
-    let v = &views[i];
+    let v = &prepared.views[i];
     let (w, h) = (depth.width(), depth.height());
     let mut is_sel = vec![false; w * h];
     for &(c, r) in selected {
@@ -1196,16 +1234,15 @@ fn polish_view(
         .iter()
         .map(|&(c, r)| *depth.get(c as usize, r as usize))
         .collect();
-    fn rv<'v>(v: &'v Loaded<'_>) -> retrofit_refine::RefineView<'v> {
-        retrofit_refine::RefineView {
-            gray: &v.gray,
-            camera: &v.camera,
-            cam_from_world: &v.image.cam_from_world,
-        }
-    }
+    let sources = &prepared.sources[i];
+    let (own, src) = prepared.pixels_with_sources(i, sources)?;
     let input = retrofit_refine::RefineInput {
-        reference: rv(v),
-        sources: prepared.sources[i].iter().map(|&j| rv(&views[j])).collect(),
+        reference: refine_input_view(v, &own),
+        sources: sources
+            .iter()
+            .zip(&src)
+            .map(|(&j, px)| refine_input_view(&prepared.views[j], px))
+            .collect(),
         coarse,
         depth_range: v.depth_range.or(opts.depth_range).unwrap_or((0.1, 100.0)),
         num_coarse_planes: opts.plane_sweep.num_depths,
@@ -1235,24 +1272,22 @@ fn polish_view(
 
 /// Refine the `selected` full-resolution pixels of view `i` against its sources.
 pub(crate) fn refine_view(
-    views: &[Loaded<'_>],
+    prepared: &Prepared<'_>,
     i: usize,
     sources: &[usize],
     coarse: &BackboneView,
     selected: &[(u32, u32)],
     opts: &ReconstructOptions,
 ) -> Result<retrofit_refine::RefineOutput, PipelineError> {
-    fn view<'v>(v: &'v Loaded<'_>) -> retrofit_refine::RefineView<'v> {
-        retrofit_refine::RefineView {
-            gray: &v.gray,
-            camera: &v.camera,
-            cam_from_world: &v.image.cam_from_world,
-        }
-    }
-    let v = &views[i];
+    let v = &prepared.views[i];
+    let (own, src) = prepared.pixels_with_sources(i, sources)?;
     let input = retrofit_refine::RefineInput {
-        reference: view(v),
-        sources: sources.iter().map(|&j| view(&views[j])).collect(),
+        reference: refine_input_view(v, &own),
+        sources: sources
+            .iter()
+            .zip(&src)
+            .map(|(&j, px)| refine_input_view(&prepared.views[j], px))
+            .collect(),
         coarse,
         depth_range: v.depth_range.or(opts.depth_range).unwrap_or((0.1, 100.0)),
         num_coarse_planes: opts.plane_sweep.num_depths,
@@ -1275,6 +1310,15 @@ pub(crate) fn refine_view(
     Ok(out)
 }
 
+/// A view as the refiner reads it: its grey image and calibration at the output resolution.
+fn refine_input_view<'v>(v: &'v Loaded<'_>, px: &'v Pixels) -> retrofit_refine::RefineView<'v> {
+    retrofit_refine::RefineView {
+        gray: &px.gray,
+        camera: &v.camera,
+        cam_from_world: &v.image.cam_from_world,
+    }
+}
+
 fn skipped_report(image: &Image, why: String) -> ViewReport {
     ViewReport {
         name: image.name.clone(),
@@ -1289,6 +1333,7 @@ fn skipped_report(image: &Image, why: String) -> ViewReport {
 
 fn view_maps(
     v: &Loaded<'_>,
+    px: &Pixels,
     bv: &BackboneView,
     score: Option<Map2<f32>>,
     selected: Option<Map2<bool>>,
@@ -1299,7 +1344,7 @@ fn view_maps(
         name: v.image.name.clone(),
         image: v.image.clone(),
         camera: v.camera.clone(),
-        rgb: v.rgb.clone(),
+        rgb: px.rgb.clone(),
         coarse_depth: bv.depth.clone(),
         entropy: bv.entropy.clone(),
         score,
@@ -1310,18 +1355,22 @@ fn view_maps(
 }
 
 /// Every view of `images` loaded in parallel (one "load" progress stage), in order; a view
-/// that fails to load is its reason.
+/// that fails to load is its reason. `keep(view, pixels)` gets each loaded view's pixels.
 fn load_views<'a>(
-    scene: &'a Eth3dScene,
+    scene: &'a dyn ViewSource,
     images: &[&'a Image],
     opts: &ReconstructOptions,
     progress: &dyn Progress,
+    keep: &(dyn Fn(&mut Loaded<'a>, Pixels) + Sync),
 ) -> Vec<Result<Loaded<'a>, String>> {
     progress.stage("load", images.len() as u64);
     let loaded = images
         .par_iter()
         .map(|image| {
-            let r = load_view(scene, image, opts);
+            let r = load_view(scene, image, opts).map(|(mut v, px)| {
+                keep(&mut v, px);
+                v
+            });
             progress.advance(1);
             r
         })
@@ -1330,29 +1379,31 @@ fn load_views<'a>(
     loaded
 }
 
-pub(crate) fn load_view<'a>(
-    scene: &'a Eth3dScene,
-    image: &'a Image,
-    opts: &ReconstructOptions,
-) -> Result<Loaded<'a>, String> {
+/// A view's pixels read from `scene` and checked against its calibration, at the output
+/// resolution (`output_longer_side`, or the image's own), with the camera at that resolution.
+pub(crate) fn load_pixels(
+    scene: &dyn ViewSource,
+    image: &Image,
+    output_longer_side: Option<u32>,
+) -> Result<(Camera, Pixels), String> {
     let camera = scene
-        .model
+        .model()
         .camera_of(image)
         .ok_or_else(|| format!("camera {} is not in cameras.txt", image.camera_id))?;
-    let path = scene.image_path(image);
-    let rgb = retrofit_io::eth3d::read_image_rgb(&path)
-        .map_err(|e| retrofit_core::error_chain(&e).to_string())?;
+    let rgb = scene
+        .load_rgb(image)
+        .map_err(|e| retrofit_core::error_chain(e.as_ref()).to_string())?;
     if rgb.width() != camera.width as usize || rgb.height() != camera.height as usize {
         return Err(format!(
             "image {} is {}x{} but its calibration says {}x{}",
-            path.display(),
+            image.name,
             rgb.width(),
             rgb.height(),
             camera.width,
             camera.height
         ));
     }
-    let (camera, rgb) = match opts.output_longer_side {
+    let (camera, rgb) = match output_longer_side {
         Some(side) if side != camera.width.max(camera.height) => {
             let (w, h) = camera.size_with_longer_side(side);
             (
@@ -1363,35 +1414,60 @@ pub(crate) fn load_view<'a>(
         _ => (camera.clone(), rgb),
     };
     let gray = retrofit_stereo::rgb_to_gray(&rgb);
-    let depth_range = opts
-        .depth_range
-        .or_else(|| retrofit_stereo::depth_range_from_points(&scene.model, image));
-    Ok(Loaded {
-        image,
-        camera,
-        rgb,
-        gray,
-        depth_range,
-    })
+    Ok((camera, Pixels { rgb, gray }))
 }
 
-pub(crate) fn backbone_input(
-    i: usize,
+/// A view loaded: what the run keeps of it ([`Loaded`], without a backbone input yet) and its
+/// pixels.
+pub(crate) fn load_view<'a>(
+    scene: &'a dyn ViewSource,
+    image: &'a Image,
+    opts: &ReconstructOptions,
+) -> Result<(Loaded<'a>, Pixels), String> {
+    let (camera, pixels) = load_pixels(scene, image, opts.output_longer_side)?;
+    let depth_range = opts
+        .depth_range
+        .or_else(|| retrofit_stereo::depth_range_from_points(scene.model(), image));
+    let v = Loaded {
+        image,
+        camera,
+        rgb_low: Map2::filled(0, 0, [0; 3]),
+        depth_range,
+    };
+    Ok((v, pixels))
+}
+
+/// A view's RGB at the backbone's resolution (`full`: the output resolution).
+fn backbone_rgb(
     v: &Loaded<'_>,
-    sources: &[usize],
+    rgb: &Map2<[u8; 3]>,
     opts: &ReconstructOptions,
     full: bool,
-) -> BackboneInput {
+) -> Map2<[u8; 3]> {
     let (w, h) = if full {
         (v.camera.width, v.camera.height)
     } else {
         v.camera.size_with_longer_side(opts.backbone_longer_side)
     };
-    let rgb = resize_rgb(&v.rgb, w as usize, h as usize);
+    resize_rgb(rgb, w as usize, h as usize)
+}
+
+/// View `v`'s backbone input (loaded view `i`); without `pixels`, its image is left empty (a
+/// view the backbone is not to read).
+pub(crate) fn backbone_input(
+    i: usize,
+    v: &Loaded<'_>,
+    sources: &[usize],
+    pixels: bool,
+) -> BackboneInput {
+    let (w, h) = (v.rgb_low.width() as u32, v.rgb_low.height() as u32);
     BackboneInput {
         index: i,
         name: v.image.name.clone(),
-        rgb: rgb_to_f32(&rgb),
+        rgb: match pixels {
+            true => rgb_to_f32(&v.rgb_low),
+            false => Map2::filled(0, 0, [0.0; 3]),
+        },
         camera: Some(v.camera.rescaled(w, h)),
         cam_from_world: Some(v.image.cam_from_world),
         depth_range: v.depth_range,

@@ -4,7 +4,7 @@
 use crate::run::refine_view;
 use crate::{PipelineError, ReconstructOptions};
 use retrofit_core::Map2;
-use retrofit_io::eth3d::Eth3dScene;
+use retrofit_core::ViewSource;
 use retrofit_select::{GateSample, SelectorSample};
 
 /// Samples gathered from one or more scenes.
@@ -28,7 +28,7 @@ fn unit_hash(seed: u64, a: u64, b: u64) -> f64 {
 /// the images' resolution. `per_view` bounds the selector samples drawn from each view (a
 /// seeded subsample of its pixels); every refined pixel with GT becomes a gate sample.
 pub fn collect_training_samples(
-    scene: &Eth3dScene,
+    scene: &dyn ViewSource,
     gt: &[Map2<f32>],
     opts: &ReconstructOptions,
     per_view: usize,
@@ -61,8 +61,9 @@ pub fn collect_training_samples(
     let mut out = TrainingSamples::default();
     for (i, v) in views.iter().enumerate() {
         let bv = prepared
-            .prediction(i)
+            .prediction(i)?
             .map_err(|e| PipelineError::NoUsableView(format!("{}: {e}", v.image.name)))?;
+        let bv = bv.as_ref();
         let (w, h) = (v.camera.width as usize, v.camera.height as usize);
         let gt_v = &gt[i];
         gt_v.check_size(w, h).map_err(|e| {
@@ -70,7 +71,7 @@ pub fn collect_training_samples(
         })?;
         let (wl, hl) = (bv.depth.width(), bv.depth.height());
         let features = prepared
-            .features(i)
+            .features(i)?
             .ok_or(PipelineError::Internal("a prepared view without features"))?;
         let coarse_full = bv.depth.resize_nearest(w, h);
 
@@ -106,7 +107,7 @@ pub fn collect_training_samples(
         if selected.is_empty() || sources[i].is_empty() {
             continue;
         }
-        let refined = refine_view(views, i, &sources[i], bv, &selected, opts)?;
+        let refined = refine_view(&prepared, i, &sources[i], bv, &selected, opts)?;
         let entropy_full = bv.entropy.resize_nearest(w, h);
         for (k, &(c, r)) in selected.iter().enumerate() {
             let (c, r) = (c as usize, r as usize);

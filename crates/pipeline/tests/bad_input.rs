@@ -101,7 +101,10 @@ fn a_view_without_a_usable_source_view_is_named() {
     );
     let o = small_opts();
     let prepared = retrofit_pipeline::prepare(&scene, &o, &NoProgress).expect("prepare");
-    let why = prepared.prediction(0).expect_err("no prediction");
+    let why = prepared
+        .prediction(0)
+        .expect("held in memory")
+        .expect_err("no prediction");
     assert!(why.contains("no usable source view"), "{why}");
     assert_eq!(prepared.image(0).name, name);
     let _ = std::fs::remove_dir_all(&dir);

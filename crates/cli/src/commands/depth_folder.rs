@@ -48,6 +48,15 @@ pub struct DepthArgs {
     /// `retrofit fuse`). Needs --depth-dir.
     #[arg(long, requires = "depth_dir")]
     pub no_fuse: bool,
+    /// Memory budget in GiB (default: 75 % of physical memory, or less where `ulimit` or the
+    /// cgroup allow less). A view that cannot be worked within it is refused before any work,
+    /// with the estimate; the run holds a few views' images, never all (see the README).
+    #[arg(
+        long = "max-memory-gib",
+        visible_alias = "max-memory",
+        value_name = "GIB"
+    )]
+    pub max_memory_gib: Option<f64>,
 }
 
 /// The flags a view's maps depend on, by their long names (`null`: not given). `fuse` replays

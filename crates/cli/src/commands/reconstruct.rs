@@ -59,6 +59,41 @@ fn resolve_shard(depth: &DepthArgs) -> Result<Option<(usize, usize)>> {
     Ok(Some((shard.index(), shard.count())))
 }
 
+/// The memory plan of the run (`retrofit_pipeline::plan_memory`) within `--max-memory-gib`
+/// or the default budget: 75 % of physical memory, or the process's limit where it is lower.
+fn memory_plan(
+    scene: &retrofit_io::eth3d::Eth3dScene,
+    opts: &ReconstructOptions,
+    max_gib: Option<f64>,
+) -> Result<retrofit_pipeline::MemoryPlan> {
+    let (budget, source) = match max_gib {
+        Some(g) => (
+            retrofit_io::sysmem::gib_to_bytes(g)
+                .map_err(|m| anyhow::Error::new(BadInput(format!("--max-memory-gib: {m}"))))?,
+            "--max-memory-gib".to_string(),
+        ),
+        None => match retrofit_io::sysmem::default_budget() {
+            Some(l) => (l.bytes, l.source.to_string()),
+            None => (u64::MAX, "no limit known".to_string()),
+        },
+    };
+    let plan = retrofit_pipeline::plan_memory(&scene.model, opts, budget).map_err(|e| {
+        let hint = format!(
+            "the budget is {source}; give a larger --max-memory-gib or a lower --resolution"
+        );
+        anyhow::Error::new(e).context(BadInput(hint))
+    })?;
+    tracing::debug!(
+        "memory: the largest view {} needs about {:.2} GiB of the budget's {:.2} GiB ({source}); \
+         {} views' images held",
+        plan.largest_view,
+        plan.peak_bytes as f64 / (1u64 << 30) as f64,
+        plan.budget_bytes as f64 / (1u64 << 30) as f64,
+        plan.images_in_memory
+    );
+    Ok(plan)
+}
+
 fn pipeline_error(e: retrofit_pipeline::PipelineError) -> anyhow::Error {
     let what = match flag_hint(&e) {
         Some(hint) => format!("reconstruction failed ({hint})"),
@@ -86,6 +121,8 @@ pub fn reconstruct_scene_with(
     let scene = retrofit_io::eth3d::open_scene(scene_dir, calibration)?;
     with_oracle_depths(&scene, &mut opts)?;
     check_before_work(&scene, &opts, args, out_ply)?;
+    opts.images_in_memory =
+        Some(memory_plan(&scene, &opts, depth.max_memory_gib)?.images_in_memory);
     let (dir, temporary) = match (&depth.depth_dir, out_ply) {
         (Some(d), _) => (d.clone(), false),
         (None, Some(out)) => (depth_folder::temporary_dir(out), true),
@@ -145,9 +182,9 @@ pub fn reconstruct_scene_with(
         }
     } else {
         // the backbone runs only where these views need it (a shard's, a resumed run's); the
-        // source views' coarse depth comes from the folder's cache where another run left it
-        let cache: Option<&dyn retrofit_pipeline::CoarseCache> =
-            (!temporary).then_some(&folder as &dyn retrofit_pipeline::CoarseCache);
+        // source views' coarse depth comes from the folder's cache where another run left it,
+        // and each prediction goes there as soon as it is made, so that the run holds a few
+        let cache: Option<&dyn retrofit_pipeline::CoarseCache> = Some(&folder);
         let prepared =
             retrofit_pipeline::prepare_for(&scene, &opts, &bars, &|n| todo.contains(n), cache)
                 .map_err(pipeline_error)?;

@@ -1,0 +1,28 @@
+//! The views' full-resolution pixels, loaded from the [`ViewSource`] on demand and a few of
+//! them held ([`Lru`]), so that a run holds the images of the views it works on, not of every
+//! view.
+
+use crate::lru::Lru;
+use retrofit_core::{Map2, ViewSource};
+
+/// One view's pixels at the output resolution.
+#[derive(Debug)]
+pub(crate) struct Pixels {
+    pub(crate) rgb: Map2<[u8; 3]>,
+    pub(crate) gray: Map2<f32>,
+}
+
+/// The views' pixels by image id, `capacity` views held at once.
+pub(crate) struct ImageCache<'s> {
+    pub(crate) source: &'s dyn ViewSource,
+    pub(crate) held: Lru<u32, Pixels>,
+}
+
+impl<'s> ImageCache<'s> {
+    pub(crate) fn new(source: &'s dyn ViewSource, capacity: usize) -> Self {
+        Self {
+            source,
+            held: Lru::new(capacity),
+        }
+    }
+}

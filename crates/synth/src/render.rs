@@ -52,23 +52,13 @@ fn ring_of(i: usize, total: usize, rings: usize) -> (usize, usize, usize) {
 /// odd rings so that they fall between the lower ring's.
 pub(crate) fn make_views(opts: &SynthOptions, world_from_scene: &Rigid3) -> Vec<View> {
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xCA3E_0000_0000_0004);
-    let (w, h) = (f64::from(opts.width), f64::from(opts.height));
-    let fx = opts.focal_factor * w;
     let t = Vec3::from(TARGET_IN_SCENE);
     let total = opts.num_views;
     let rings = opts.rings();
     (0..total)
         .map(|i| {
             let (ring, j, n) = ring_of(i, total, rings);
-            let camera = Camera::pinhole(
-                (i + 1) as u32,
-                opts.width,
-                opts.height,
-                fx,
-                fx * 1.0007,
-                0.5 * w * 1.0062,
-                0.5 * h * 0.9954,
-            );
+            let camera = view_camera(i, opts);
             let shift = if ring % 2 == 1 {
                 0.5 * opts.view_step_deg
             } else {
@@ -91,27 +81,54 @@ pub(crate) fn make_views(opts: &SynthOptions, world_from_scene: &Rigid3) -> Vec<
             let dz = height - t.z;
             let rho = (dist * dist - dz * dz).max(0.25).sqrt();
             let centre = Vec3::new(t.x + rho * az.cos(), t.y + rho * az.sin(), height);
-            let target = t + Vec3::new(
-                rng.random_range(-0.1..0.1),
-                rng.random_range(-0.1..0.1),
-                rng.random_range(-0.1..0.1),
-            );
-            let roll = rng.random_range(-2.0f64..2.0).to_radians();
-            let f = (target - centre).normalize();
-            let x = f.cross(&Vec3::z()).normalize();
-            let y = f.cross(&x);
-            let scene_from_cam_rot = Matrix3::from_columns(&[x, y, f])
-                * Rotation3::from_axis_angle(&Vec3::z_axis(), roll).matrix();
-            let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-                scene_from_cam_rot,
-            ));
-            let world_from_cam = world_from_scene.compose(&Rigid3::new(rot, centre));
-            View {
-                camera,
-                cam_from_world: world_from_cam.inverse(),
-            }
+            aimed_view(camera, centre, t, world_from_scene, &mut rng)
         })
         .collect()
+}
+
+/// The pinhole camera of view `i`: `fx = focal_factor · width`, `fy` slightly different and the
+/// principal point slightly off-centre.
+fn view_camera(i: usize, opts: &SynthOptions) -> Camera {
+    let (w, h) = (f64::from(opts.width), f64::from(opts.height));
+    let fx = opts.focal_factor * w;
+    Camera::pinhole(
+        (i + 1) as u32,
+        opts.width,
+        opts.height,
+        fx,
+        fx * 1.0007,
+        0.5 * w * 1.0062,
+        0.5 * h * 0.9954,
+    )
+}
+
+/// A camera at `centre` (scene frame) looking at `t` jittered by up to 10 cm per axis, rolled by
+/// up to 2°, both drawn from `rng` (in that order), posed in the world frame.
+fn aimed_view(
+    camera: Camera,
+    centre: Vec3,
+    t: Vec3,
+    world_from_scene: &Rigid3,
+    rng: &mut ChaCha8Rng,
+) -> View {
+    let target = t + Vec3::new(
+        rng.random_range(-0.1..0.1),
+        rng.random_range(-0.1..0.1),
+        rng.random_range(-0.1..0.1),
+    );
+    let roll = rng.random_range(-2.0f64..2.0).to_radians();
+    let f = (target - centre).normalize();
+    let x = f.cross(&Vec3::z()).normalize();
+    let y = f.cross(&x);
+    let scene_from_cam_rot = Matrix3::from_columns(&[x, y, f])
+        * Rotation3::from_axis_angle(&Vec3::z_axis(), roll).matrix();
+    let rot =
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(scene_from_cam_rot));
+    let world_from_cam = world_from_scene.compose(&Rigid3::new(rot, centre));
+    View {
+        camera,
+        cam_from_world: world_from_cam.inverse(),
+    }
 }
 
 /// What [`render_view`] produces for one view.
@@ -369,28 +386,19 @@ mod tests {
     use super::*;
     use crate::scene::world_from_scene;
 
-    /// The placement before rings existed, kept verbatim as the oracle of "N views on one arc
-    /// are unchanged".
+    /// The placement before rings existed (its azimuths and heights kept verbatim; the camera
+    /// and the aiming are [`view_camera`] and [`aimed_view`]), as the oracle of "N views on one
+    /// arc are unchanged".
     fn make_views_single_arc_as_before(
         opts: &SynthOptions,
         world_from_scene: &Rigid3,
     ) -> Vec<View> {
         let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xCA3E_0000_0000_0004);
-        let (w, h) = (f64::from(opts.width), f64::from(opts.height));
-        let fx = opts.focal_factor * w;
         let t = Vec3::from(TARGET_IN_SCENE);
         let n = opts.num_views;
         (0..n)
             .map(|i| {
-                let camera = Camera::pinhole(
-                    (i + 1) as u32,
-                    opts.width,
-                    opts.height,
-                    fx,
-                    fx * 1.0007,
-                    0.5 * w * 1.0062,
-                    0.5 * h * 0.9954,
-                );
+                let camera = view_camera(i, opts);
                 let az = (-90.0
                     + (i as f64 - (n as f64 - 1.0) / 2.0) * opts.view_step_deg
                     + rng.random_range(-1.5..1.5))
@@ -400,25 +408,7 @@ mod tests {
                 let dz = height - t.z;
                 let rho = (dist * dist - dz * dz).max(0.25).sqrt();
                 let centre = Vec3::new(t.x + rho * az.cos(), t.y + rho * az.sin(), height);
-                let target = t + Vec3::new(
-                    rng.random_range(-0.1..0.1),
-                    rng.random_range(-0.1..0.1),
-                    rng.random_range(-0.1..0.1),
-                );
-                let roll = rng.random_range(-2.0f64..2.0).to_radians();
-                let f = (target - centre).normalize();
-                let x = f.cross(&Vec3::z()).normalize();
-                let y = f.cross(&x);
-                let scene_from_cam_rot = Matrix3::from_columns(&[x, y, f])
-                    * Rotation3::from_axis_angle(&Vec3::z_axis(), roll).matrix();
-                let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-                    scene_from_cam_rot,
-                ));
-                let world_from_cam = world_from_scene.compose(&Rigid3::new(rot, centre));
-                View {
-                    camera,
-                    cam_from_world: world_from_cam.inverse(),
-                }
+                aimed_view(camera, centre, t, world_from_scene, &mut rng)
             })
             .collect()
     }

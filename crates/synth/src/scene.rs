@@ -101,38 +101,24 @@ pub(crate) fn build(preset: Preset, seed: u64) -> Result<Layout, SynthError> {
     match preset {
         Preset::ThinStructures => {
             walls(&mut b, &mut pal, &mut rng, true);
-            let m = pal.material(
-                [0.15, 0.25, 0.45],
-                [0.75, 0.85, 0.95],
-                Pattern::Checker { cell: 0.08 },
-                0.3,
-            );
-            b.cuboid(
-                ObjectKind::Box,
-                "box1",
-                v(-1.0 + j(&mut rng, 0.1), 1.1, 0.3),
-                v(0.35, 0.3, 0.3),
-                0.35 + j(&mut rng, 0.1),
-                m,
-            );
-            let m = pal.material([0.45, 0.2, 0.12], [0.95, 0.75, 0.55], Pattern::Noise, 0.3);
-            b.cuboid(
-                ObjectKind::Box,
-                "box2",
-                v(1.0 + j(&mut rng, 0.1), 1.5, 0.45),
-                v(0.3, 0.4, 0.45),
-                -0.25 + j(&mut rng, 0.1),
-                m,
-            );
-            let m = pal.material(
-                [0.2, 0.35, 0.15],
-                [0.8, 0.95, 0.6],
-                Pattern::Stripes {
-                    period: 0.05,
-                    axis: 2,
+            let specs = [
+                BoxSpec {
+                    centre: v(-1.0 + j(&mut rng, 0.1), 1.1, 0.3),
+                    half: v(0.35, 0.3, 0.3),
+                    yaw: 0.35 + j(&mut rng, 0.1),
+                    colours: ([0.15, 0.25, 0.45], [0.75, 0.85, 0.95]),
+                    pattern: Pattern::Checker { cell: 0.08 },
                 },
-                0.25,
-            );
+                BoxSpec {
+                    centre: v(1.0 + j(&mut rng, 0.1), 1.5, 0.45),
+                    half: v(0.3, 0.4, 0.45),
+                    yaw: -0.25 + j(&mut rng, 0.1),
+                    colours: ([0.45, 0.2, 0.12], [0.95, 0.75, 0.55]),
+                    pattern: Pattern::Noise,
+                },
+            ];
+            boxes(&mut b, &mut pal, &specs);
+            let m = pal.material([0.2, 0.35, 0.15], [0.8, 0.95, 0.6], stripes(0.05, 2), 0.25);
             b.sphere("sphere", v(0.05 + j(&mut rng, 0.05), 1.2, 0.35), 0.35, m);
 
             // three poles of 12–20 mm
@@ -143,15 +129,7 @@ pub(crate) fn build(preset: Preset, seed: u64) -> Result<Layout, SynthError> {
                 let h = 1.55 + 0.15 * k as f64 + j(&mut rng, 0.05);
                 let base = v(x + j(&mut rng, 0.05), y + j(&mut rng, 0.05), 0.0);
                 let top = base + v(j(&mut rng, 0.02), j(&mut rng, 0.02), h);
-                let m = pal.material(
-                    [0.05, 0.05, 0.08],
-                    [0.55, 0.5, 0.45],
-                    Pattern::Stripes {
-                        period: 0.04,
-                        axis: 2,
-                    },
-                    0.1,
-                );
+                let m = pal.material([0.05, 0.05, 0.08], [0.55, 0.5, 0.45], stripes(0.04, 2), 0.1);
                 b.tube(
                     ObjectKind::Pole,
                     &format!("pole{}", k + 1),
@@ -192,15 +170,7 @@ pub(crate) fn build(preset: Preset, seed: u64) -> Result<Layout, SynthError> {
                 -0.9 + j(&mut rng, 0.05),
                 -0.1 + j(&mut rng, 0.05),
             );
-            let mrail = pal.material(
-                [0.5, 0.1, 0.05],
-                [0.95, 0.9, 0.85],
-                Pattern::Stripes {
-                    period: 0.06,
-                    axis: 0,
-                },
-                0.1,
-            );
+            let mrail = pal.material([0.5, 0.1, 0.05], [0.95, 0.9, 0.85], stripes(0.06, 0), 0.1);
             for k in 0..3 {
                 let x = x0 + (x1 - x0) * k as f64 / 2.0;
                 b.tube(
@@ -254,25 +224,24 @@ pub(crate) fn build(preset: Preset, seed: u64) -> Result<Layout, SynthError> {
                     [0.95, 0.9, 0.6],
                 ),
             ];
-            for (k, (c, h, dark, light)) in specs.iter().enumerate() {
-                let pattern = if k % 2 == 0 {
-                    Pattern::Checker {
-                        cell: 0.06 + 0.02 * k as f64,
-                    }
-                } else {
-                    Pattern::Noise
-                };
-                let m = pal.material(*dark, *light, pattern, 0.3);
-                let c = c + v(j(&mut rng, 0.08), j(&mut rng, 0.08), 0.0);
-                b.cuboid(
-                    ObjectKind::Box,
-                    &format!("box{}", k + 1),
-                    c,
-                    *h,
-                    0.6 * k as f64 - 0.4 + j(&mut rng, 0.1),
-                    m,
-                );
-            }
+            let specs: Vec<BoxSpec> = specs
+                .iter()
+                .enumerate()
+                .map(|(k, (c, h, dark, light))| BoxSpec {
+                    centre: c + v(j(&mut rng, 0.08), j(&mut rng, 0.08), 0.0),
+                    half: *h,
+                    yaw: 0.6 * k as f64 - 0.4 + j(&mut rng, 0.1),
+                    colours: (*dark, *light),
+                    pattern: if k % 2 == 0 {
+                        Pattern::Checker {
+                            cell: 0.06 + 0.02 * k as f64,
+                        }
+                    } else {
+                        Pattern::Noise
+                    },
+                })
+                .collect();
+            boxes(&mut b, &mut pal, &specs);
         }
         Preset::Planes => {
             walls(&mut b, &mut pal, &mut rng, false);
@@ -305,30 +274,71 @@ pub(crate) fn build(preset: Preset, seed: u64) -> Result<Layout, SynthError> {
     })
 }
 
-fn walls(b: &mut MeshBuilder, pal: &mut Palette, rng: &mut ChaCha8Rng, side: bool) {
-    let m = pal.material(
-        [0.3, 0.28, 0.3],
-        [0.95, 0.9, 0.85],
-        Pattern::Checker { cell: 0.2 },
-        0.6,
-    );
-    b.cuboid(
-        ObjectKind::Wall,
-        "back_wall",
-        v(j(rng, 0.1), 2.6, 1.3),
-        v(3.5, 0.05, 1.3),
-        0.0,
-        m,
-    );
-    if side {
-        let m = pal.material([0.35, 0.3, 0.2], [0.9, 0.95, 0.8], Pattern::Noise, 0.6);
+/// A box of the scene: centre, half extents and yaw (radians) in the scene frame, and its
+/// material's dark and light colours and pattern.
+struct BoxSpec {
+    centre: Vec3,
+    half: Vec3,
+    yaw: f64,
+    colours: ([f32; 3], [f32; 3]),
+    pattern: Pattern,
+}
+
+/// The boxes `box1`, `box2`, … of `specs`, in that order, their textures' wavelengths up to
+/// 0.3 m.
+fn boxes(b: &mut MeshBuilder, pal: &mut Palette, specs: &[BoxSpec]) {
+    for (k, s) in specs.iter().enumerate() {
+        let m = pal.material(s.colours.0, s.colours.1, s.pattern, 0.3);
         b.cuboid(
-            ObjectKind::Wall,
-            "side_wall",
-            v(2.6, 1.2, 1.1),
-            v(0.05, 1.4, 1.1),
-            0.0,
+            ObjectKind::Box,
+            &format!("box{}", k + 1),
+            s.centre,
+            s.half,
+            s.yaw,
             m,
         );
     }
+}
+
+/// Bands of `period` metres along scene axis `axis`.
+fn stripes(period: f64, axis: usize) -> Pattern {
+    Pattern::Stripes { period, axis }
+}
+
+fn walls(b: &mut MeshBuilder, pal: &mut Palette, rng: &mut ChaCha8Rng, side: bool) {
+    let back = (v(j(rng, 0.1), 2.6, 1.3), v(3.5, 0.05, 1.3));
+    let checker = Pattern::Checker { cell: 0.2 };
+    wall(
+        b,
+        pal,
+        "back_wall",
+        back,
+        ([0.3, 0.28, 0.3], [0.95, 0.9, 0.85]),
+        checker,
+    );
+    if side {
+        let side = (v(2.6, 1.2, 1.1), v(0.05, 1.4, 1.1));
+        wall(
+            b,
+            pal,
+            "side_wall",
+            side,
+            ([0.35, 0.3, 0.2], [0.9, 0.95, 0.8]),
+            Pattern::Noise,
+        );
+    }
+}
+
+/// A wall `name`: an axis-aligned box of (centre, half extents) in the scene frame, its
+/// material of (dark, light) colours and `pattern` up to 0.6 m wavelength.
+fn wall(
+    b: &mut MeshBuilder,
+    pal: &mut Palette,
+    name: &str,
+    (centre, half): (Vec3, Vec3),
+    (dark, light): ([f32; 3], [f32; 3]),
+    pattern: Pattern,
+) {
+    let m = pal.material(dark, light, pattern, 0.6);
+    b.cuboid(ObjectKind::Wall, name, centre, half, 0.0, m);
 }

@@ -36,6 +36,7 @@ use retrofit_core::Map2;
 use retrofit_eval::{Eth3dOptions, GtScan, NnOptions};
 use retrofit_pipeline::{Mode, NoProgress, Prepared, ReconstructOptions, Reconstruction};
 use retrofit_select::{FusionMode, SelectorKind};
+use retrofit_viz::plot::draw_curves;
 use serde_json::{Value, json};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -958,28 +959,19 @@ fn plot_curves(dir: &Path, r: &Value, fractions: &[f64]) -> Result<()> {
                 .y_label_area_size(48)
                 .build_cartesian_2d(0.0..xmax, ylo..1.05f64)?;
             chart.configure_mesh().x_desc("selected fraction").draw()?;
-            for (c, colour) in curves.iter().zip(colours.iter().cycle()) {
-                let pts: Vec<(f64, f64)> = c["points"]
-                    .as_array()
-                    .into_iter()
-                    .flatten()
-                    .filter_map(|p| Some((p["fraction"].as_f64()?, p[key].as_f64()?)))
-                    .collect();
-                let name = c["selector"].as_str().unwrap_or("").to_string();
-                chart
-                    .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))?
-                    .label(name)
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-                    });
-                chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, colour.filled())))?;
-            }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::LowerRight)
-                .draw()?;
+            let series = curves
+                .iter()
+                .zip(colours.iter().cycle())
+                .map(|(c, colour)| {
+                    let pts: Vec<(f64, f64)> = c["points"]
+                        .as_array()
+                        .into_iter()
+                        .flatten()
+                        .filter_map(|p| Some((p["fraction"].as_f64()?, p[key].as_f64()?)))
+                        .collect();
+                    (c["selector"].as_str().unwrap_or(""), pts, *colour)
+                });
+            draw_curves(&mut chart, series, 3)?;
             root.present()?;
             Ok(())
         };

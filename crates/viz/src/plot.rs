@@ -95,7 +95,42 @@ impl ValueFormatter<f64> for ToleranceAxis {
     }
 }
 
-type DrawResult = Result<(), Box<dyn std::error::Error>>;
+/// What the drawing helpers return: plotters' errors, boxed.
+pub type DrawResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Named curves on `chart`, each a 2 px line with a dot of radius `dot` pixels at every point,
+/// and their legend in the lower right corner on a translucent white background.
+pub fn draw_curves<'a, 'n, DB, X, Y>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
+    curves: impl IntoIterator<Item = (&'n str, Vec<(f64, f64)>, RGBColor)>,
+    dot: i32,
+) -> DrawResult
+where
+    DB: DrawingBackend + 'a,
+    DB::ErrorType: 'static,
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
+    for (name, pts, colour) in curves {
+        chart
+            .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))?
+            .label(name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+        chart.draw_series(
+            pts.into_iter()
+                .map(|p| Circle::new(p, dot, colour.filled())),
+        )?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()?;
+    Ok(())
+}
 
 fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &Curves) -> DrawResult
 where
@@ -117,11 +152,12 @@ where
         .y_desc("score")
         .y_label_formatter(&|v| format!("{v:.1}"))
         .draw()?;
-    for (name, ys, colour) in [
-        ("accuracy (precision)", &c.precision, &BLUE),
-        ("completeness (recall)", &c.recall, &RED),
-        ("F1", &c.f1, &BLACK),
-    ] {
+    let curves = [
+        ("accuracy (precision)", &c.precision, BLUE),
+        ("completeness (recall)", &c.recall, RED),
+        ("F1", &c.f1, BLACK),
+    ]
+    .map(|(name, ys, colour)| {
         let pts: Vec<(f64, f64)> = c
             .tolerances
             .iter()
@@ -129,20 +165,9 @@ where
             .zip(ys.iter().copied())
             .filter(|(t, y)| t.is_finite() && *t > 0.0 && y.is_finite())
             .collect();
-        chart
-            .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))?
-            .label(name)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-            });
-        chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 4, colour.filled())))?;
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::LowerRight)
-        .draw()?;
+        (name, pts, colour)
+    });
+    draw_curves(&mut chart, curves, 4)?;
     root.present()?;
     Ok(())
 }

@@ -248,13 +248,11 @@ fn neighbours_of(i: usize, list: &[usize], n: usize) -> Vec<usize> {
     nbrs
 }
 
-/// Fuse seed view `i` (every view in `nbrs` prepared with its maps) and append its points to
-/// `cloud`; `pose(j)` is view `j`'s `cam_from_world`.
-#[allow(clippy::too_many_arguments)]
-fn fuse_seed_view<'p>(
+/// Fuse seed view `i` of `views` (every view in `nbrs` prepared with its maps) and append its
+/// points to `cloud`.
+fn fuse_seed_view(
     prepared: &[Prepared<'_>],
-    pose: impl Fn(usize) -> &'p Rigid3,
-    name: &str,
+    views: &[impl ViewMeta],
     i: usize,
     nbrs: &[usize],
     opts: &FuseOptions,
@@ -265,7 +263,9 @@ fn fuse_seed_view<'p>(
     let pairs: Vec<Pair> = nbrs
         .iter()
         .map(|&j| {
-            let j_from_i = pose(j).compose(&pose(i).inverse());
+            let j_from_i = views[j]
+                .cam_from_world()
+                .compose(&views[i].cam_from_world().inverse());
             Pair::new(j, &seed.k, &prepared[j].k, &j_from_i)
         })
         .collect();
@@ -286,7 +286,7 @@ fn fuse_seed_view<'p>(
         .collect();
 
     let mut vs = ViewFuseStats {
-        name: name.to_string(),
+        name: views[i].name().to_string(),
         valid_pixels,
         ..Default::default()
     };
@@ -331,16 +331,7 @@ pub fn fuse(views: &[FuseView<'_>], opts: &FuseOptions) -> Result<FusedCloud, Fu
     let mut cloud = FusedCloud::default();
     for i in 0..n {
         let nbrs = neighbours_of(i, views[i].neighbours, n);
-        let vs = fuse_seed_view(
-            &prepared,
-            |j| views[j].cam_from_world,
-            views[i].name,
-            i,
-            &nbrs,
-            opts,
-            any_colors,
-            &mut cloud,
-        );
+        let vs = fuse_seed_view(&prepared, views, i, &nbrs, opts, any_colors, &mut cloud);
         cloud.stats.views.push(vs);
     }
     cloud.stats.fused_points = cloud.positions.len();
@@ -368,6 +359,48 @@ pub struct StreamView<'a> {
     pub neighbours: &'a [usize],
     /// Whether its loaded maps have colours.
     pub has_colors: bool,
+}
+
+impl<'a> StreamView<'a> {
+    /// The view with its loaded maps, as [`fuse`] takes it.
+    fn with_maps<'m>(&self, m: &'m LoadedMaps) -> FuseView<'m>
+    where
+        'a: 'm,
+    {
+        FuseView {
+            name: self.name,
+            camera: self.camera,
+            cam_from_world: self.cam_from_world,
+            depth: &m.depth,
+            confidence: m.confidence.as_ref(),
+            colors: m.colors.as_ref(),
+            neighbours: self.neighbours,
+        }
+    }
+}
+
+/// What fusing a seed view needs of the views besides their maps.
+trait ViewMeta {
+    fn name(&self) -> &str;
+    fn cam_from_world(&self) -> &Rigid3;
+}
+
+impl ViewMeta for FuseView<'_> {
+    fn name(&self) -> &str {
+        self.name
+    }
+    fn cam_from_world(&self) -> &Rigid3 {
+        self.cam_from_world
+    }
+}
+
+impl ViewMeta for StreamView<'_> {
+    fn name(&self) -> &str {
+        self.name
+    }
+    fn cam_from_world(&self) -> &Rigid3 {
+        self.cam_from_world
+    }
 }
 
 /// A view's maps, loaded on demand by [`fuse_stream`] (sizes as in [`FuseView`]).
@@ -424,38 +457,14 @@ pub fn fuse_stream<E: From<FuseError>>(
             }
             let m = load(j)?;
             let v = &views[j];
-            check_view(
-                j,
-                &FuseView {
-                    name: v.name,
-                    camera: v.camera,
-                    cam_from_world: v.cam_from_world,
-                    depth: &m.depth,
-                    confidence: m.confidence.as_ref(),
-                    colors: m.colors.as_ref(),
-                    neighbours: v.neighbours,
-                },
-                n,
-            )?;
+            check_view(j, &v.with_maps(&m), n)?;
             loaded[j] = Some(m);
         }
         let prepared: Vec<Prepared<'_>> = (0..n)
             .map(|j| {
                 let v = &views[j];
                 match &loaded[j] {
-                    Some(m) => prepare(
-                        &FuseView {
-                            name: v.name,
-                            camera: v.camera,
-                            cam_from_world: v.cam_from_world,
-                            depth: &m.depth,
-                            confidence: m.confidence.as_ref(),
-                            colors: m.colors.as_ref(),
-                            neighbours: v.neighbours,
-                        },
-                        &used[j],
-                        opts,
-                    ),
+                    Some(m) => prepare(&v.with_maps(m), &used[j], opts),
                     // never read: only the seed and its neighbours are
                     None => Prepared {
                         k: intrinsics(v.camera),
@@ -470,16 +479,7 @@ pub fn fuse_stream<E: From<FuseError>>(
             })
             .collect();
         let mut part = FusedCloud::default();
-        let vs = fuse_seed_view(
-            &prepared,
-            |j| views[j].cam_from_world,
-            views[i].name,
-            i,
-            &nbrs,
-            opts,
-            any_colors,
-            &mut part,
-        );
+        let vs = fuse_seed_view(&prepared, views, i, &nbrs, opts, any_colors, &mut part);
         drop(prepared);
         stats.fused_points += part.positions.len();
         stats.views.push(vs);

@@ -60,26 +60,32 @@ pub enum SelectError {
     Core(#[from] retrofit_core::CoreError),
 }
 
-/// Logistic sigmoid.
-#[inline]
-pub(crate) fn sigmoid(z: f32) -> f32 {
-    if z >= 0.0 {
-        1.0 / (1.0 + (-z).exp())
-    } else {
-        let e = z.exp();
-        e / (1.0 + e)
-    }
+/// The logistic sigmoid `$name` for `$t`, in the form that does not overflow for either sign.
+macro_rules! logistic {
+    ($(#[$doc:meta])* $name:ident, $t:ty) => {
+        $(#[$doc])*
+        #[inline]
+        pub(crate) fn $name(z: $t) -> $t {
+            if z >= 0.0 {
+                1.0 / (1.0 + (-z).exp())
+            } else {
+                let e = z.exp();
+                e / (1.0 + e)
+            }
+        }
+    };
 }
 
-#[inline]
-pub(crate) fn sigmoid64(z: f64) -> f64 {
-    if z >= 0.0 {
-        1.0 / (1.0 + (-z).exp())
-    } else {
-        let e = z.exp();
-        e / (1.0 + e)
-    }
-}
+logistic!(
+    /// Logistic sigmoid.
+    sigmoid,
+    f32
+);
+logistic!(
+    /// Logistic sigmoid in `f64`.
+    sigmoid64,
+    f64
+);
 
 /// SplitMix64: a seeded, stateless hash used for per-pixel random keys (Random selector), so a
 /// pixel's key depends only on `(seed, index)`.

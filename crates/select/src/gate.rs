@@ -177,13 +177,7 @@ impl Gate {
     /// The coarse weight `w` in [0, 1]. If the refined depth is not finite and positive, 1
     /// (keep the coarse one); else if the coarse one is not, 0.
     pub fn weight(&self, coarse: f32, refined: f32, h_coarse: f32, h_refined: f32) -> f32 {
-        if !valid_depth(refined) {
-            return 1.0;
-        }
-        if !valid_depth(coarse) {
-            return 0.0;
-        }
-        sigmoid(self.logit(&Self::inputs(coarse, refined, h_coarse, h_refined)))
+        self.mode_weight(FusionMode::Gated, coarse, refined, h_coarse, h_refined)
     }
 
     /// The coarse weight of `mode` (invalid depths as in [`Gate::weight`]).
@@ -208,7 +202,9 @@ impl Gate {
                 let (hc, hr) = (h(h_coarse), h(h_refined));
                 if hc + hr <= 0.0 { 0.5 } else { hr / (hc + hr) }
             }
-            FusionMode::Gated => self.weight(coarse, refined, h_coarse, h_refined),
+            FusionMode::Gated => {
+                sigmoid(self.logit(&Self::inputs(coarse, refined, h_coarse, h_refined)))
+            }
         }
     }
 

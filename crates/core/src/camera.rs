@@ -122,14 +122,8 @@ impl Camera {
             CameraModel::Pinhole => (params[0], params[1], params[2], params[3]),
         };
         let cam = Self {
-            id,
             model,
-            width,
-            height,
-            fx,
-            fy,
-            cx,
-            cy,
+            ..Self::pinhole(id, width, height, fx, fy, cx, cy)
         };
         cam.validate()?;
         Ok(cam)

@@ -853,6 +853,29 @@ fn read_list_count(
     Ok(c as u64)
 }
 
+/// Walk record `record` of binary element `el` (big-endian if `big`) property by property:
+/// `scalar(r, offset, i, s)` reads or skips scalar property `i`; a list property's items are
+/// skipped after its count. `what` names the record in errors.
+fn walk_record<R: Read>(
+    path: &Path,
+    r: &mut R,
+    offset: &mut u64,
+    (el, record, big): (&Element, u64, bool),
+    what: &str,
+    mut scalar: impl FnMut(&mut R, &mut u64, usize, Scalar) -> Result<()>,
+) -> Result<()> {
+    for (i, p) in el.props.iter().enumerate() {
+        match p.kind {
+            PropKind::Scalar(s) => scalar(r, offset, i, s)?,
+            PropKind::List { count, item } => {
+                let c = read_list_count(path, r, offset, count, (el, p, record), big)?;
+                skip_bytes(path, r, c * item.size() as u64, offset, what)?;
+            }
+        }
+    }
+    Ok(())
+}
+
 fn skip_bytes(path: &Path, r: &mut impl Read, n: u64, offset: &mut u64, what: &str) -> Result<()> {
     let copied = std::io::copy(&mut r.by_ref().take(n), &mut std::io::sink())
         .map_err(|e| IoError::io(path, e))?;
@@ -884,27 +907,10 @@ fn skip_binary_element(
         );
     }
     for record in 0..el.count {
-        for p in &el.props {
-            match p.kind {
-                PropKind::Scalar(s) => skip_bytes(
-                    path,
-                    r,
-                    s.size() as u64,
-                    offset,
-                    &format!("element {} record {record}", el.name),
-                )?,
-                PropKind::List { count, item } => {
-                    let c = read_list_count(path, r, offset, count, (el, p, record), big)?;
-                    skip_bytes(
-                        path,
-                        r,
-                        c * item.size() as u64,
-                        offset,
-                        &format!("element {} record {record}", el.name),
-                    )?;
-                }
-            }
-        }
+        let what = format!("element {} record {record}", el.name);
+        walk_record(path, r, offset, (el, record, big), &what, |r, at, _, s| {
+            skip_bytes(path, r, s.size() as u64, at, &what)
+        })?;
     }
     Ok(())
 }
@@ -923,30 +929,12 @@ fn read_binary_vertices_with_lists(
     let mut values = vec![0f64; el.props.len()];
     let mut b = [0u8; 8];
     for record in 0..el.count {
-        for (i, p) in el.props.iter().enumerate() {
-            match p.kind {
-                PropKind::Scalar(s) => {
-                    read_exact_at(
-                        path,
-                        r,
-                        &mut b[..s.size()],
-                        offset,
-                        &format!("vertex {record}"),
-                    )?;
-                    values[i] = s.decode(&b, big);
-                }
-                PropKind::List { count, item } => {
-                    let c = read_list_count(path, r, offset, count, (el, p, record), big)?;
-                    skip_bytes(
-                        path,
-                        r,
-                        c * item.size() as u64,
-                        offset,
-                        &format!("vertex {record}"),
-                    )?;
-                }
-            }
-        }
+        let what = format!("vertex {record}");
+        walk_record(path, r, offset, (el, record, big), &what, |r, at, i, s| {
+            read_exact_at(path, r, &mut b[..s.size()], at, &what)?;
+            values[i] = s.decode(&b, big);
+            Ok(())
+        })?;
         sink.push_values(|i| values[i]);
     }
     Ok(sink.cloud)

@@ -40,26 +40,13 @@ impl ResizePlan {
         target_width: usize,
         patch: usize,
     ) -> Result<Self, OnnxError> {
-        check_sizes(input_w, input_h, target_width, patch)?;
-        let rh = py_round(input_h as f64 * (target_width as f64 / input_w as f64) / patch as f64)
-            as usize
-            * patch;
-        let rh = rh.max(patch);
-        let (model_h, crop_top) = if rh > target_width {
-            (target_width, (rh - target_width) / 2)
-        } else {
-            (rh, 0)
-        };
-        Ok(Self {
-            input_w,
-            input_h,
-            resized_w: target_width,
-            resized_h: rh,
-            crop_left: 0,
-            crop_top,
-            model_w: target_width,
-            model_h,
-        })
+        let rh = rounded_height(input_w, input_h, target_width, patch)?.max(patch);
+        Ok(Self::centre_cropped(
+            (input_w, input_h),
+            target_width,
+            rh,
+            rh.min(target_width),
+        ))
     }
 
     /// The plan for a model with a fixed `model_h × model_w` input: resize to width `model_w`
@@ -73,13 +60,10 @@ impl ResizePlan {
         model_w: usize,
         patch: usize,
     ) -> Result<Self, OnnxError> {
-        check_sizes(input_w, input_h, model_w, patch)?;
+        let mut rh = rounded_height(input_w, input_h, model_w, patch)?;
         if model_h == 0 {
             return Err(OnnxError::Input("model height is 0".into()));
         }
-        let mut rh = py_round(input_h as f64 * (model_w as f64 / input_w as f64) / patch as f64)
-            as usize
-            * patch;
         if rh < model_h {
             let natural = input_h as f64 * model_w as f64 / input_w as f64;
             let stretch = model_h as f64 / natural;
@@ -91,16 +75,32 @@ impl ResizePlan {
             }
             rh = model_h;
         }
-        Ok(Self {
+        Ok(Self::centre_cropped(
+            (input_w, input_h),
+            model_w,
+            rh,
+            model_h,
+        ))
+    }
+
+    /// Resized to `width × resized_h`, then the centre `model_h` rows kept (`model_h ≤
+    /// resized_h`).
+    fn centre_cropped(
+        (input_w, input_h): (usize, usize),
+        width: usize,
+        resized_h: usize,
+        model_h: usize,
+    ) -> Self {
+        Self {
             input_w,
             input_h,
-            resized_w: model_w,
-            resized_h: rh,
+            resized_w: width,
+            resized_h,
             crop_left: 0,
-            crop_top: (rh - model_h) / 2,
-            model_w,
+            crop_top: (resized_h - model_h) / 2,
+            model_w: width,
             model_h,
-        })
+        }
     }
 
     /// Horizontal and vertical resize factors (resized / input).
@@ -171,12 +171,15 @@ impl ResizePlan {
     }
 }
 
-fn check_sizes(
+/// The height of an `input_w × input_h` image resized to width `target_w`, rounded (ties to
+/// even) to a multiple of `patch`, as VGGT's preprocessing does; an error for an empty image
+/// or a zero width or patch size.
+fn rounded_height(
     input_w: usize,
     input_h: usize,
     target_w: usize,
     patch: usize,
-) -> Result<(), OnnxError> {
+) -> Result<usize, OnnxError> {
     if input_w == 0 || input_h == 0 {
         return Err(OnnxError::Input(format!(
             "image size {input_w}x{input_h} is empty"
@@ -187,7 +190,10 @@ fn check_sizes(
             "target width ({target_w}) and patch size ({patch}) must be positive"
         )));
     }
-    Ok(())
+    Ok(
+        py_round(input_h as f64 * (target_w as f64 / input_w as f64) / patch as f64) as usize
+            * patch,
+    )
 }
 
 /// VGGT's intrinsics from the field of view at model resolution `w × h`, in COLMAP's convention.

@@ -101,16 +101,11 @@ impl Backbone for OracleBackbone {
         views: &[BackboneInput],
         done: &(dyn Fn(u64) + Sync),
     ) -> Result<Vec<ViewPrediction>, BackboneError> {
-        if self.depths.0.is_empty() {
-            return Err("the oracle backbone was given no GT depth maps".into());
-        }
-        Ok(views
-            .iter()
-            .map(|v| {
-                let r = self.predict_view(v);
-                done(1);
-                r
-            })
+        let every = vec![true; views.len()];
+        Ok(self
+            .predict_some(views, &every, done)?
+            .into_iter()
+            .flatten()
             .collect())
     }
 

@@ -194,16 +194,22 @@ wait_for() { # job ids...: until none is pending or running, at most $timeout_s
   done
 }
 job_state() { scontrol show job "$1" 2>/dev/null | tr ' ' '\n' | sed -n 's/^JobState=//p' | sort -u | tr '\n' ' '; }
+submit_pair() { # SCRIPT ARGS...: SCRIPT's array job and its dependent job, submitted from $tmp;
+  # waits for both and checks that both completed
+  local script=$1 array dependent j s
+  shift
+  read -r array dependent < <(cd "$tmp" && bash "$repo/scripts/slurm/$script" "$@")
+  [ -n "${dependent:-}" ] || die "$script submitted no jobs"
+  wait_for "$array" "$dependent"
+  for j in "$array" "$dependent"; do
+    s=$(job_state "$j")
+    [ "$s" = "COMPLETED " ] || die "job $j ended $s"
+  done
+}
 
 say "submitting the benchmark: 3 shards + the dependent merge"
 t_slurm=$SECONDS
-read -r array merge < <(cd "$tmp" && bash "$repo/scripts/slurm/submit-bench.sh" MANIFEST.toml sharded 3)
-[ -n "${merge:-}" ] || die "submit-bench.sh submitted no jobs"
-wait_for "$array" "$merge"
-for j in "$array" "$merge"; do
-  s=$(job_state "$j")
-  [ "$s" = "COMPLETED " ] || die "job $j ended $s"
-done
+submit_pair submit-bench.sh MANIFEST.toml sharded 3
 say "Slurm run done in $((SECONDS - t_slurm)) s"
 
 # --- 4. the same in one process --------------------------------------------------------------
@@ -228,14 +234,7 @@ grep -q "Benchmark leaderboard" "$tmp"/sharded/slurm-merge-*.out || die "the mer
 # --- 6. a sharded reconstruction ------------------------------------------------------------
 say "submitting a reconstruction: 3 shards over the views + the dependent fuse"
 t_slurm=$SECONDS
-read -r array fuse < <(cd "$tmp" && bash "$repo/scripts/slurm/submit-reconstruct.sh" \
-  scenes/thin depth cloud.ply 3 --backbone-resolution 160)
-[ -n "${fuse:-}" ] || die "submit-reconstruct.sh submitted no jobs"
-wait_for "$array" "$fuse"
-for j in "$array" "$fuse"; do
-  s=$(job_state "$j")
-  [ "$s" = "COMPLETED " ] || die "job $j ended $s"
-done
+submit_pair submit-reconstruct.sh scenes/thin depth cloud.ply 3 --backbone-resolution 160
 say "Slurm reconstruction done in $((SECONDS - t_slurm)) s"
 "$RETROFIT" -q reconstruct "$tmp/scenes/thin" --backbone-resolution 160 --out "$tmp/one.ply" >/dev/null
 cmp "$tmp/one.ply" "$tmp/cloud.ply" || die "the sharded cloud differs from the one-process cloud"

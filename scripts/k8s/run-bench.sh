@@ -6,10 +6,7 @@
 # Expects the PersistentVolumeClaim of pvc.yaml with /data/MANIFEST.toml and the scenes on it.
 # Kubernetes has no dependency between Jobs: the script waits for the first to complete.
 set -euo pipefail
-here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
-timeout=${1:-24h}
-kubectl apply -f "$here/bench-job.yaml"
-kubectl wait --for=condition=complete job/retrofit-bench --timeout="$timeout"
-kubectl apply -f "$here/bench-merge-job.yaml"
-kubectl wait --for=condition=complete job/retrofit-bench-merge --timeout="$timeout"
+# shellcheck source=jobs.sh
+. "$(dirname "${BASH_SOURCE[0]}")/jobs.sh"
+run_jobs "${1:-24h}" bench-job.yaml retrofit-bench bench-merge-job.yaml retrofit-bench-merge
 kubectl logs job/retrofit-bench-merge

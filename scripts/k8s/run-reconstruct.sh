@@ -3,9 +3,6 @@
 #
 #   scripts/k8s/run-reconstruct.sh [TIMEOUT]     # TIMEOUT for kubectl wait, default 24h
 set -euo pipefail
-here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
-timeout=${1:-24h}
-kubectl apply -f "$here/reconstruct-job.yaml"
-kubectl wait --for=condition=complete job/retrofit-reconstruct --timeout="$timeout"
-kubectl apply -f "$here/fuse-job.yaml"
-kubectl wait --for=condition=complete job/retrofit-fuse --timeout="$timeout"
+# shellcheck source=jobs.sh
+. "$(dirname "${BASH_SOURCE[0]}")/jobs.sh"
+run_jobs "${1:-24h}" reconstruct-job.yaml retrofit-reconstruct fuse-job.yaml retrofit-fuse

@@ -43,6 +43,21 @@ fn reconstruct(scene: &Path) -> Command {
     c
 }
 
+/// `reconstruct` of `scene` through the depth folder `depth`, fused into `out`.
+fn reconstruct_via(scene: &Path, depth: &Path, out: &Path) -> Command {
+    let mut c = reconstruct(scene);
+    c.arg("--depth-dir").arg(depth).arg("--out").arg(out);
+    c
+}
+
+/// The 6-view thin scene of `seed` under `t`, and its one-process cloud `t/one.ply`.
+fn scene_and_one_process_cloud(t: &Path, seed: u64) -> (PathBuf, PathBuf) {
+    let scene = synth(t, "thin", seed, 6);
+    let one = t.join("one.ply");
+    ok(reconstruct(&scene).arg("--out").arg(&one));
+    (scene, one)
+}
+
 fn fuse(scene: &Path, depth: &Path, out: &Path) -> Command {
     let mut c = retrofit();
     c.args(["-q", "fuse"])
@@ -118,11 +133,8 @@ fn view_file(dir: &Path, suffix: &str, k: usize) -> PathBuf {
 fn depth_folder_runs_equal_the_one_process_run_and_bad_folders_are_refused() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let t = tmp.path();
-    let scene = synth(t, "thin", 1, 6);
-
+    let (scene, one) = scene_and_one_process_cloud(t, 1);
     // one process (a temporary depth folder, removed)
-    let one = t.join("one.ply");
-    ok(reconstruct(&scene).arg("--out").arg(&one));
     let left: Vec<String> = std::fs::read_dir(t)
         .expect("dir")
         .flatten()
@@ -145,11 +157,7 @@ fn depth_folder_runs_equal_the_one_process_run_and_bad_folders_are_refused() {
     // a rerun with the folder complete skips every view (the sidecars stay as they are)
     let before: Vec<Vec<u8>> = sidecars(&d).iter().map(|p| bytes(p)).collect();
     let again = t.join("again.ply");
-    ok(reconstruct(&scene)
-        .arg("--depth-dir")
-        .arg(&d)
-        .arg("--out")
-        .arg(&again));
+    ok(&mut reconstruct_via(&scene, &d, &again));
     assert_same(&one, &again);
     let after: Vec<Vec<u8>> = sidecars(&d).iter().map(|p| bytes(p)).collect();
     assert_eq!(before, after, "a complete view was written again");
@@ -178,11 +186,7 @@ fn depth_folder_runs_equal_the_one_process_run_and_bad_folders_are_refused() {
     let untouched = view_file(&d, ".json", 2);
     let untouched_before = bytes(&untouched);
     let repaired = t.join("repaired.ply");
-    ok(reconstruct(&scene)
-        .arg("--depth-dir")
-        .arg(&d)
-        .arg("--out")
-        .arg(&repaired));
+    ok(&mut reconstruct_via(&scene, &d, &repaired));
     assert_same(&one, &repaired);
     assert_eq!(bytes(&untouched), untouched_before);
     ok(&mut fuse(&scene, &d, &fused));
@@ -213,13 +217,7 @@ fn depth_folder_runs_equal_the_one_process_run_and_bad_folders_are_refused() {
     assert!(!t.join("y.ply").exists());
     // another scene: refused, the calibration named
     let other = synth(t, "other", 2, 6);
-    let err = refused(
-        reconstruct(&other)
-            .arg("--depth-dir")
-            .arg(&d)
-            .arg("--out")
-            .arg(t.join("y.ply")),
-    );
+    let err = refused(&mut reconstruct_via(&other, &d, &t.join("y.ply")));
     assert!(err.contains("calibration"), "{err}");
     // fuse of another scene's folder: refused too
     let err = refused(&mut fuse(&other, &d, &t.join("y.ply")));
@@ -280,18 +278,12 @@ fn wait_for(mut cond: impl FnMut() -> bool) -> bool {
 fn a_run_killed_during_the_views_or_the_fusion_resumes_to_the_same_bits() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let t = tmp.path();
-    let scene = synth(t, "thin", 3, 6);
-    let one = t.join("one.ply");
-    ok(reconstruct(&scene).arg("--out").arg(&one));
+    let (scene, one) = scene_and_one_process_cloud(t, 3);
 
     // killed once the first view is in the folder
     let d = t.join("depth");
     let out = t.join("killed.ply");
-    let mut child = reconstruct(&scene)
-        .arg("--depth-dir")
-        .arg(&d)
-        .arg("--out")
-        .arg(&out)
+    let mut child = reconstruct_via(&scene, &d, &out)
         .stderr(Stdio::null())
         .spawn()
         .expect("spawn");
@@ -301,11 +293,7 @@ fn a_run_killed_during_the_views_or_the_fusion_resumes_to_the_same_bits() {
     let done = sidecars(&d).len();
     assert!(done < 6, "every view was done before the kill");
     assert!(!out.exists());
-    ok(reconstruct(&scene)
-        .arg("--depth-dir")
-        .arg(&d)
-        .arg("--out")
-        .arg(&out));
+    ok(&mut reconstruct_via(&scene, &d, &out));
     assert_same(&one, &out);
 
     // killed during the fusion of a complete folder (nothing else is left to do), at growing
@@ -313,11 +301,7 @@ fn a_run_killed_during_the_views_or_the_fusion_resumes_to_the_same_bits() {
     std::fs::remove_file(&out).expect("remove");
     let mut killed = false;
     for delay_ms in [200u64, 100, 50, 20, 5, 0] {
-        let mut child = reconstruct(&scene)
-            .arg("--depth-dir")
-            .arg(&d)
-            .arg("--out")
-            .arg(&out)
+        let mut child = reconstruct_via(&scene, &d, &out)
             .stderr(Stdio::null())
             .spawn()
             .expect("spawn");
@@ -333,11 +317,7 @@ fn a_run_killed_during_the_views_or_the_fusion_resumes_to_the_same_bits() {
     }
     assert!(killed, "fusion always ended before the kill");
     assert!(!out.exists(), "a killed fusion left a PLY");
-    ok(reconstruct(&scene)
-        .arg("--depth-dir")
-        .arg(&d)
-        .arg("--out")
-        .arg(&out));
+    ok(&mut reconstruct_via(&scene, &d, &out));
     assert_same(&one, &out);
 }
 
@@ -345,9 +325,7 @@ fn a_run_killed_during_the_views_or_the_fusion_resumes_to_the_same_bits() {
 fn sharded_runs_fused_equal_the_one_process_run() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let t = tmp.path();
-    let scene = synth(t, "thin", 5, 6);
-    let one = t.join("one.ply");
-    ok(reconstruct(&scene).arg("--out").arg(&one));
+    let (scene, one) = scene_and_one_process_cloud(t, 5);
     for n in [1usize, 2, 3, 7] {
         let d = t.join(format!("depth{n}"));
         let mut per_shard = Vec::new();

@@ -227,25 +227,8 @@ fn stage_crates_touch_the_filesystem_only_where_architecture_md_allows() {
 /// pipeline nor the CLI names `retrofit-onnx`.
 #[test]
 fn without_default_features_the_cli_has_no_onnx_runtime() {
-    let out = Command::new(env!("CARGO"))
-        .current_dir(root())
-        .args([
-            "tree",
-            "-p",
-            "retrofit-cli",
-            "--no-default-features",
-            "-e",
-            "normal",
-        ])
-        .args(["--prefix", "none", "--format", "{p}", "--offline"])
-        .output()
-        .expect("cargo tree");
-    common::ok(&out, "cargo tree");
-    let tree = String::from_utf8(out.stdout).expect("utf-8");
-    let names: Vec<&str> = tree
-        .lines()
-        .filter_map(|l| l.split_whitespace().next())
-        .collect();
+    let tree = cli_tree(&["--no-default-features"]);
+    let names = package_names(&tree);
     assert!(names.contains(&"retrofit-pipeline"), "{tree}");
     for banned in ["ort", "ort-sys", "retrofit-onnx", "re_sdk"] {
         assert!(
@@ -254,27 +237,38 @@ fn without_default_features_the_cli_has_no_onnx_runtime() {
         );
     }
     // and with them, both are there: the test looks at the right tree
-    let out = Command::new(env!("CARGO"))
-        .current_dir(root())
-        .args([
-            "tree",
-            "-p",
-            "retrofit-cli",
-            "-e",
-            "normal",
-            "--prefix",
-            "none",
-        ])
-        .args(["--format", "{p}", "--offline"])
-        .output()
-        .expect("cargo tree");
-    let tree = String::from_utf8(out.stdout).expect("utf-8");
-    let names: Vec<&str> = tree
-        .lines()
-        .filter_map(|l| l.split_whitespace().next())
-        .collect();
+    let tree = cli_tree(&[]);
+    let names = package_names(&tree);
     assert!(
         names.contains(&"ort") && names.contains(&"retrofit-onnx"),
         "{tree}"
     );
+}
+
+/// `cargo tree` of the CLI's normal dependencies with `features_args`, one package a line.
+fn cli_tree(features_args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO"))
+        .current_dir(root())
+        .args(["tree", "-p", "retrofit-cli"])
+        .args(features_args)
+        .args([
+            "-e",
+            "normal",
+            "--prefix",
+            "none",
+            "--format",
+            "{p}",
+            "--offline",
+        ])
+        .output()
+        .expect("cargo tree");
+    common::ok(&out, "cargo tree");
+    String::from_utf8(out.stdout).expect("utf-8")
+}
+
+/// The package names of [`cli_tree`]'s lines.
+fn package_names(tree: &str) -> Vec<&str> {
+    tree.lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .collect()
 }

@@ -181,6 +181,15 @@ fn points_are_not_duplicated_across_views() {
     assert!(max_surface_distance(&scene, &cloud) < 1e-4);
 }
 
+/// The number of valid (finite, positive) depths of `v`.
+fn valid_depths(v: &FuseView<'_>) -> usize {
+    v.depth
+        .as_slice()
+        .iter()
+        .filter(|d| d.is_finite() && **d > 0.0)
+        .count()
+}
+
 #[test]
 fn invalid_depths_are_ignored() {
     let (scene, mut views) = two_plane_views(f32::INFINITY);
@@ -197,13 +206,7 @@ fn invalid_depths_are_ignored() {
     let fv = views_as_fuse(&views);
     for v in &fv {
         let pts = unproject_view(v);
-        let valid = v
-            .depth
-            .as_slice()
-            .iter()
-            .filter(|d| d.is_finite() && **d > 0.0)
-            .count();
-        assert_eq!(pts.len(), valid);
+        assert_eq!(pts.len(), valid_depths(v));
         assert!(pts.iter().all(|(p, _)| p.iter().all(|x| x.is_finite())));
     }
     for stride in [1, 2] {
@@ -216,13 +219,7 @@ fn invalid_depths_are_ignored() {
         assert!(cloud.len() > 2000, "stride {stride}: {}", cloud.len());
         assert!(max_surface_distance(&scene, &cloud) < 1e-4);
         for (v, s) in fv.iter().zip(&cloud.stats.views) {
-            let valid = v
-                .depth
-                .as_slice()
-                .iter()
-                .filter(|d| d.is_finite() && **d > 0.0)
-                .count();
-            assert_eq!(s.valid_pixels, valid);
+            assert_eq!(s.valid_pixels, valid_depths(v));
         }
     }
     // a view with no valid pixel contributes nothing and breaks nothing
@@ -367,38 +364,28 @@ fn bad_inputs_are_errors() {
     }
     assert!(FuseOptions::default().validate().is_ok());
 
+    // a map of the wrong size: the view and the map are named
     let small = Map2::filled(10, 10, 1.0f32);
-    let mut f = fv.clone();
-    f[3].depth = &small;
-    assert!(matches!(
-        fuse(&f, &FuseOptions::default()),
-        Err(FuseError::Size {
-            view: 3,
-            what: "depth",
-            ..
-        })
-    ));
     let small_rgb = Map2::filled(10, 10, [0u8; 3]);
-    let mut f = fv.clone();
-    f[1].colors = Some(&small_rgb);
-    assert!(matches!(
-        fuse(&f, &FuseOptions::default()),
-        Err(FuseError::Size {
-            view: 1,
-            what: "colors",
-            ..
-        })
-    ));
-    let mut f = fv.clone();
-    f[1].confidence = Some(&small);
-    assert!(matches!(
-        fuse(&f, &FuseOptions::default()),
-        Err(FuseError::Size {
-            view: 1,
-            what: "confidence",
-            ..
-        })
-    ));
+    let mut depth = fv.clone();
+    depth[3].depth = &small;
+    let mut colors = fv.clone();
+    colors[1].colors = Some(&small_rgb);
+    let mut confidence = fv.clone();
+    confidence[1].confidence = Some(&small);
+    for (f, want_view, want_what) in [
+        (&depth, 3, "depth"),
+        (&colors, 1, "colors"),
+        (&confidence, 1, "confidence"),
+    ] {
+        assert!(
+            matches!(
+                fuse(f, &FuseOptions::default()),
+                Err(FuseError::Size { view, what, .. }) if view == want_view && what == want_what
+            ),
+            "{want_what}"
+        );
+    }
     let nb = [7usize];
     let mut f = fv.clone();
     f[2].neighbours = &nb;

@@ -7,7 +7,8 @@ use retrofit_testkit::quads as common;
 use common::{arc_views, two_planes, views_as_fuse};
 use retrofit_core::{Camera, Map2, Vec3};
 use retrofit_fuse::{
-    FuseError, FuseOptions, FusedCloud, LoadedMaps, StreamView, fuse, fuse_stream,
+    FuseError, FuseOptions, FuseStats, FuseView, FusedCloud, LoadedMaps, StreamView, fuse,
+    fuse_stream,
 };
 use std::cell::Cell;
 
@@ -31,6 +32,71 @@ fn bits(c: &FusedCloud) -> Vec<u32> {
     v.extend(c.colors.iter().flatten().map(|&x| u32::from(x)));
     v.extend(c.support.iter().map(|&x| u32::from(x)));
     v
+}
+
+/// The views' poses and neighbours for `fuse_stream`, every view with colours.
+fn stream_views<'a>(fv: &[FuseView<'a>]) -> Vec<StreamView<'a>> {
+    fv.iter()
+        .map(|v| StreamView {
+            name: v.name,
+            camera: v.camera,
+            cam_from_world: v.cam_from_world,
+            neighbours: v.neighbours,
+            has_colors: true,
+        })
+        .collect()
+}
+
+/// A copy of the maps of `v`, as a loader returns them.
+fn maps_of(v: &FuseView<'_>) -> LoadedMaps {
+    LoadedMaps {
+        depth: v.depth.clone(),
+        confidence: v.confidence.cloned(),
+        colors: v.colors.cloned(),
+    }
+}
+
+/// What [`streamed`] returns.
+struct Streamed {
+    /// The emitted points, concatenated.
+    got: FusedCloud,
+    stats: FuseStats,
+    /// How many parts were emitted.
+    parts: usize,
+    /// How many maps were loaded.
+    loads: usize,
+}
+
+/// `fuse_stream` of `fv` with at most `bound` views' maps held, counting the loads and the
+/// emitted parts.
+fn streamed(fv: &[FuseView<'_>], opts: &FuseOptions, bound: usize) -> Streamed {
+    let loads = Cell::new(0usize);
+    let mut got = FusedCloud::default();
+    let mut parts = 0usize;
+    let stats = fuse_stream::<FuseError>(
+        &stream_views(fv),
+        opts,
+        bound,
+        |i| {
+            loads.set(loads.get() + 1);
+            Ok(maps_of(&fv[i]))
+        },
+        |part| {
+            parts += 1;
+            got.positions.extend_from_slice(&part.positions);
+            got.colors.extend_from_slice(&part.colors);
+            got.confidence.extend_from_slice(&part.confidence);
+            got.support.extend_from_slice(&part.support);
+            Ok(())
+        },
+    )
+    .expect("fuse_stream");
+    Streamed {
+        got,
+        stats,
+        parts,
+        loads: loads.get(),
+    }
 }
 
 /// Every view's neighbours: the two on each side along the arc.
@@ -72,49 +138,20 @@ fn streamed_fusion_equals_fusion_in_memory_for_any_bound() {
     ] {
         let want = fuse(&fv, &opts).expect("fuse");
         assert!(want.len() > 1000, "{}", want.len());
-        let sv: Vec<StreamView<'_>> = fv
-            .iter()
-            .map(|v| StreamView {
-                name: v.name,
-                camera: v.camera,
-                cam_from_world: v.cam_from_world,
-                neighbours: v.neighbours,
-                has_colors: true,
-            })
-            .collect();
         for bound in [1usize, 3, 5, 100] {
-            let loads = Cell::new(0usize);
-            let mut got = FusedCloud::default();
-            let mut parts = 0usize;
-            let stats = fuse_stream::<FuseError>(
-                &sv,
-                &opts,
-                bound,
-                |i| {
-                    loads.set(loads.get() + 1);
-                    Ok(LoadedMaps {
-                        depth: fv[i].depth.clone(),
-                        confidence: fv[i].confidence.cloned(),
-                        colors: fv[i].colors.cloned(),
-                    })
-                },
-                |part| {
-                    parts += 1;
-                    got.positions.extend_from_slice(&part.positions);
-                    got.colors.extend_from_slice(&part.colors);
-                    got.confidence.extend_from_slice(&part.confidence);
-                    got.support.extend_from_slice(&part.support);
-                    Ok(())
-                },
-            )
-            .expect("fuse_stream");
+            let Streamed {
+                got,
+                stats,
+                parts,
+                loads,
+            } = streamed(&fv, &opts, bound);
             assert_eq!(bits(&got), bits(&want), "bound {bound}");
             assert_eq!(stats.views, want.stats.views, "bound {bound}");
             assert_eq!(stats.fused_points, want.stats.fused_points);
             assert_eq!(parts, n);
             // the arc's neighbourhoods slide along it: every view is loaded once, whatever
             // the bound (a view is dropped only when no later seed view needs it)
-            assert_eq!(loads.get(), n, "bound {bound}");
+            assert_eq!(loads, n, "bound {bound}");
         }
     }
 }
@@ -135,42 +172,10 @@ fn views_needed_again_are_loaded_again_within_the_bound() {
         ..FuseOptions::default()
     };
     let want = fuse(&fv, &opts).expect("fuse");
-    let sv: Vec<StreamView<'_>> = fv
-        .iter()
-        .map(|v| StreamView {
-            name: v.name,
-            camera: v.camera,
-            cam_from_world: v.cam_from_world,
-            neighbours: v.neighbours,
-            has_colors: true,
-        })
-        .collect();
     for (bound, want_loads) in [(1usize, 16usize), (2, 16), (n, n)] {
-        let loads = Cell::new(0usize);
-        let mut got = FusedCloud::default();
-        fuse_stream::<FuseError>(
-            &sv,
-            &opts,
-            bound,
-            |i| {
-                loads.set(loads.get() + 1);
-                Ok(LoadedMaps {
-                    depth: fv[i].depth.clone(),
-                    confidence: None,
-                    colors: fv[i].colors.cloned(),
-                })
-            },
-            |part| {
-                got.positions.extend_from_slice(&part.positions);
-                got.colors.extend_from_slice(&part.colors);
-                got.confidence.extend_from_slice(&part.confidence);
-                got.support.extend_from_slice(&part.support);
-                Ok(())
-            },
-        )
-        .expect("fuse_stream");
+        let Streamed { got, loads, .. } = streamed(&fv, &opts, bound);
         assert_eq!(bits(&got), bits(&want), "bound {bound}");
-        assert_eq!(loads.get(), want_loads, "bound {bound}");
+        assert_eq!(loads, want_loads, "bound {bound}");
     }
 }
 
@@ -178,22 +183,9 @@ fn views_needed_again_are_loaded_again_within_the_bound() {
 fn streamed_fusion_stops_on_bad_maps_and_the_callers_errors() {
     let vs = views(4);
     let fv = views_as_fuse(&vs);
-    let sv: Vec<StreamView<'_>> = fv
-        .iter()
-        .map(|v| StreamView {
-            name: v.name,
-            camera: v.camera,
-            cam_from_world: v.cam_from_world,
-            neighbours: &[],
-            has_colors: true,
-        })
-        .collect();
+    let sv = stream_views(&fv);
     let opts = FuseOptions::default();
-    let good = |i: usize| LoadedMaps {
-        depth: fv[i].depth.clone(),
-        confidence: None,
-        colors: fv[i].colors.cloned(),
-    };
+    let good = |i: usize| maps_of(&fv[i]);
     // a depth map of the wrong size: the view is named
     let e = fuse_stream::<FuseError>(
         &sv,

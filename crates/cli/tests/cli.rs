@@ -147,28 +147,14 @@ fn enumerations_accept_their_documented_aliases() {
     // `--preset` is case-insensitive and accepts the long names; `planesweep` is an alias.
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("s");
-    let o = run(&[
-        "synth",
-        "--preset",
-        "Thin-Structures",
-        "--width",
-        "64",
-        "--height",
-        "48",
-        "--views",
-        "2",
-        "--out",
-        out.to_str().expect("utf-8 path"),
-        "--json",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let o = synth_2_views_64x48(&out, &["--preset", "Thin-Structures", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
     assert_eq!(v["preset"], "thin");
 }
 
-fn small_scene(dir: &Path) -> PathBuf {
-    let out = dir.join("scene");
-    let o = run(&[
+/// `synth --width 64 --height 48 --views 2 --out OUT EXTRA…`, which must succeed.
+fn synth_2_views_64x48(out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
         "synth",
         "--width",
         "64",
@@ -178,8 +164,16 @@ fn small_scene(dir: &Path) -> PathBuf {
         "2",
         "--out",
         out.to_str().expect("utf-8 path"),
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let o = run(&args);
     assert!(o.status.success(), "{}", stderr(&o));
+    o
+}
+
+fn small_scene(dir: &Path) -> PathBuf {
+    let out = dir.join("scene");
+    synth_2_views_64x48(&out, &[]);
     out
 }
 
@@ -209,44 +203,44 @@ fn with_full_stdout(args: &[&str]) -> Output {
         .expect("spawn")
 }
 
-#[test]
-fn a_closed_stdout_ends_quietly_with_0() {
+/// `info SCENE`, `info SCENE --json`, `--help` and the `extra` commands on a small scene, each
+/// through `run`: the arguments (as `{:?}` prints them) and the output.
+fn on_a_small_scene(run: fn(&[&str]) -> Output, extra: &[&[&str]]) -> Vec<(String, Output)> {
     let dir = tempfile::tempdir().expect("tempdir");
     let scene = small_scene(dir.path());
     let scene = scene.to_str().expect("utf-8 path");
-    for args in [
+    [
         &["info", scene][..],
         &["info", scene, "--json"],
         &["--help"],
-        &["eval", "--help"],
-    ] {
-        let o = with_closed_stdout(args);
+    ]
+    .iter()
+    .chain(extra)
+    .map(|args| (format!("{args:?}"), run(args)))
+    .collect()
+}
+
+#[test]
+fn a_closed_stdout_ends_quietly_with_0() {
+    for (args, o) in on_a_small_scene(with_closed_stdout, &[&["eval", "--help"]]) {
         let e = stderr(&o);
-        assert_eq!(o.status.code(), Some(0), "{args:?}: {e}");
+        assert_eq!(o.status.code(), Some(0), "{args}: {e}");
         assert!(
             !e.contains("panicked") && !e.contains("error"),
-            "{args:?}: {e}"
+            "{args}: {e}"
         );
     }
 }
 
 #[test]
 fn a_full_stdout_is_an_error_exit_1() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let scene = small_scene(dir.path());
-    let scene = scene.to_str().expect("utf-8 path");
-    for args in [
-        &["info", scene][..],
-        &["info", scene, "--json"],
-        &["--help"],
-    ] {
-        let o = with_full_stdout(args);
+    for (args, o) in on_a_small_scene(with_full_stdout, &[]) {
         let e = stderr(&o);
-        assert_eq!(o.status.code(), Some(1), "{args:?}: {e}");
-        assert!(!e.contains("panicked"), "{args:?}: {e}");
+        assert_eq!(o.status.code(), Some(1), "{args}: {e}");
+        assert!(!e.contains("panicked"), "{args}: {e}");
         assert!(
             e.contains("stdout") && e.contains("No space left on device"),
-            "{args:?}: {e}"
+            "{args}: {e}"
         );
     }
 }

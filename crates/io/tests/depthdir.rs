@@ -59,6 +59,20 @@ fn same_bits(a: &Map2<f32>, b: &Map2<f32>) -> bool {
             .all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
+/// What a reader expects of a `width × height` view.
+fn expected<'a>(
+    (width, height): (usize, usize),
+    fingerprint: &'a Fingerprint,
+    options: &'a serde_json::Value,
+) -> Expected<'a> {
+    Expected {
+        width,
+        height,
+        fingerprint,
+        options,
+    }
+}
+
 const NAME: &str = "dslr_images_undistorted/0003.png";
 
 fn write(dir: &Path, m: &ViewMaps) {
@@ -78,12 +92,7 @@ fn round_trip_bit_exact_with_and_without_normals() {
     let dir = tempfile::tempdir().expect("tempdir");
     let fp = fingerprint("img3");
     let opts = options();
-    let expect = Expected {
-        width: 37,
-        height: 21,
-        fingerprint: &fp,
-        options: &opts,
-    };
+    let expect = expected((37, 21), &fp, &opts);
     for normals in [true, false] {
         let m = maps(7, 37, 21, normals);
         write(dir.path(), &m);
@@ -150,12 +159,7 @@ fn expect_kind(
     opts: &serde_json::Value,
     size: (usize, usize),
 ) -> (DepthDirErrorKind, String, std::path::PathBuf) {
-    let e = Expected {
-        width: size.0,
-        height: size.1,
-        fingerprint: fp,
-        options: opts,
-    };
+    let e = expected(size, fp, opts);
     let err = read_view(dir, NAME, &e).expect_err("must fail");
     // the scan agrees with the reader
     match &scan_dir(dir, &[(NAME, e)])[0].1 {
@@ -258,12 +262,7 @@ fn damage_is_reported_with_the_file() {
     let other_name = "dslr_images_undistorted/0004.png";
     let q = view_paths(dir.path(), other_name).expect("paths");
     std::fs::copy(&p.sidecar, &q.sidecar).expect("copy");
-    let e = Expected {
-        width: 16,
-        height: 9,
-        fingerprint: &fp,
-        options: &opts,
-    };
+    let e = expected((16, 9), &fp, &opts);
     let err = read_view(dir.path(), other_name, &e).expect_err("other view");
     assert_eq!(err.kind(), DepthDirErrorKind::Mismatch, "{err}");
     assert!(
@@ -319,17 +318,7 @@ fn scan_classifies_each_view() {
     let expected: Vec<(&str, Expected<'_>)> = names
         .iter()
         .zip(&fps)
-        .map(|(n, fp)| {
-            (
-                *n,
-                Expected {
-                    width: 12,
-                    height: 8,
-                    fingerprint: fp,
-                    options: &opts,
-                },
-            )
-        })
+        .map(|(n, fp)| (*n, expected((12, 8), fp, &opts)))
         .collect();
     let st = scan_dir(dir.path(), &expected);
     let got: Vec<(&str, &str)> = st
@@ -371,12 +360,7 @@ fn rewriting_a_view_replaces_it_and_bad_input_is_refused() {
     write(dir.path(), &maps(1, 10, 10, true));
     let m2 = maps(2, 10, 10, false);
     write(dir.path(), &m2);
-    let e = Expected {
-        width: 10,
-        height: 10,
-        fingerprint: &fp,
-        options: &opts,
-    };
+    let e = expected((10, 10), &fp, &opts);
     let back = read_view(dir.path(), NAME, &e).expect("read");
     assert!(same_bits(&back.depth, &m2.depth));
     assert!(back.normal.is_none());
@@ -454,12 +438,7 @@ fn failure_markers_round_trip_and_are_checked() {
     let d = dir.path();
     let fp = fingerprint("a.png");
     let opts = options();
-    let expect = Expected {
-        width: 64,
-        height: 48,
-        fingerprint: &fp,
-        options: &opts,
-    };
+    let expect = expected((64, 48), &fp, &opts);
     let by = WrittenBy::now("run-1");
     assert_eq!(read_failed(d, "sub/a.png", &expect).expect("none"), None);
     write_view(d, "sub/a.png", &maps(1, 64, 48, false), &fp, &opts, &by).expect("write");

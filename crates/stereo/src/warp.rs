@@ -195,6 +195,50 @@ impl FrontoParallelWarp {
         val: &mut [f32],
         valid: &mut [f32],
     ) -> bool {
+        self.warp_patch_inner(src, None, rho, origin, pw, rows, cols, val, valid)
+    }
+
+    /// [`Self::warp_patch`] for a slanted plane: the inverse depth of the plane at the
+    /// reference continuous coordinate `(x, y)` is `rho + slope.0 · x + slope.1 · y` (a plane
+    /// in the reference camera has an inverse depth affine in the pixel coordinates), so the
+    /// homography is `A + b mᵀ` with `m = (slope.0, slope.1, rho)`. With a zero slope this gives
+    /// the bits of [`Self::warp_patch`] at `rho`. Returns true when every warped pixel is valid
+    /// (the corners map well inside the source and in front of it; the map is projective, so
+    /// by convexity every pixel of the patch does).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub fn warp_patch_plane(
+        &self,
+        src: &Map2<f32>,
+        slope: (f64, f64),
+        rho: f64,
+        origin: (isize, isize),
+        pw: usize,
+        rows: (usize, usize),
+        cols: (usize, usize),
+        val: &mut [f32],
+        valid: &mut [f32],
+    ) -> bool {
+        let slope = (slope != (0.0, 0.0)).then_some(slope);
+        self.warp_patch_inner(src, slope, rho, origin, pw, rows, cols, val, valid)
+    }
+
+    /// The shared body of [`Self::warp_patch`] (`slope = None`) and
+    /// [`Self::warp_patch_plane`].
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn warp_patch_inner(
+        &self,
+        src: &Map2<f32>,
+        slope: Option<(f64, f64)>,
+        rho: f64,
+        origin: (isize, isize),
+        pw: usize,
+        rows: (usize, usize),
+        cols: (usize, usize),
+        val: &mut [f32],
+        valid: &mut [f32],
+    ) -> bool {
         let (sw, sh) = (src.width(), src.height());
         let (i0, i1) = rows;
         let (j0, j1) = cols;
@@ -212,10 +256,23 @@ impl FrontoParallelWarp {
         let a = &self.a;
         let (wf, hf) = (sw as f32, sh as f32);
         let (xmax, ymax) = ((sw - 1) as f32, (sh - 1) as f32);
-        let (s0, s1, s2) = (a[0][0] as f32, a[1][0] as f32, a[2][0] as f32);
         // per row: the map at absolute column 0 (continuous x = 0.5), in f64, then f32 steps
+        // (a slanted plane adds `slope.0 · b` to the column step and its row's inverse depth at
+        // x = 0.5 to the base)
+        let (s0, s1, s2) = match slope {
+            None => (a[0][0] as f32, a[1][0] as f32, a[2][0] as f32),
+            Some((gx, _)) => (
+                (a[0][0] + gx * self.b[0]) as f32,
+                (a[1][0] + gx * self.b[1]) as f32,
+                (a[2][0] + gx * self.b[2]) as f32,
+            ),
+        };
         let row_base = |r: isize| {
             let y = r as f64 + 0.5;
+            let rho = match slope {
+                None => rho,
+                Some((gx, gy)) => rho + gx * 0.5 + gy * y,
+            };
             let b = |k: usize| (a[k][0] * 0.5 + a[k][1] * y + a[k][2] + rho * self.b[k]) as f32;
             (b(0), b(1), b(2))
         };
@@ -434,5 +491,62 @@ mod tests {
             }
         }
         assert!(n_valid > 3000, "{n_valid}");
+    }
+
+    #[test]
+    fn warp_patch_plane_is_the_plane_homography_and_the_fronto_bits_at_zero_slope() {
+        let (rc, sc, rp, sp) = setup();
+        let src = Map2::from_fn(300, 200, |c, r| {
+            ((c as f32 * 0.13).sin() + (r as f32 * 0.07).cos()) * 0.5
+        });
+        let warp = FrontoParallelWarp::new(&rc, &rp, &sc, &sp);
+        let (pw, ph) = (24usize, 18usize);
+        let origin = (140isize, 100isize);
+        let patch = |slope: (f64, f64), rho: f64, plane: bool| {
+            let mut val = vec![0.0f32; pw * ph];
+            let mut valid = vec![0.0f32; pw * ph];
+            let all = if plane {
+                warp.warp_patch_plane(
+                    &src,
+                    slope,
+                    rho,
+                    origin,
+                    pw,
+                    (0, ph),
+                    (0, pw),
+                    &mut val,
+                    &mut valid,
+                )
+            } else {
+                warp.warp_patch(&src, rho, origin, pw, (0, ph), (0, pw), &mut val, &mut valid)
+            };
+            (all, val, valid)
+        };
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let (a0, v0, m0) = patch((0.0, 0.0), 0.25, false);
+        let (a1, v1, m1) = patch((0.0, 0.0), 0.25, true);
+        assert_eq!((a0, bits(&v0), bits(&m0)), (a1, bits(&v1), bits(&m1)));
+        // a slanted plane: inverse depth rho + gx·x + gy·y, homography A + b mᵀ
+        let (gx, gy, rho) = (4e-4, -2.5e-4, 0.2);
+        let (all, v, m) = patch((gx, gy), rho, true);
+        assert!(all);
+        let a = warp.a;
+        let b = warp.b;
+        let h = Matrix3::from_fn(|i, j| a[i][j] + b[i] * [gx, gy, rho][j]);
+        let full = warp_bilinear(&src, &h, 320, 240);
+        let mut worst = 0.0f32;
+        for i in 0..ph {
+            for j in 0..pw {
+                let (c, r) = (origin.0 as usize + j, origin.1 as usize + i);
+                assert_eq!(m[i * pw + j], 1.0);
+                worst = worst.max((v[i * pw + j] - *full.get(c, r)).abs());
+            }
+        }
+        assert!(worst < 2e-3, "{worst}");
+        // and it differs from the fronto-parallel warp at the patch centre's inverse depth
+        let centre = rho + gx * (origin.0 as f64 + 12.5) + gy * (origin.1 as f64 + 9.5);
+        let (_, vf, _) = patch((0.0, 0.0), centre, false);
+        let diff = v.iter().zip(&vf).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        assert!(diff > 0.05, "{diff}");
     }
 }

@@ -35,6 +35,48 @@ impl PixelResult {
     }
 }
 
+/// A family of candidate planes indexed by `k ∈ 0..len`: the inverse depth of plane `k` at the
+/// reference continuous coordinate `(x, y)` is `rho0 + (k − bias) · step + slope · (x, y)`. The
+/// lattice is the family with zero slope and bias (fronto-parallel planes); a slanted family
+/// shares one slope, and its bias keeps the indices of the pixels it is used for positive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Planes {
+    pub(crate) rho0: f64,
+    pub(crate) step: f64,
+    pub(crate) bias: f64,
+    /// Inverse depth per full-resolution pixel, `(∂ρ/∂x, ∂ρ/∂y)`.
+    pub(crate) slope: (f64, f64),
+    pub(crate) len: usize,
+}
+
+impl Planes {
+    /// The family's inverse depth at the (fractional) index `k`, at `x = y = 0`.
+    pub(crate) fn rho(&self, k: f64) -> f64 {
+        self.rho0 + (k - self.bias) * self.step
+    }
+    /// The inverse depth of the (fractional) plane `k` at the reference continuous coordinate
+    /// `(x, y)`.
+    pub(crate) fn rho_at(&self, k: f64, (x, y): (f64, f64)) -> f64 {
+        let r = self.rho(k);
+        if self.slope == (0.0, 0.0) {
+            r
+        } else {
+            r + self.slope.0 * x + self.slope.1 * y
+        }
+    }
+    /// The window `k ± r`, clipped to the family.
+    pub(crate) fn window_around(&self, k: u32, r: usize) -> (u32, u32) {
+        let lo = (k as usize).saturating_sub(r);
+        let hi = (k as usize + r).min(self.len - 1);
+        (lo as u32, hi as u32)
+    }
+}
+
+/// The continuous coordinate of a pixel's centre.
+pub(crate) fn centre_of((c, r): (usize, usize)) -> (f64, f64) {
+    (c as f64 + 0.5, r as f64 + 0.5)
+}
+
 /// A low-resolution cell `(col, row)`.
 pub(crate) type Cell = (usize, usize);
 /// A selected pixel: its index in `selected` and its full-resolution `(col, row)`.
@@ -48,6 +90,8 @@ pub(crate) struct Refiner<'a> {
     pub(crate) opts: &'a RefineOptions,
     pub(crate) warps: Vec<FrontoParallelWarp>,
     pub(crate) lattice: Lattice,
+    /// The lattice as a (fronto-parallel) plane family.
+    pub(crate) fronto: Planes,
     pub(crate) half: usize,
     pub(crate) w: usize,
     pub(crate) h: usize,
@@ -156,11 +200,19 @@ impl<'a> Refiner<'a> {
                 )
             })
             .collect();
+        let fronto = Planes {
+            rho0: lattice.rho0,
+            step: lattice.step,
+            bias: 0.0,
+            slope: (0.0, 0.0),
+            len: lattice.len,
+        };
         Ok(Self {
             input,
             opts,
             warps,
             lattice,
+            fronto,
             half: opts.window / 2,
             w,
             h,
@@ -194,8 +246,8 @@ impl Refiner<'_> {
     }
 
     /// Aggregated costs `sc.costs[pixel · |cands| + candidate]` of `pixels` (full-res
-    /// (col, row)) over the lattice indices `cands`, sharing one warped patch (the pixels'
-    /// bounding box grown by half a window) per candidate and source.
+    /// (col, row)) over the indices `cands` of the plane family `planes`, sharing one warped
+    /// patch (the pixels' bounding box grown by half a window) per candidate and source.
     ///
     /// A pixel's cost depends only on the pixel, the candidate and the sources, not on the other
     /// pixels of the tile: the warp is evaluated at absolute coordinates and the window sums
@@ -208,6 +260,7 @@ impl Refiner<'_> {
         pixels: &[(usize, usize)],
         stats: &[RefStats],
         cands: &[u32],
+        planes: &Planes,
     ) {
         let half = self.half;
         let win = 2 * half + 1;
@@ -264,10 +317,11 @@ impl Refiner<'_> {
             Vec::new()
         };
         for (ci, &k) in cands.iter().enumerate() {
-            let rho = self.lattice.rho(f64::from(k));
+            let rho = planes.rho(f64::from(k));
             for (si, warp) in self.warps.iter().enumerate() {
-                let all_valid = warp.warp_patch(
+                let all_valid = warp.warp_patch_plane(
                     self.input.sources[si].gray,
+                    planes.slope,
                     rho,
                     (c0, r0),
                     pw,
@@ -331,8 +385,16 @@ impl Refiner<'_> {
         }
     }
 
-    /// The per-pixel result from its costs over `cands` (sorted lattice indices).
-    pub(crate) fn decide(&self, q: &mut Vec<f32>, costs: &[f32], cands: &[u32]) -> PixelResult {
+    /// The per-pixel result from its costs over `cands` (sorted indices of `planes`) at the
+    /// full-resolution pixel `at`.
+    pub(crate) fn decide(
+        &self,
+        q: &mut Vec<f32>,
+        costs: &[f32],
+        cands: &[u32],
+        planes: &Planes,
+        at: (usize, usize),
+    ) -> PixelResult {
         let mut best = usize::MAX;
         let mut best_c = f32::INFINITY;
         for (i, &c) in costs.iter().enumerate() {
@@ -356,12 +418,17 @@ impl Refiner<'_> {
         q.clear();
         q.extend(costs.iter().map(|c| -c));
         softmax_in_place(q, self.opts.temperature);
-        let rho = self.lattice.rho(f64::from(k) + f64::from(off));
+        let rho = planes.rho_at(f64::from(k) + f64::from(off), centre_of(at));
         let has = |x: u32| cands.binary_search(&x).is_ok();
         let at_window_end =
-            (k > 0 && !has(k - 1)) || ((k as usize) + 1 < self.lattice.len && !has(k + 1));
+            (k > 0 && !has(k - 1)) || ((k as usize) + 1 < planes.len && !has(k + 1));
         PixelResult {
-            depth: (1.0 / rho) as f32,
+            // a slanted plane may pass behind the camera at the pixel
+            depth: if rho > 0.0 {
+                (1.0 / rho) as f32
+            } else {
+                f32::NAN
+            },
             entropy: normalized_entropy(q),
             confidence: q[best],
             cost: best_c,
@@ -383,25 +450,37 @@ impl Refiner<'_> {
         pixels: &[(usize, usize)],
         stats: &[RefStats],
         lists: &Lists,
+        planes: &Planes,
     ) -> Vec<f32> {
         let mut out = vec![f32::NAN; lists.cands.len()];
         // (candidate, pixel, slot in `out`), by candidate then pixel: a counting sort over the
-        // lattice, filled in pixel order
-        let mut start = vec![0u32; self.lattice.len + 1];
-        for &k in &lists.cands {
-            start[k as usize + 1] += 1;
-        }
-        for k in 0..self.lattice.len {
-            start[k + 1] += start[k];
-        }
+        // lattice, filled in pixel order (a slanted family is not a short lattice: sorted)
         let mut entries = vec![(0u32, 0u32, 0u32); lists.cands.len()];
-        for p in 0..lists.len() {
-            for slot in lists.range(p) {
-                let k = lists.cands[slot];
-                let at = &mut start[k as usize];
-                entries[*at as usize] = (k, p as u32, slot as u32);
-                *at += 1;
+        if planes.len <= self.lattice.len {
+            let mut start = vec![0u32; planes.len + 1];
+            for &k in &lists.cands {
+                start[k as usize + 1] += 1;
             }
+            for k in 0..planes.len {
+                start[k + 1] += start[k];
+            }
+            for p in 0..lists.len() {
+                for slot in lists.range(p) {
+                    let k = lists.cands[slot];
+                    let at = &mut start[k as usize];
+                    entries[*at as usize] = (k, p as u32, slot as u32);
+                    *at += 1;
+                }
+            }
+        } else {
+            let mut i = 0;
+            for p in 0..lists.len() {
+                for slot in lists.range(p) {
+                    entries[i] = (lists.cands[slot], p as u32, slot as u32);
+                    i += 1;
+                }
+            }
+            entries.sort_unstable();
         }
         // one run of entries per candidate, ordered by its pixel set (then candidate)
         let mut runs: Vec<std::ops::Range<usize>> = Vec::new();
@@ -432,7 +511,7 @@ impl Refiner<'_> {
                 gs.push(stats[p as usize]);
             }
             ks.extend(runs[g0..g1].iter().map(|r| entries[r.start].0));
-            self.costs(sc, &gp, &gs, &ks);
+            self.costs(sc, &gp, &gs, &ks, planes);
             let nk = ks.len();
             for (ki, r) in runs[g0..g1].iter().enumerate() {
                 for (pi, e) in entries[r.clone()].iter().enumerate() {
@@ -444,23 +523,28 @@ impl Refiner<'_> {
         out
     }
 
-    /// Decides every pixel over its own list and costs.
+    /// Decides every pixel `pixels[p]` over its own list and costs.
     pub(crate) fn decide_lists(
         &self,
         sc: &mut Scratch,
+        pixels: &[(usize, usize)],
         lists: &Lists,
         costs: &[f32],
+        planes: &Planes,
     ) -> Vec<PixelResult> {
         let mut q = std::mem::take(&mut sc.q);
         let out = (0..lists.len())
-            .map(|p| self.decide(&mut q, &costs[lists.range(p)], lists.get(p)))
+            .map(|p| {
+                let (c, k) = (&costs[lists.range(p)], lists.get(p));
+                self.decide(&mut q, c, k, planes, pixels[p])
+            })
             .collect();
         sc.q = q;
         out
     }
 
-    /// Searches each pixel `pixels[i]` over its own window `windows[i] = [lo, hi]` of lattice
-    /// indices and returns the per-pixel results (each as if the pixel had been searched
+    /// Searches each pixel `pixels[i]` over its own window `windows[i] = [lo, hi]` of indices
+    /// of `planes` and returns the per-pixel results (each as if the pixel had been searched
     /// alone).
     pub(crate) fn search_windows(
         &self,
@@ -468,13 +552,14 @@ impl Refiner<'_> {
         pixels: &[(usize, usize)],
         stats: &[RefStats],
         windows: &[(u32, u32)],
+        planes: &Planes,
     ) -> Vec<PixelResult> {
         let mut lists = Lists::default();
         for &(lo, hi) in windows {
             lists.push(lo..=hi);
         }
-        let costs = self.costs_lists(sc, pixels, stats, &lists);
-        self.decide_lists(sc, &lists, &costs)
+        let costs = self.costs_lists(sc, pixels, stats, &lists, planes);
+        self.decide_lists(sc, pixels, &lists, &costs, planes)
     }
 
     /// The coarse-to-fine local search: each pixel's grid candidates (`grids[cell_of[i]]`,
@@ -496,7 +581,8 @@ impl Refiner<'_> {
         for &c in cell_of {
             l1.push(grids[c].iter().copied());
         }
-        let c1 = self.costs_lists(sc, pixels, stats, &l1);
+        let fronto = self.fronto;
+        let c1 = self.costs_lists(sc, pixels, stats, &l1, &fronto);
         // each pixel's best grid candidate and its fine steps (the grid points excluded)
         let mut l2 = Lists::default();
         let mut has_best = Vec::with_capacity(pixels.len());
@@ -517,7 +603,7 @@ impl Refiner<'_> {
                 None => l2.push(std::iter::empty()),
             }
         }
-        let c2 = self.costs_lists(sc, pixels, stats, &l2);
+        let c2 = self.costs_lists(sc, pixels, stats, &l2, &fronto);
         let mut q = std::mem::take(&mut sc.q);
         let (mut mk, mut mc) = (
             std::mem::take(&mut sc.merged_cands),
@@ -544,7 +630,7 @@ impl Refiner<'_> {
                     j += 1;
                 }
             }
-            *res = self.decide(&mut q, &mc, &mk);
+            *res = self.decide(&mut q, &mc, &mk, &fronto, pixels[p]);
         }
         sc.q = q;
         sc.merged_cands = mk;
@@ -553,9 +639,7 @@ impl Refiner<'_> {
 
     /// The window `k ± r`, clipped to the lattice.
     pub(crate) fn window_around(&self, k: u32, r: usize) -> (u32, u32) {
-        let lo = (k as usize).saturating_sub(r);
-        let hi = (k as usize + r).min(self.lattice.len - 1);
-        (lo as u32, hi as u32)
+        self.fronto.window_around(k, r)
     }
 
     /// `(lattice index, search radius)` of the cell's own coarse depth and its neighbours'.
@@ -613,9 +697,9 @@ impl Refiner<'_> {
             for &c in &cell_of {
                 lists.push(windows[c].iter().copied());
             }
-            let costs = self.costs_lists(sc, &pixels, &stats, &lists);
+            let costs = self.costs_lists(sc, &pixels, &stats, &lists, &self.fronto);
             // a cell without centres has empty lists: its pixels stay invalid
-            results = self.decide_lists(sc, &lists, &costs);
+            results = self.decide_lists(sc, &pixels, &lists, &costs, &self.fronto);
         }
         // a well-matched minimum at the end of its window: re-centre the window on it (the
         // minimum may lie just outside), at most `max_recentre` times
@@ -636,7 +720,7 @@ impl Refiner<'_> {
                 .iter()
                 .map(|&i| self.window_around(results[i].k, radius))
                 .collect();
-            let rs = self.search_windows(sc, &px, &st, &wins);
+            let rs = self.search_windows(sc, &px, &st, &wins, &self.fronto);
             for (&i, r) in idx.iter().zip(rs) {
                 if r.better_than(&results[i]) {
                     results[i] = r;
@@ -662,7 +746,7 @@ impl Refiner<'_> {
             let st: Vec<RefStats> = poor.iter().map(|&i| stats[i]).collect();
             // every poor pixel needs the same planes: one kernel call for all of them
             let coarse_set = self.lattice.coarse(opts.wide_stride);
-            self.costs(sc, &px, &st, &coarse_set);
+            self.costs(sc, &px, &st, &coarse_set, &self.fronto);
             let nc = coarse_set.len();
             // each poor pixel's best coarse plane, then a local search around it
             let mut wins = Vec::with_capacity(px.len());
@@ -683,7 +767,7 @@ impl Refiner<'_> {
             if !wins.is_empty() {
                 let px2: Vec<(usize, usize)> = which.iter().map(|&(pi, _)| px[pi]).collect();
                 let st2: Vec<RefStats> = which.iter().map(|&(pi, _)| st[pi]).collect();
-                let rs = self.search_windows(sc, &px2, &st2, &wins);
+                let rs = self.search_windows(sc, &px2, &st2, &wins, &self.fronto);
                 for (&(_, i), r) in which.iter().zip(rs) {
                     if r.better_than(&results[i]) {
                         results[i] = r;

@@ -10,9 +10,6 @@ pub(crate) struct Lattice {
 }
 
 impl Lattice {
-    pub(crate) fn rho(&self, k: f64) -> f64 {
-        self.rho0 + k * self.step
-    }
     pub(crate) fn index_of_depth(&self, z: f64) -> Option<usize> {
         if !(z.is_finite() && z > 0.0) {
             return None;

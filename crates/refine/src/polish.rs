@@ -2,21 +2,41 @@
 //!
 //! In sparse mode most pixels keep the backbone's coarse depth (one plane step of 128 planes is
 //! centimetres at a few metres, and the upsampling adds a staircase). The polish re-matches each
-//! such pixel at full resolution over a handful of fronto-parallel planes around its current
-//! depth only: the nearest plane of a lattice with `sub_steps` planes per coarse step, and
-//! `radius` lattice steps either side (no neighbourhood, no re-centring, no wide search). It
-//! uses the refiner's kernel ([`crate::refine_sparse`]'s ZNCC, warps shared by the pixels of a
-//! tile), and keeps a pixel's polished depth only when the minimum is a clear one: inside the
-//! window (both neighbours evaluated, so the parabola is fitted) and with a cost of at most
-//! `max_cost`. Elsewhere the pixel's depth is NaN in the output (the caller keeps its own).
+//! such pixel at full resolution over a handful of planes around its current depth only: the
+//! nearest plane of a lattice with `sub_steps` planes per coarse step, and `radius` lattice steps
+//! either side (no neighbourhood, no wide search). It uses the refiner's kernel
+//! ([`crate::refine_sparse`]'s ZNCC, warps shared by the pixels of a tile), and keeps a pixel's
+//! polished depth only when the minimum is a clear one: inside the window (both neighbours
+//! evaluated, so the parabola is fitted) and with a cost of at most `max_cost`. Elsewhere the
+//! pixel's depth is NaN in the output (the caller keeps its own).
 //!
-//! As in the refiner, a pixel's result depends only on the pixel, its centre depth and the
-//! sources, not on the tile or on which other pixels are polished, so the output is the same
-//! at any thread count and tile size.
+//! **Slanted support planes** (`slanted`). The fronto-parallel window is exact only on surfaces
+//! facing the camera. With `slanted`, each pixel's hypothesis is a plane: a plane of the
+//! reference camera has an inverse depth affine in the pixel coordinates, so a least-squares
+//! fit of `ρ = c + a·u + b·v` to the coarse inverse depth of the 3×3 low-resolution cells
+//! around the pixel's cell gives both the slope (`∇ρ` per full-resolution pixel) and the
+//! pixel's centre depth (the plane at the pixel, without the nearest upsampling's staircase).
+//! The window is warped by that plane's homography, and the candidates are the planes of the
+//! same slope shifted by lattice steps. Slopes are rounded to `slope_quantum` lattice steps
+//! per pixel, so the pixels of a tile with the same rounded slope share their warps (a zero
+//! slope is the fronto-parallel lattice). A fit is degenerate, and the pixel falls back to
+//! the fronto-parallel window around the caller's centre, when a cell of the 3×3 has no
+//! valid depth (or lies outside the map), when a residual of the fit is above
+//! `fit_tolerance` coarse steps (the cells straddle a depth edge), or when the plane is seen at
+//! more than `max_slant_deg` from its normal (grazing).
+//!
+//! **Keeping the centre** (`keep_margin`). With `Some(m)`, a pixel whose centre candidate (the
+//! lattice plane nearest its centre depth) costs at most `max_cost` and at most `m` more than
+//! the best candidate keeps its centre depth: the match must be clearly better to move it.
+//!
+//! As in the refiner, a pixel's result depends only on the pixel, its centre depth, its cell's
+//! neighbourhood of the coarse depth and the sources, not on the tile or on which other pixels
+//! are polished, so the output is the same at any thread count and tile size.
 
-use crate::kernel::{PixelResult, RefStats, Refiner, Scratch};
+use crate::kernel::{Lists, PixelResult, Planes, RefStats, Refiner, Scratch, centre_of};
 use crate::{RefineError, RefineInput, RefineOptions};
 use rayon::prelude::*;
+use retrofit_core::Map2;
 
 /// A pixel to polish: its tile `(row, col)`, its `(row, col)` and its index in the input.
 type Entry = ((usize, usize), (usize, usize), usize);
@@ -43,6 +63,22 @@ pub struct PolishOptions {
     /// (no depth, so fusion never sees it), false keeps its depth. Not used by
     /// [`polish_sparse`].
     pub drop_rejected: bool,
+    /// Slanted support planes fitted to the coarse depth (see the module docs) instead of
+    /// fronto-parallel windows.
+    pub slanted: bool,
+    /// Slanted planes: slopes are rounded to multiples of this many lattice steps (of inverse
+    /// depth) per full-resolution pixel, so that pixels with similar planes share warps; in
+    /// (0, 1].
+    pub slope_quantum: f64,
+    /// Slanted planes: a plane seen at more than this angle (degrees) between the viewing ray
+    /// and its normal falls back to fronto-parallel; in (0, 90).
+    pub max_slant_deg: f64,
+    /// Slanted planes: the most a coarse cell's inverse depth may deviate from the plane fitted
+    /// to its 3×3 neighbourhood, in coarse plane steps, for the fit to be used; > 0.
+    pub fit_tolerance: f64,
+    /// Keep the centre depth unless the best candidate costs more than this less than the
+    /// centre candidate (`None`: always the best); finite, ≥ 0.
+    pub keep_margin: Option<f32>,
 }
 
 impl Default for PolishOptions {
@@ -56,6 +92,11 @@ impl Default for PolishOptions {
             tile: 16,
             max_recentre: 2,
             drop_rejected: true,
+            slanted: false,
+            slope_quantum: 0.0625,
+            max_slant_deg: 85.0,
+            fit_tolerance: 1.0,
+            keep_margin: None,
         }
     }
 }
@@ -93,6 +134,31 @@ impl PolishOptions {
         if !(4..=128).contains(&self.tile) {
             return bad(format!("polish tile = {} not in 4..=128", self.tile));
         }
+        if !(self.slope_quantum > 0.0 && self.slope_quantum <= 1.0) {
+            return bad(format!(
+                "polish slope_quantum = {} must be in (0, 1]",
+                self.slope_quantum
+            ));
+        }
+        if !(self.max_slant_deg > 0.0 && self.max_slant_deg < 90.0) {
+            return bad(format!(
+                "polish max_slant_deg = {} must be in (0, 90)",
+                self.max_slant_deg
+            ));
+        }
+        if !(self.fit_tolerance.is_finite() && self.fit_tolerance > 0.0) {
+            return bad(format!(
+                "polish fit_tolerance = {} must be finite and > 0",
+                self.fit_tolerance
+            ));
+        }
+        if let Some(m) = self.keep_margin
+            && !(m.is_finite() && m >= 0.0)
+        {
+            return bad(format!(
+                "polish keep_margin = {m} must be finite and ≥ 0"
+            ));
+        }
         Ok(())
     }
 
@@ -117,10 +183,152 @@ pub struct PolishOutput {
     pub best_cost: Vec<f32>,
     /// Pixels whose polished depth was accepted.
     pub accepted: usize,
+    /// Pixels matched with a slanted plane (a non-zero rounded slope).
+    pub slanted: usize,
+    /// Pixels that kept their centre depth (`keep_margin`).
+    pub kept: usize,
+}
+
+/// The bias of a slanted family's indices (so that they stay positive).
+const SLANT_BIAS: f64 = (1u64 << 30) as f64;
+
+/// The plane `ρ = c + a·(u − u₀) + b·(v − v₀)` fitted to the coarse inverse depth of a cell's
+/// 3×3 neighbourhood (low-resolution continuous coordinates, `(u₀, v₀)` the cell's centre).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct CellPlane {
+    pub(crate) a: f64,
+    pub(crate) b: f64,
+    pub(crate) c: f64,
+}
+
+/// The plane fitted to the 3×3 cells around every cell of `depth` (`None` where degenerate:
+/// a neighbour outside the map or without a positive finite depth, or a residual above
+/// `tolerance` in inverse depth).
+pub(crate) fn fit_cell_planes(depth: &Map2<f32>, tolerance: f64) -> Vec<Option<CellPlane>> {
+    let (lw, lh) = (depth.width(), depth.height());
+    let mut out = vec![None; lw * lh];
+    if lw < 3 || lh < 3 {
+        return out;
+    }
+    let mut rho = [0.0f64; 9];
+    for y in 1..lh - 1 {
+        'cell: for x in 1..lw - 1 {
+            for (i, r) in rho.iter_mut().enumerate() {
+                let z = f64::from(*depth.get(x + i % 3 - 1, y + i / 3 - 1));
+                if !(z.is_finite() && z > 0.0) {
+                    continue 'cell;
+                }
+                *r = 1.0 / z;
+            }
+            // the 3×3 design is orthogonal: a = Σ du·ρ / 6, b = Σ dv·ρ / 6, c = mean
+            let (mut sa, mut sb, mut sc) = (0.0, 0.0, 0.0);
+            for (i, &r) in rho.iter().enumerate() {
+                let (du, dv) = ((i % 3) as f64 - 1.0, (i / 3) as f64 - 1.0);
+                sa += du * r;
+                sb += dv * r;
+                sc += r;
+            }
+            let p = CellPlane {
+                a: sa / 6.0,
+                b: sb / 6.0,
+                c: sc / 9.0,
+            };
+            let worst = rho.iter().enumerate().fold(0.0f64, |m, (i, &r)| {
+                let (du, dv) = ((i % 3) as f64 - 1.0, (i / 3) as f64 - 1.0);
+                m.max((r - (p.c + p.a * du + p.b * dv)).abs())
+            });
+            if worst <= tolerance {
+                out[y * lw + x] = Some(p);
+            }
+        }
+    }
+    out
+}
+
+/// A pixel's hypothesis: the rounded slope that keys its plane family (0 = fronto-parallel),
+/// the family and the pixel's centre index in it, and its centre depth.
+#[derive(Debug, Clone, Copy)]
+struct Hypothesis {
+    key: (i32, i32),
+    planes: Planes,
+    k: u32,
+    centre: f32,
+}
+
+/// The pixel `(col, row)`'s slanted hypothesis from its cell's fitted plane, or `None` where
+/// it falls back to the fronto-parallel window (no fit, grazing, an index out of range).
+fn slanted_hypothesis(
+    refiner: &Refiner,
+    fits: &[Option<CellPlane>],
+    (col, row): (usize, usize),
+    opts: &PolishOptions,
+) -> Option<Hypothesis> {
+    let coarse = &refiner.input.coarse.depth;
+    let (lw, lh) = (coarse.width(), coarse.height());
+    let (sx, sy) = (lw as f64 / refiner.w as f64, lh as f64 / refiner.h as f64);
+    let (x, y) = centre_of((col, row));
+    let cx = ((x * sx) as usize).min(lw - 1);
+    let cy = ((y * sy) as usize).min(lh - 1);
+    let p = fits[cy * lw + cx]?;
+    let (du, dv) = (x * sx - (cx as f64 + 0.5), y * sy - (cy as f64 + 0.5));
+    let rho = p.c + p.a * du + p.b * dv;
+    if !(rho.is_finite() && rho > 0.0) {
+        return None;
+    }
+    let slope = (p.a * sx, p.b * sy);
+    // the angle between the viewing ray and the plane's normal: with ρ = mᵀx̃ the plane is
+    // (Kᵀm)ᵀX = 1, and the ray K⁻¹x̃ meets it with cos θ = ρ / (|Kᵀm| |K⁻¹x̃|)
+    let cam = refiner.input.reference.camera;
+    let m = (slope.0, slope.1, rho - slope.0 * x - slope.1 * y);
+    let n = (cam.fx * m.0, cam.fy * m.1, cam.cx * m.0 + cam.cy * m.1 + m.2);
+    let ray = ((x - cam.cx) / cam.fx, (y - cam.cy) / cam.fy, 1.0);
+    let norm = |v: (f64, f64, f64)| (v.0 * v.0 + v.1 * v.1 + v.2 * v.2).sqrt();
+    let cos = rho / (norm(n) * norm(ray));
+    if !(cos >= opts.max_slant_deg.to_radians().cos()) {
+        return None;
+    }
+    let lattice = refiner.lattice;
+    let q = opts.slope_quantum * lattice.step;
+    let (gx, gy) = ((slope.0 / q).round(), (slope.1 / q).round());
+    if !(gx.abs() < 1e6 && gy.abs() < 1e6) {
+        return None;
+    }
+    let key = (gx as i32, gy as i32);
+    let centre = (1.0 / rho) as f32;
+    if key == (0, 0) {
+        let k = lattice.index_of_depth(f64::from(centre))?;
+        return Some(Hypothesis {
+            key,
+            planes: refiner.fronto,
+            k: k as u32,
+            centre,
+        });
+    }
+    let planes = Planes {
+        rho0: lattice.rho0,
+        step: lattice.step,
+        bias: SLANT_BIAS,
+        slope: (gx * q, gy * q),
+        len: 1usize << 31,
+    };
+    let k = ((rho - planes.slope.0 * x - planes.slope.1 * y - lattice.rho0) / lattice.step
+        + SLANT_BIAS)
+        .round();
+    let r = opts.radius as f64 * f64::from(opts.max_recentre as u32 + 1);
+    if !(k > r && k + r < planes.len as f64) {
+        return None;
+    }
+    Some(Hypothesis {
+        key,
+        planes,
+        k: k as u32,
+        centre,
+    })
 }
 
 /// Polishes the depths `centres[i]` of the pixels `input.selected[i]` (see the module docs);
-/// `input.coarse` is not used. Deterministic; parallel over tiles.
+/// `input.coarse` gives the slanted planes (`opts.slanted`). Deterministic; parallel over
+/// tiles.
 pub fn polish_sparse(
     input: &RefineInput,
     centres: &[f32],
@@ -137,84 +345,145 @@ pub fn polish_sparse(
     let kopts = opts.kernel();
     let refiner = Refiner::new(input, &kopts)?;
     let lattice = refiner.lattice;
+    let fits = if opts.slanted && !input.coarse.depth.is_empty() {
+        let coarse_step = (lattice.step * lattice.sub as f64).abs();
+        fit_cell_planes(&input.coarse.depth, opts.fit_tolerance * coarse_step)
+    } else {
+        Vec::new()
+    };
+    let hypothesis = |i: usize, (c, r): (usize, usize)| -> Option<Hypothesis> {
+        if !fits.is_empty()
+            && let Some(h) = slanted_hypothesis(&refiner, &fits, (c, r), opts)
+        {
+            return Some(h);
+        }
+        let k = lattice.index_of_depth(f64::from(centres[i]))?;
+        Some(Hypothesis {
+            key: (0, 0),
+            planes: refiner.fronto,
+            k: k as u32,
+            centre: centres[i],
+        })
+    };
     // pixels with a usable centre, by tile then row then column
     let t = opts.tile;
-    let mut order: Vec<Entry> = input
+    let mut order: Vec<(Entry, Hypothesis)> = input
         .selected
         .iter()
         .enumerate()
-        .filter(|&(i, _)| lattice.index_of_depth(f64::from(centres[i])).is_some())
-        .map(|(i, &(c, r))| {
+        .filter_map(|(i, &(c, r))| {
             let (c, r) = (c as usize, r as usize);
-            ((r / t, c / t), (r, c), i)
+            hypothesis(i, (c, r)).map(|h| (((r / t, c / t), (r, c), i), h))
         })
         .collect();
-    order.sort_unstable();
-    let tiles: Vec<&[Entry]> = order.chunk_by(|a, b| a.0 == b.0).collect();
-    let r = opts.radius;
-    let results: Vec<Vec<(usize, PixelResult)>> = tiles
+    order.sort_unstable_by_key(|e| e.0);
+    let tiles: Vec<&[(Entry, Hypothesis)]> = order.chunk_by(|a, b| a.0.0 == b.0.0).collect();
+    let results: Vec<Vec<(usize, PixelResult, bool)>> = tiles
         .par_iter()
         .map_init(Scratch::default, |sc, tile| {
-            let pixels: Vec<(usize, usize)> = tile.iter().map(|e| (e.1.1, e.1.0)).collect();
-            let stats: Vec<RefStats> = pixels
-                .iter()
-                .map(|&(c, r)| refiner.ref_stats(c, r))
-                .collect();
-            let windows: Vec<(u32, u32)> = tile
-                .iter()
-                .map(|e| {
-                    let k = lattice
-                        .index_of_depth(f64::from(centres[e.2]))
-                        .expect("filtered above");
-                    refiner.window_around(k as u32, r)
-                })
-                .collect();
-            let mut rs = refiner.search_windows(sc, &pixels, &stats, &windows);
-            // a minimum at the window's end: walk the window towards it (each pixel on its
-            // own, so the result does not depend on the tile)
-            for _ in 0..opts.max_recentre {
-                let idx: Vec<usize> = (0..rs.len())
-                    .filter(|&i| {
-                        let x = &rs[i];
-                        x.at_window_end && x.cost.is_finite() && x.cost <= opts.max_cost
-                    })
-                    .collect();
-                if idx.is_empty() {
-                    break;
-                }
-                let px: Vec<(usize, usize)> = idx.iter().map(|&i| pixels[i]).collect();
-                let st: Vec<RefStats> = idx.iter().map(|&i| stats[i]).collect();
-                let wins: Vec<(u32, u32)> = idx
-                    .iter()
-                    .map(|&i| refiner.window_around(rs[i].k, r))
-                    .collect();
-                let again = refiner.search_windows(sc, &px, &st, &wins);
-                for (&i, x) in idx.iter().zip(again) {
-                    // the window around the old best holds it, so the new best is as good
-                    // or better; the same lattice plane is now an interior minimum (with
-                    // its parabola), and the walk stops there
-                    if x.better_than(&rs[i]) || x.k == rs[i].k {
-                        rs[i] = x;
-                    }
-                }
-            }
-            tile.iter().map(|e| e.2).zip(rs).collect()
+            // the pixels of one rounded slope share their warps
+            let mut groups: Vec<&(Entry, Hypothesis)> = tile.iter().collect();
+            groups.sort_by_key(|e| e.1.key);
+            groups
+                .chunk_by(|a, b| a.1.key == b.1.key)
+                .flat_map(|g| polish_group(&refiner, sc, g, opts))
+                .collect()
         })
         .collect();
     let n = input.selected.len();
     let mut out = PolishOutput {
         depth: vec![f32::NAN; n],
         best_cost: vec![f32::NAN; n],
-        accepted: 0,
+        slanted: order.iter().filter(|e| e.1.key != (0, 0)).count(),
+        ..PolishOutput::default()
     };
-    for (i, res) in results.into_iter().flatten() {
+    for (i, res, kept) in results.into_iter().flatten() {
         out.best_cost[i] = res.cost;
-        if !res.at_window_end && res.cost.is_finite() && res.cost <= opts.max_cost {
+        if kept {
+            out.depth[i] = res.depth;
+            out.accepted += 1;
+            out.kept += 1;
+        } else if !res.at_window_end && res.cost.is_finite() && res.cost <= opts.max_cost {
             out.depth[i] = res.depth;
             out.accepted += 1;
         }
     }
     Ok(out)
+}
+
+/// Polishes the pixels of one tile that share a plane family; per pixel its index, its result
+/// and whether it kept its centre depth (then `result.depth` is that depth).
+fn polish_group(
+    refiner: &Refiner,
+    sc: &mut Scratch,
+    group: &[&(Entry, Hypothesis)],
+    opts: &PolishOptions,
+) -> Vec<(usize, PixelResult, bool)> {
+    let planes = group[0].1.planes;
+    let r = opts.radius;
+    let pixels: Vec<(usize, usize)> = group.iter().map(|e| (e.0.1.1, e.0.1.0)).collect();
+    let stats: Vec<RefStats> = pixels
+        .iter()
+        .map(|&(c, r)| refiner.ref_stats(c, r))
+        .collect();
+    let mut lists = Lists::default();
+    for e in group {
+        let (lo, hi) = planes.window_around(e.1.k, r);
+        lists.push(lo..=hi);
+    }
+    let costs = refiner.costs_lists(sc, &pixels, &stats, &lists, &planes);
+    // the centre candidate's cost, for `keep_margin`
+    let centre_cost: Vec<f32> = group
+        .iter()
+        .enumerate()
+        .map(|(p, e)| {
+            let lo = lists.get(p)[0];
+            costs[lists.range(p)][(e.1.k - lo) as usize]
+        })
+        .collect();
+    let mut rs = refiner.decide_lists(sc, &pixels, &lists, &costs, &planes);
+    // a minimum at the window's end: walk the window towards it (each pixel on its own, so the
+    // result does not depend on the tile)
+    for _ in 0..opts.max_recentre {
+        let idx: Vec<usize> = (0..rs.len())
+            .filter(|&i| {
+                let x = &rs[i];
+                x.at_window_end && x.cost.is_finite() && x.cost <= opts.max_cost
+            })
+            .collect();
+        if idx.is_empty() {
+            break;
+        }
+        let px: Vec<(usize, usize)> = idx.iter().map(|&i| pixels[i]).collect();
+        let st: Vec<RefStats> = idx.iter().map(|&i| stats[i]).collect();
+        let wins: Vec<(u32, u32)> = idx
+            .iter()
+            .map(|&i| planes.window_around(rs[i].k, r))
+            .collect();
+        let again = refiner.search_windows(sc, &px, &st, &wins, &planes);
+        for (&i, x) in idx.iter().zip(again) {
+            // the window around the old best holds it, so the new best is as good or better;
+            // the same plane is now an interior minimum (with its parabola), and the walk
+            // stops there
+            if x.better_than(&rs[i]) || x.k == rs[i].k {
+                rs[i] = x;
+            }
+        }
+    }
+    group
+        .iter()
+        .zip(rs)
+        .zip(centre_cost)
+        .map(|((e, mut res), cc)| {
+            let keep = opts.keep_margin.is_some_and(|m| {
+                cc.is_finite() && cc <= opts.max_cost && res.cost.is_finite() && cc - res.cost <= m
+            });
+            if keep {
+                res.depth = e.1.centre;
+            }
+            (e.0.2, res, keep)
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -257,8 +526,72 @@ mod tests {
                 tile: 2,
                 ..Default::default()
             },
+            PolishOptions {
+                slope_quantum: 0.0,
+                ..Default::default()
+            },
+            PolishOptions {
+                slope_quantum: 1.5,
+                ..Default::default()
+            },
+            PolishOptions {
+                max_slant_deg: 90.0,
+                ..Default::default()
+            },
+            PolishOptions {
+                max_slant_deg: f64::NAN,
+                ..Default::default()
+            },
+            PolishOptions {
+                fit_tolerance: 0.0,
+                ..Default::default()
+            },
+            PolishOptions {
+                keep_margin: Some(f32::NAN),
+                ..Default::default()
+            },
+            PolishOptions {
+                keep_margin: Some(-0.1),
+                ..Default::default()
+            },
         ] {
             assert!(o.validate().is_err(), "{o:?}");
         }
+    }
+
+    #[test]
+    fn cell_planes_are_exact_on_planes_and_degenerate_elsewhere() {
+        // an inverse depth affine in the cell coordinates: the fit is exact
+        let (w, h) = (8usize, 6usize);
+        let rho = |x: usize, y: usize| 0.25 + 0.01 * (x as f64 + 0.5) - 0.004 * (y as f64 + 0.5);
+        let depth = Map2::from_fn(w, h, |x, y| (1.0 / rho(x, y)) as f32);
+        let fits = fit_cell_planes(&depth, 1e-4);
+        let p = fits[2 * w + 3].expect("a plane");
+        assert!((p.a - 0.01).abs() < 1e-6 && (p.b + 0.004).abs() < 1e-6, "{p:?}");
+        assert!((p.c - rho(3, 2)).abs() < 1e-6);
+        // the border cells have no full neighbourhood
+        for (x, y) in [(0, 0), (0, 3), (7, 3), (4, 5)] {
+            assert_eq!(fits[y * w + x], None, "({x}, {y})");
+        }
+        // a constant depth: a fronto-parallel plane
+        let flat = fit_cell_planes(&Map2::filled(w, h, 4.0), 1e-4);
+        let p = flat[2 * w + 3].expect("a plane");
+        assert_eq!((p.a, p.b), (0.0, 0.0));
+        assert!((p.c - 0.25).abs() < 1e-12);
+        // a NaN (or non-positive) depth makes the fits of its 3×3 neighbours degenerate
+        let mut holes = depth.clone();
+        *holes.get_mut(3, 2) = f32::NAN;
+        *holes.get_mut(6, 4) = -1.0;
+        let fits = fit_cell_planes(&holes, 1e-4);
+        for (x, y) in [(2, 1), (3, 2), (4, 3), (5, 3), (6, 4)] {
+            assert_eq!(fits[y * w + x], None, "({x}, {y})");
+        }
+        assert!(fits[3 * w + 1].is_some());
+        // a depth step inside the neighbourhood: the residual is above the tolerance
+        let step = Map2::from_fn(w, h, |x, _| if x < 4 { 3.0 } else { 5.0 });
+        let fits = fit_cell_planes(&step, 0.01);
+        assert_eq!(fits[2 * w + 3], None);
+        assert_eq!(fits[2 * w + 4], None);
+        assert!(fits[2 * w + 1].is_some() && fits[2 * w + 6].is_some());
     }
 }

@@ -17,7 +17,10 @@ fn quantize_off(z: f32, steps: f64) -> f32 {
 }
 
 fn coarse_view(s: &Scene) -> BackboneView {
-    let depth = s.gt_low.clone();
+    coarse_of(s.gt_low.clone(), s)
+}
+
+fn coarse_of(depth: Map2<f32>, s: &Scene) -> BackboneView {
     BackboneView {
         index: 0,
         points: Map2::filled(LW, LH, [f32::NAN; 3]),
@@ -37,6 +40,16 @@ fn run(
     centres: &[f32],
     opts: &PolishOptions,
 ) -> Result<PolishOutput, RefineError> {
+    run_on(s, &coarse_view(s), pixels, centres, opts)
+}
+
+fn run_on(
+    s: &Scene,
+    coarse: &BackboneView,
+    pixels: &[(u32, u32)],
+    centres: &[f32],
+    opts: &PolishOptions,
+) -> Result<PolishOutput, RefineError> {
     let reference = RefineView {
         gray: &s.grays[0],
         camera: &s.cam,
@@ -49,11 +62,10 @@ fn run(
             cam_from_world: &s.poses[i],
         })
         .collect();
-    let coarse = coarse_view(s);
     let input = RefineInput {
         reference,
         sources,
-        coarse: &coarse,
+        coarse,
         depth_range: (NEAR, FAR),
         num_coarse_planes: DC,
         selected: pixels,
@@ -244,4 +256,111 @@ fn input_errors() {
     let out = run(&s, &pixels, &[f32::NAN, -1.0], &opts).expect("polish");
     assert_eq!(out.accepted, 0);
     assert!(out.depth.iter().all(|d| d.is_nan()));
+}
+
+/// A plane whose normal is `deg` degrees from the optical axis, through (0, 0, 4).
+fn tilted(deg: f64) -> Scene {
+    let t = deg.to_radians();
+    let n = Vec3::new(t.sin(), 0.0, t.cos());
+    build(&[Plane {
+        n,
+        offset: n.dot(&Vec3::new(0.0, 0.0, 4.0)),
+        clip: None,
+        flat: None,
+        seed: 9,
+        scale: 0.04,
+    }])
+}
+
+/// The coarse depth snapped to the coarse planes, at low resolution and upsampled nearest.
+fn snapped(s: &Scene) -> (Map2<f32>, Map2<f32>) {
+    let low = s.gt_low.map(|&z| quantize_off(z, 0.0));
+    let up = low.resize_nearest(W, H);
+    (low, up)
+}
+
+fn centres_of(up: &Map2<f32>, pixels: &[(u32, u32)]) -> Vec<f32> {
+    pixels
+        .iter()
+        .map(|&(c, r)| *up.get(c as usize, r as usize))
+        .collect()
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+#[test]
+fn slanted_planes_recover_a_steep_plane_more_exactly_than_fronto_parallel_windows() {
+    let s = tilted(60.0);
+    let (low, up) = snapped(&s);
+    let coarse = coarse_of(low, &s);
+    let pixels: Vec<(u32, u32)> = interior(&s).into_iter().step_by(3).collect();
+    assert!(pixels.len() > 20_000, "{}", pixels.len());
+    let centres = centres_of(&up, &pixels);
+    let fronto = PolishOptions::default();
+    let slanted = PolishOptions {
+        slanted: true,
+        ..Default::default()
+    };
+    let of = run_on(&s, &coarse, &pixels, &centres, &fronto).expect("fronto");
+    let os = run_on(&s, &coarse, &pixels, &centres, &slanted).expect("slanted");
+    assert_eq!(of.slanted, 0);
+    assert!(os.slanted as f64 > 0.9 * pixels.len() as f64, "{}", os.slanted);
+    let (ef, es) = (errors(&s, &pixels, &of.depth), errors(&s, &pixels, &os.depth));
+    let share = |e: &[f64], t: f64| e.iter().filter(|x| **x < t).count() as f64 / e.len() as f64;
+    let (mf, ms) = (median(&ef), median(&es));
+    eprintln!(
+        "fronto: accepted {} median {mf:.4} within 0.05 {:.3}; slanted: accepted {} median {ms:.4} within 0.05 {:.3}",
+        of.accepted,
+        share(&ef, 0.05),
+        os.accepted,
+        share(&es, 0.05)
+    );
+    assert!(os.accepted >= of.accepted, "{} vs {}", os.accepted, of.accepted);
+    assert!(ms < 0.02 && ms < 0.7 * mf, "median {ms} vs fronto {mf} steps");
+    assert!(share(&es, 0.05) > 0.9 && share(&es, 0.05) > share(&ef, 0.05));
+}
+
+#[test]
+fn degenerate_or_grazing_planes_fall_back_to_fronto_parallel_windows() {
+    let s = tilted(60.0);
+    let (mut low, up) = snapped(&s);
+    let pixels: Vec<(u32, u32)> = interior(&s).into_iter().step_by(7).collect();
+    let centres = centres_of(&up, &pixels);
+    let fronto = PolishOptions::default();
+    let of = run_on(&s, &coarse_of(low.clone(), &s), &pixels, &centres, &fronto).expect("fronto");
+    // every plane is beyond a 30° limit: all fall back, to the fronto-parallel bits
+    let grazing = PolishOptions {
+        slanted: true,
+        max_slant_deg: 30.0,
+        ..Default::default()
+    };
+    let og = run_on(&s, &coarse_of(low.clone(), &s), &pixels, &centres, &grazing).expect("g");
+    assert_eq!(og.slanted, 0);
+    assert_eq!(bits(&og.depth), bits(&of.depth));
+    // holes (NaN) in the coarse depth: the pixels whose cell's 3×3 touches one fall back
+    for y in 40..60 {
+        for x in 60..80 {
+            *low.get_mut(x, y) = f32::NAN;
+        }
+    }
+    let slanted = PolishOptions {
+        slanted: true,
+        ..Default::default()
+    };
+    let oh = run_on(&s, &coarse_of(low, &s), &pixels, &centres, &slanted).expect("holes");
+    let near_hole = |&(c, r): &(u32, u32)| {
+        let (x, y) = (c as usize * LW / W, r as usize * LH / H);
+        (59..=80).contains(&x) && (39..=60).contains(&y)
+    };
+    let mut n = 0;
+    for (i, p) in pixels.iter().enumerate() {
+        if near_hole(p) {
+            n += 1;
+            assert_eq!(oh.depth[i].to_bits(), of.depth[i].to_bits(), "{p:?}");
+        }
+    }
+    assert!(n > 500, "{n} pixels by the hole");
+    assert!(oh.slanted > 0 && oh.slanted + n <= pixels.len());
 }

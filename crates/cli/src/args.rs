@@ -122,6 +122,16 @@ pub enum BackboneArg {
     Oracle,
 }
 
+/// The polish's support planes (`--polish-planes`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PolishPlanesArg {
+    /// Fronto-parallel ZNCC windows.
+    Fronto,
+    /// Windows warped by a plane fitted to the coarse depth around each pixel
+    /// (fronto-parallel where the fit is degenerate or grazing).
+    Slanted,
+}
+
 /// Backbone options (`--mode`, `--backbone`, …).
 #[derive(Debug, Clone, clap::Args)]
 pub struct BackboneArgs {
@@ -237,6 +247,25 @@ pub struct RefineArgs {
     /// Polish: a minimum at the end of the window re-centres it at most this often [default: 2].
     #[arg(long)]
     pub polish_recentre: Option<usize>,
+    /// Polish: the support planes of the ZNCC windows [default: fronto].
+    #[arg(long, value_enum)]
+    pub polish_planes: Option<PolishPlanesArg>,
+    /// Polish, slanted planes: slopes are rounded to multiples of this many lattice steps per
+    /// pixel, so that pixels with similar planes share warps [default: 0.0625].
+    #[arg(long)]
+    pub polish_slope_quantum: Option<f64>,
+    /// Polish, slanted planes: planes seen beyond this angle (degrees) from their normal fall
+    /// back to fronto-parallel [default: 85].
+    #[arg(long)]
+    pub polish_max_slant: Option<f64>,
+    /// Polish, slanted planes: the largest residual (coarse plane steps) of the plane fitted to
+    /// a cell's 3×3 coarse neighbourhood for the fit to be used [default: 1].
+    #[arg(long)]
+    pub polish_fit_tolerance: Option<f64>,
+    /// Polish: keep the centre depth unless the best match costs more than this less than the
+    /// centre's (default: always take the best match).
+    #[arg(long)]
+    pub polish_keep_margin: Option<f32>,
 }
 
 /// Fusion options (`--fusion`, `--voxel`).
@@ -411,6 +440,13 @@ impl PipelineArgs {
             p.max_cost = r.polish_max_cost.unwrap_or(p.max_cost);
             p.drop_rejected &= !r.polish_keep_rejected;
             p.max_recentre = r.polish_recentre.unwrap_or(p.max_recentre);
+            if let Some(planes) = r.polish_planes {
+                p.slanted = planes == PolishPlanesArg::Slanted;
+            }
+            p.slope_quantum = r.polish_slope_quantum.unwrap_or(p.slope_quantum);
+            p.max_slant_deg = r.polish_max_slant.unwrap_or(p.max_slant_deg);
+            p.fit_tolerance = r.polish_fit_tolerance.unwrap_or(p.fit_tolerance);
+            p.keep_margin = r.polish_keep_margin.or(p.keep_margin);
         }
         opts.fuse.voxel_size = f.voxel.or(opts.fuse.voxel_size);
         if let Some(n) = f.min_consistent_views {
@@ -446,11 +482,37 @@ mod tests {
         // the flags not given keep the defaults
         assert_eq!((p.sub_steps, p.window), (q.sub_steps, q.window));
         assert_ne!(q.radius, 3);
+        let o = parse(&[
+            "--polish-planes",
+            "slanted",
+            "--polish-slope-quantum",
+            "0.125",
+            "--polish-max-slant",
+            "80",
+            "--polish-fit-tolerance",
+            "0.5",
+            "--polish-keep-margin",
+            "0.02",
+        ])
+        .expect("slanted");
+        let p = o.polish.expect("polish on");
+        assert!(p.slanted);
+        assert_eq!(
+            (p.slope_quantum, p.max_slant_deg, p.fit_tolerance, p.keep_margin),
+            (0.125, 80.0, 0.5, Some(0.02))
+        );
+        let p = parse(&["--polish-planes", "fronto"]).expect("fronto").polish;
+        assert!(!p.expect("polish on").slanted);
         for bad in [
             &["--polish-radius", "0"][..],
             &["--polish-window", "4"],
             &["--polish-max-cost", "3"],
             &["--polish-recentre", "9"],
+            &["--polish-planes", "curved"],
+            &["--polish-slope-quantum", "0"],
+            &["--polish-max-slant", "90"],
+            &["--polish-fit-tolerance", "-1"],
+            &["--polish-keep-margin", "-0.1"],
         ] {
             assert!(parse(bad).is_err(), "{bad:?}");
         }

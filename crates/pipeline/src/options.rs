@@ -354,6 +354,22 @@ mod tests {
                 max_recentre: 9,
                 ..p()
             },
+            retrofit_refine::PolishOptions {
+                slope_quantum: 0.0,
+                ..p()
+            },
+            retrofit_refine::PolishOptions {
+                max_slant_deg: 90.0,
+                ..p()
+            },
+            retrofit_refine::PolishOptions {
+                fit_tolerance: f64::NAN,
+                ..p()
+            },
+            retrofit_refine::PolishOptions {
+                keep_margin: Some(-1.0),
+                ..p()
+            },
         ] {
             assert!(!ok(Some(bad.clone())), "{bad:?}");
         }

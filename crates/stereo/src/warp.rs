@@ -547,6 +547,6 @@ mod tests {
         let centre = rho + gx * (origin.0 as f64 + 12.5) + gy * (origin.1 as f64 + 9.5);
         let (_, vf, _) = patch((0.0, 0.0), centre, false);
         let diff = v.iter().zip(&vf).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
-        assert!(diff > 0.05, "{diff}");
+        assert!(diff > 10.0 * worst.max(2e-3), "{diff}");
     }
 }

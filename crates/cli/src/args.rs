@@ -498,10 +498,17 @@ mod tests {
         let p = o.polish.expect("polish on");
         assert!(p.slanted);
         assert_eq!(
-            (p.slope_quantum, p.max_slant_deg, p.fit_tolerance, p.keep_margin),
+            (
+                p.slope_quantum,
+                p.max_slant_deg,
+                p.fit_tolerance,
+                p.keep_margin
+            ),
             (0.125, 80.0, 0.5, Some(0.02))
         );
-        let p = parse(&["--polish-planes", "fronto"]).expect("fronto").polish;
+        let p = parse(&["--polish-planes", "fronto"])
+            .expect("fronto")
+            .polish;
         assert!(!p.expect("polish on").slanted);
         for bad in [
             &["--polish-radius", "0"][..],

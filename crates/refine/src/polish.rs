@@ -155,9 +155,7 @@ impl PolishOptions {
         if let Some(m) = self.keep_margin
             && !(m.is_finite() && m >= 0.0)
         {
-            return bad(format!(
-                "polish keep_margin = {m} must be finite and ≥ 0"
-            ));
+            return bad(format!("polish keep_margin = {m} must be finite and ≥ 0"));
         }
         Ok(())
     }
@@ -280,11 +278,15 @@ fn slanted_hypothesis(
     // (Kᵀm)ᵀX = 1, and the ray K⁻¹x̃ meets it with cos θ = ρ / (|Kᵀm| |K⁻¹x̃|)
     let cam = refiner.input.reference.camera;
     let m = (slope.0, slope.1, rho - slope.0 * x - slope.1 * y);
-    let n = (cam.fx * m.0, cam.fy * m.1, cam.cx * m.0 + cam.cy * m.1 + m.2);
+    let n = (
+        cam.fx * m.0,
+        cam.fy * m.1,
+        cam.cx * m.0 + cam.cy * m.1 + m.2,
+    );
     let ray = ((x - cam.cx) / cam.fx, (y - cam.cy) / cam.fy, 1.0);
     let norm = |v: (f64, f64, f64)| (v.0 * v.0 + v.1 * v.1 + v.2 * v.2).sqrt();
     let cos = rho / (norm(n) * norm(ray));
-    if !(cos >= opts.max_slant_deg.to_radians().cos()) {
+    if cos.is_nan() || cos < opts.max_slant_deg.to_radians().cos() {
         return None;
     }
     let lattice = refiner.lattice;
@@ -567,7 +569,10 @@ mod tests {
         let depth = Map2::from_fn(w, h, |x, y| (1.0 / rho(x, y)) as f32);
         let fits = fit_cell_planes(&depth, 1e-4);
         let p = fits[2 * w + 3].expect("a plane");
-        assert!((p.a - 0.01).abs() < 1e-6 && (p.b + 0.004).abs() < 1e-6, "{p:?}");
+        assert!(
+            (p.a - 0.01).abs() < 1e-6 && (p.b + 0.004).abs() < 1e-6,
+            "{p:?}"
+        );
         assert!((p.c - rho(3, 2)).abs() < 1e-6);
         // the border cells have no full neighbourhood
         for (x, y) in [(0, 0), (0, 3), (7, 3), (4, 5)] {

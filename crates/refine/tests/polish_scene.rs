@@ -306,8 +306,15 @@ fn slanted_planes_recover_a_steep_plane_more_exactly_than_fronto_parallel_window
     let of = run_on(&s, &coarse, &pixels, &centres, &fronto).expect("fronto");
     let os = run_on(&s, &coarse, &pixels, &centres, &slanted).expect("slanted");
     assert_eq!(of.slanted, 0);
-    assert!(os.slanted as f64 > 0.9 * pixels.len() as f64, "{}", os.slanted);
-    let (ef, es) = (errors(&s, &pixels, &of.depth), errors(&s, &pixels, &os.depth));
+    assert!(
+        os.slanted as f64 > 0.9 * pixels.len() as f64,
+        "{}",
+        os.slanted
+    );
+    let (ef, es) = (
+        errors(&s, &pixels, &of.depth),
+        errors(&s, &pixels, &os.depth),
+    );
     let share = |e: &[f64], t: f64| e.iter().filter(|x| **x < t).count() as f64 / e.len() as f64;
     let (mf, ms) = (median(&ef), median(&es));
     eprintln!(
@@ -317,9 +324,17 @@ fn slanted_planes_recover_a_steep_plane_more_exactly_than_fronto_parallel_window
         os.accepted,
         share(&es, 0.05)
     );
-    assert!(os.accepted >= of.accepted, "{} vs {}", os.accepted, of.accepted);
+    assert!(
+        os.accepted >= of.accepted,
+        "{} vs {}",
+        os.accepted,
+        of.accepted
+    );
     // measured: median 0.029 against 0.075 coarse steps, 75 % within 0.05 against 35 %
-    assert!(ms < 0.04 && ms < 0.5 * mf, "median {ms} vs fronto {mf} steps");
+    assert!(
+        ms < 0.04 && ms < 0.5 * mf,
+        "median {ms} vs fronto {mf} steps"
+    );
     assert!(share(&es, 0.05) > 0.65 && share(&es, 0.05) > 1.5 * share(&ef, 0.05));
 }
 

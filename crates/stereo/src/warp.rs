@@ -518,7 +518,16 @@ mod tests {
                     &mut valid,
                 )
             } else {
-                warp.warp_patch(&src, rho, origin, pw, (0, ph), (0, pw), &mut val, &mut valid)
+                warp.warp_patch(
+                    &src,
+                    rho,
+                    origin,
+                    pw,
+                    (0, ph),
+                    (0, pw),
+                    &mut val,
+                    &mut valid,
+                )
             };
             (all, val, valid)
         };
@@ -546,7 +555,11 @@ mod tests {
         // and it differs from the fronto-parallel warp at the patch centre's inverse depth
         let centre = rho + gx * (origin.0 as f64 + 12.5) + gy * (origin.1 as f64 + 9.5);
         let (_, vf, _) = patch((0.0, 0.0), centre, false);
-        let diff = v.iter().zip(&vf).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        let diff = v
+            .iter()
+            .zip(&vf)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max);
         assert!(diff > 10.0 * worst.max(2e-3), "{diff}");
     }
 }

@@ -64,7 +64,9 @@ pub struct PolishOptions {
     /// [`polish_sparse`].
     pub drop_rejected: bool,
     /// Slanted support planes fitted to the coarse depth (see the module docs) instead of
-    /// fronto-parallel windows.
+    /// fronto-parallel windows. Default on: on `synth --preset thin` at 2048×1365 it raises
+    /// accuracy at 1 cm by 2 points on each of three seeds, and completeness, for about 1.1× the
+    /// sparse CPU of the fronto-parallel polish (issue 13, `benchmarks/RESULTS.md`).
     pub slanted: bool,
     /// Slanted planes: slopes are rounded to multiples of this many lattice steps (of inverse
     /// depth) per full-resolution pixel, so that pixels with similar planes share warps; in
@@ -92,7 +94,7 @@ impl Default for PolishOptions {
             tile: 16,
             max_recentre: 2,
             drop_rejected: true,
-            slanted: false,
+            slanted: true,
             slope_quantum: 0.0625,
             max_slant_deg: 85.0,
             fit_tolerance: 1.0,
@@ -353,13 +355,14 @@ pub fn polish_sparse(
     } else {
         Vec::new()
     };
+    // a pixel without a usable centre depth is not polished, slanted or not
     let hypothesis = |i: usize, (c, r): (usize, usize)| -> Option<Hypothesis> {
+        let k = lattice.index_of_depth(f64::from(centres[i]))?;
         if !fits.is_empty()
             && let Some(h) = slanted_hypothesis(&refiner, &fits, (c, r), opts)
         {
             return Some(h);
         }
-        let k = lattice.index_of_depth(f64::from(centres[i]))?;
         Some(Hypothesis {
             key: (0, 0),
             planes: refiner.fronto,

@@ -153,8 +153,11 @@ fn a_depth_beyond_the_window_is_rejected_or_walked_back() {
         .iter()
         .map(|&(c, r)| quantize_off(*s.gt.get(c as usize, r as usize), 2.0))
         .collect();
+    // (fronto-parallel windows around the given centres: slanted planes take their centre from
+    // the coarse depth, here the exact GT)
     let stay = PolishOptions {
         max_recentre: 0,
+        slanted: false,
         ..Default::default()
     };
     let out = run(&s, &pixels, &centres, &stay).expect("polish");
@@ -167,6 +170,7 @@ fn a_depth_beyond_the_window_is_rejected_or_walked_back() {
     // re-centring twice walks the window the 4 lattice steps back to the surface
     let walk = PolishOptions {
         max_recentre: 2,
+        slanted: false,
         ..Default::default()
     };
     let out = run(&s, &pixels, &centres, &walk).expect("polish");
@@ -216,6 +220,7 @@ fn tiles_and_subsets_change_no_result() {
     let opts = |tile| PolishOptions {
         tile,
         max_recentre: 2,
+        slanted: false,
         ..Default::default()
     };
     let one = run(&s, &all, &centre(&all), &opts(4)).expect("polish");
@@ -298,7 +303,10 @@ fn slanted_planes_recover_a_steep_plane_more_exactly_than_fronto_parallel_window
     let pixels: Vec<(u32, u32)> = interior(&s).into_iter().step_by(3).collect();
     assert!(pixels.len() > 20_000, "{}", pixels.len());
     let centres = centres_of(&up, &pixels);
-    let fronto = PolishOptions::default();
+    let fronto = PolishOptions {
+        slanted: false,
+        ..Default::default()
+    };
     let slanted = PolishOptions {
         slanted: true,
         ..Default::default()
@@ -344,7 +352,10 @@ fn degenerate_or_grazing_planes_fall_back_to_fronto_parallel_windows() {
     let (mut low, up) = snapped(&s);
     let pixels: Vec<(u32, u32)> = interior(&s).into_iter().step_by(7).collect();
     let centres = centres_of(&up, &pixels);
-    let fronto = PolishOptions::default();
+    let fronto = PolishOptions {
+        slanted: false,
+        ..Default::default()
+    };
     let of = run_on(&s, &coarse_of(low.clone(), &s), &pixels, &centres, &fronto).expect("fronto");
     // every plane is beyond a 20° limit (the 60° plane, its slope fitted to the snapped
     // coarse depth at least 30° off): all fall back, to the fronto-parallel bits
@@ -380,4 +391,30 @@ fn degenerate_or_grazing_planes_fall_back_to_fronto_parallel_windows() {
     }
     assert!(n > 500, "{n} pixels by the hole");
     assert!(oh.slanted > 0 && oh.slanted + n <= pixels.len());
+}
+
+#[test]
+fn slanted_results_do_not_depend_on_tiles_or_subsets() {
+    let s = tilted(60.0);
+    let (low, up) = snapped(&s);
+    let coarse = coarse_of(low, &s);
+    let all: Vec<(u32, u32)> = (140..200u32)
+        .flat_map(|r| (250..330u32).map(move |c| (c, r)))
+        .collect();
+    let opts = |tile| PolishOptions {
+        tile,
+        slanted: true,
+        ..Default::default()
+    };
+    let one = run_on(&s, &coarse, &all, &centres_of(&up, &all), &opts(4)).expect("polish");
+    assert!(one.slanted > all.len() / 2 && one.accepted > all.len() / 2);
+    for t in [7, 16, 64] {
+        let o = run_on(&s, &coarse, &all, &centres_of(&up, &all), &opts(t)).expect("polish");
+        assert_eq!(bits(&o.depth), bits(&one.depth), "tile {t}");
+        assert_eq!(bits(&o.best_cost), bits(&one.best_cost), "tile {t}");
+    }
+    let sub: Vec<(u32, u32)> = all.iter().copied().step_by(3).collect();
+    let o = run_on(&s, &coarse, &sub, &centres_of(&up, &sub), &opts(16)).expect("polish");
+    let want: Vec<f32> = one.depth.iter().copied().step_by(3).collect();
+    assert_eq!(bits(&o.depth), bits(&want));
 }

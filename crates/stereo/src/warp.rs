@@ -195,7 +195,7 @@ impl FrontoParallelWarp {
         val: &mut [f32],
         valid: &mut [f32],
     ) -> bool {
-        self.warp_patch_inner(src, None, rho, origin, pw, rows, cols, val, valid)
+        self.warp_patch_plane(src, (0.0, 0.0), rho, origin, pw, rows, cols, val, valid)
     }
 
     /// [`Self::warp_patch`] for a slanted plane: the inverse depth of the plane at the
@@ -219,26 +219,8 @@ impl FrontoParallelWarp {
         val: &mut [f32],
         valid: &mut [f32],
     ) -> bool {
+        // zero slope: the fronto-parallel arithmetic (no slope terms, so the same bits)
         let slope = (slope != (0.0, 0.0)).then_some(slope);
-        self.warp_patch_inner(src, slope, rho, origin, pw, rows, cols, val, valid)
-    }
-
-    /// The shared body of [`Self::warp_patch`] (`slope = None`) and
-    /// [`Self::warp_patch_plane`].
-    #[allow(clippy::too_many_arguments)]
-    #[inline]
-    fn warp_patch_inner(
-        &self,
-        src: &Map2<f32>,
-        slope: Option<(f64, f64)>,
-        rho: f64,
-        origin: (isize, isize),
-        pw: usize,
-        rows: (usize, usize),
-        cols: (usize, usize),
-        val: &mut [f32],
-        valid: &mut [f32],
-    ) -> bool {
         let (sw, sh) = (src.width(), src.height());
         let (i0, i1) = rows;
         let (j0, j1) = cols;

@@ -247,7 +247,7 @@ pub struct RefineArgs {
     /// Polish: a minimum at the end of the window re-centres it at most this often [default: 2].
     #[arg(long)]
     pub polish_recentre: Option<usize>,
-    /// Polish: the support planes of the ZNCC windows [default: slanted].
+    /// Polish: the support planes of the ZNCC windows [default: fronto].
     #[arg(long, value_enum)]
     pub polish_planes: Option<PolishPlanesArg>,
     /// Polish, slanted planes: slopes are rounded to multiples of this many lattice steps per

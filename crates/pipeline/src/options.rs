@@ -104,10 +104,9 @@ pub struct ReconstructOptions {
     /// ([`retrofit_refine::polish_sparse`]; by default the other unrefined pixels are dropped);
     /// `None` keeps the coarse depth. Default on: on `synth --preset thin` at 2048×1365 it
     /// raises ETH3D accuracy at 2 cm from 0.89–0.90 to 0.96–0.97, and fountain-P11's points3D
-    /// recall, for about 1.7× the sparse mode's CPU (issue 13, `benchmarks/RESULTS.md`). Its
-    /// windows are slanted planes fitted to the coarse depth by default
-    /// ([`retrofit_refine::PolishOptions::slanted`]: +2 points of accuracy at 1 cm there, for
-    /// about 1.1× more).
+    /// recall, for about 1.7× the sparse mode's CPU (issue 13, `benchmarks/RESULTS.md`). Slanted
+    /// windows ([`retrofit_refine::PolishOptions::slanted`], off by default) add 2 points of
+    /// accuracy at 1 cm there but cost fountain-P11 0.001 of recall at 1 and 2 cm.
     pub polish: Option<retrofit_refine::PolishOptions>,
     pub fuse: retrofit_fuse::FuseOptions,
     /// Keep the per-view maps in the result (for `--dump` and benchmarks).

@@ -64,9 +64,10 @@ pub struct PolishOptions {
     /// [`polish_sparse`].
     pub drop_rejected: bool,
     /// Slanted support planes fitted to the coarse depth (see the module docs) instead of
-    /// fronto-parallel windows. Default on: on `synth --preset thin` at 2048×1365 it raises
+    /// fronto-parallel windows. Default off: on `synth --preset thin` at 2048×1365 it raises
     /// accuracy at 1 cm by 2 points on each of three seeds, and completeness, for about 1.1× the
-    /// sparse CPU of the fronto-parallel polish (issue 13, `benchmarks/RESULTS.md`).
+    /// sparse CPU of the fronto-parallel polish, but fountain-P11's points3D recall falls from
+    /// 0.901 / 0.962 to 0.900 / 0.961 at 1 / 2 cm (issue 13, `benchmarks/RESULTS.md`).
     pub slanted: bool,
     /// Slanted planes: slopes are rounded to multiples of this many lattice steps (of inverse
     /// depth) per full-resolution pixel, so that pixels with similar planes share warps; in
@@ -94,7 +95,7 @@ impl Default for PolishOptions {
             tile: 16,
             max_recentre: 2,
             drop_rejected: true,
-            slanted: true,
+            slanted: false,
             slope_quantum: 0.0625,
             max_slant_deg: 85.0,
             fit_tolerance: 1.0,

@@ -1236,18 +1236,7 @@ fn polish_view(
         .collect();
     let sources = &prepared.sources[i];
     let (own, src) = prepared.pixels_with_sources(i, sources)?;
-    let input = retrofit_refine::RefineInput {
-        reference: refine_input_view(v, &own),
-        sources: sources
-            .iter()
-            .zip(&src)
-            .map(|(&j, px)| refine_input_view(&prepared.views[j], px))
-            .collect(),
-        coarse,
-        depth_range: v.depth_range.or(opts.depth_range).unwrap_or((0.1, 100.0)),
-        num_coarse_planes: opts.plane_sweep.num_depths,
-        selected: &pixels,
-    };
+    let input = refine_input(prepared, i, sources, (&own, &src), coarse, &pixels, opts);
     let out = retrofit_refine::polish_sparse(&input, &centres, popts).map_err(|source| {
         PipelineError::Refine {
             view: v.image.name.clone(),
@@ -1281,18 +1270,7 @@ pub(crate) fn refine_view(
 ) -> Result<retrofit_refine::RefineOutput, PipelineError> {
     let v = &prepared.views[i];
     let (own, src) = prepared.pixels_with_sources(i, sources)?;
-    let input = retrofit_refine::RefineInput {
-        reference: refine_input_view(v, &own),
-        sources: sources
-            .iter()
-            .zip(&src)
-            .map(|(&j, px)| refine_input_view(&prepared.views[j], px))
-            .collect(),
-        coarse,
-        depth_range: v.depth_range.or(opts.depth_range).unwrap_or((0.1, 100.0)),
-        num_coarse_planes: opts.plane_sweep.num_depths,
-        selected,
-    };
+    let input = refine_input(prepared, i, sources, (&own, &src), coarse, selected, opts);
     let out = retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|source| {
         PipelineError::Refine {
             view: v.image.name.clone(),
@@ -1310,12 +1288,38 @@ pub(crate) fn refine_view(
     Ok(out)
 }
 
-/// A view as the refiner reads it: its grey image and calibration at the output resolution.
-fn refine_input_view<'v>(v: &'v Loaded<'_>, px: &'v Pixels) -> retrofit_refine::RefineView<'v> {
-    retrofit_refine::RefineView {
-        gray: &px.gray,
-        camera: &v.camera,
-        cam_from_world: &v.image.cam_from_world,
+/// What the refiner and the polish read of view `i`: its and its `sources`' grey images
+/// (`pixels`, in that order) and calibrations at the output resolution, and its `selected`
+/// pixels around the `coarse` prediction.
+fn refine_input<'v>(
+    prepared: &'v Prepared<'_>,
+    i: usize,
+    sources: &[usize],
+    (own, src): (&'v Pixels, &'v [Arc<Pixels>]),
+    coarse: &'v BackboneView,
+    selected: &'v [(u32, u32)],
+    opts: &ReconstructOptions,
+) -> retrofit_refine::RefineInput<'v> {
+    let view = |j: usize, px: &'v Pixels| {
+        let v = &prepared.views[j];
+        retrofit_refine::RefineView {
+            gray: &px.gray,
+            camera: &v.camera,
+            cam_from_world: &v.image.cam_from_world,
+        }
+    };
+    let v = &prepared.views[i];
+    retrofit_refine::RefineInput {
+        reference: view(i, own),
+        sources: sources
+            .iter()
+            .zip(src)
+            .map(|(&j, px)| view(j, px))
+            .collect(),
+        coarse,
+        depth_range: v.depth_range.or(opts.depth_range).unwrap_or((0.1, 100.0)),
+        num_coarse_planes: opts.plane_sweep.num_depths,
+        selected,
     }
 }
 

@@ -113,8 +113,21 @@ pub(crate) fn run_backbone(
     let uncertainty = preds
         .iter()
         .find_map(|p| p.as_ref().ok().map(|p| p.uncertainty_source));
-    let uncertainty = match &opts.backbone {
-        // the sweep's entropy is over its depth hypotheses, also for views that failed
+    let uncertainty = reported_uncertainty(opts, uncertainty);
+    if backbone.is_metric() {
+        return Ok((preds, name, uncertainty, None));
+    }
+    let (preds, rms) = to_calibrated_frame(sparse, views, preds, opts)?;
+    Ok((preds, name, uncertainty, Some(rms)))
+}
+
+/// The uncertainty source a run reports: the plane sweep's entropy is over its depth
+/// hypotheses (also where views failed); another backbone's is the one its views give (`seen`).
+pub(crate) fn reported_uncertainty(
+    opts: &ReconstructOptions,
+    seen: Option<UncertaintySource>,
+) -> Option<UncertaintySource> {
+    match &opts.backbone {
         BackboneKind::PlaneSweep => Some(UncertaintySource::LogitEntropy {
             channels: if opts.mode == Mode::Dense {
                 opts.dense_num_depths
@@ -122,13 +135,8 @@ pub(crate) fn run_backbone(
                 opts.plane_sweep.num_depths
             },
         }),
-        _ => uncertainty,
-    };
-    if backbone.is_metric() {
-        return Ok((preds, name, uncertainty, None));
+        _ => seen,
     }
-    let (preds, rms) = to_calibrated_frame(sparse, views, preds, opts)?;
-    Ok((preds, name, uncertainty, Some(rms)))
 }
 
 /// An up-to-scale prediction in the model's frame, aligned to the calibrated frame by Sim(3) on

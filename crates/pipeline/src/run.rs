@@ -397,16 +397,10 @@ pub fn prepare_for<'s>(
                 &own,
                 &wanted,
                 frames,
-                store,
+                (store, capacity),
                 progress,
             )?;
-            // as run_backbone reports it for the plane sweep (the oracle's is the views')
-            let uncertainty = match &opts.backbone {
-                crate::BackboneKind::PlaneSweep => Some(UncertaintySource::LogitEntropy {
-                    channels: opts.plane_sweep.num_depths,
-                }),
-                _ => uncertainty,
-            };
+            let uncertainty = crate::backbones::reported_uncertainty(opts, uncertainty);
             (preds, backbone.name().to_string(), uncertainty, None)
         }
     };
@@ -427,7 +421,7 @@ pub fn prepare_for<'s>(
 }
 
 /// A metric backbone's predictions of the `wanted` views, one view at a time, each put into
-/// `store` as soon as it is made and not held (only the last few are): this run's own views
+/// `store` as soon as it is made, at most `capacity` of them held: this run's own views
 /// first, then their source views, each read from the store instead where it is there (a
 /// shard running beside this one may have put it there). Only the inputs of the view
 /// predicted and of its source views are built (a backbone that predicts views independently
@@ -441,14 +435,13 @@ fn predict_into_store<'s>(
     own: &[bool],
     wanted: &[bool],
     frames: Vec<Frame>,
-    store: &'s dyn CoarseCache,
+    (store, capacity): (&'s dyn CoarseCache, usize),
     progress: &dyn Progress,
 ) -> Result<(Predictions<'s>, Option<UncertaintySource>), PipelineError> {
     let n = views.len();
     let slots = (0..n)
         .map(|_| Slot::Failed(crate::backbones::NOT_PREDICTED.to_string()))
         .collect();
-    let capacity = sources.iter().map(Vec::len).max().unwrap_or(0) + 2;
     let mut preds = Predictions::new(slots, frames, Some(store), capacity);
     let mut uncertainty = None;
     let order = (0..n)
@@ -464,6 +457,8 @@ fn predict_into_store<'s>(
         {
             uncertainty = uncertainty.or(Some(bv.uncertainty_source));
             preds.slots[i] = Slot::Stored;
+            // read (and checked) now: held, so that a view read soon is not read twice
+            preds.hold(i, Arc::new(bv));
             hits += 1;
             progress.advance(1);
             continue;

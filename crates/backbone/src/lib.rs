@@ -31,7 +31,9 @@ use rayon::prelude::*;
 use retrofit_core::{
     Backbone, BackboneInput, BackboneView, Camera, Map2, Rigid3, UncertaintySource, ViewPrediction,
 };
-use retrofit_stereo::{FrontoParallelWarp, rgb_f32_to_gray, window_sums, zncc_from_sums};
+use retrofit_stereo::{
+    FrontoParallelWarp, mean_best_k, parabola_offset, rgb_f32_to_gray, window_sums, zncc_from_sums,
+};
 use thiserror::Error;
 
 /// Errors of the plane-sweep backbone. View errors name the view, so that a caller can warn and
@@ -183,46 +185,6 @@ struct BandOut {
     peak_ratio: Vec<f32>,
     mixture: Vec<f32>,
     index: Vec<f32>,
-}
-
-/// Mean of the `k` smallest finite values of `v` (fewer if fewer are finite); NaN if none.
-#[inline]
-fn mean_best_k(v: &mut [f32], k: usize) -> f32 {
-    let mut n = 0;
-    for i in 0..v.len() {
-        if v[i].is_finite() {
-            v[n] = v[i];
-            n += 1;
-        }
-    }
-    if n == 0 {
-        return f32::NAN;
-    }
-    let v = &mut v[..n];
-    // insertion sort: n is the number of sources (small)
-    for i in 1..n {
-        let mut j = i;
-        while j > 0 && v[j - 1] > v[j] {
-            v.swap(j - 1, j);
-            j -= 1;
-        }
-    }
-    let k = k.min(n);
-    v[..k].iter().sum::<f32>() / k as f32
-}
-
-/// Sub-plane offset in [−0.5, 0.5] of the parabola through the costs at `best − 1`, `best`,
-/// `best + 1`; 0 when a neighbour is missing or the curvature is not positive.
-#[inline]
-fn parabola_offset(cm: f32, c0: f32, cp: f32) -> f32 {
-    if !(cm.is_finite() && cp.is_finite()) {
-        return 0.0;
-    }
-    let den = cm - 2.0 * c0 + cp;
-    if den <= 1e-9 {
-        return 0.0;
-    }
-    (0.5 * (cm - cp) / den).clamp(-0.5, 0.5)
 }
 
 /// Minimum number of row bands of a sweep (parallelism without depending on the thread count).
@@ -842,17 +804,6 @@ mod tests {
             assert!(((inv[k] - inv[k - 1]) - (inv[k + 1] - inv[k])).abs() < 1e-12);
         }
         assert_eq!(depth_hypotheses((2.0, 10.0), 1), vec![2.0]);
-    }
-
-    #[test]
-    fn best_k_and_parabola() {
-        assert_eq!(mean_best_k(&mut [0.5, f32::NAN, 0.1, 0.3], 2), 0.2);
-        assert_eq!(mean_best_k(&mut [f32::NAN, 0.4], 2), 0.4);
-        assert!(mean_best_k(&mut [f32::NAN, f32::NAN], 2).is_nan());
-        // parabola through (−1, 1), (0, 0), (1, 1) has its vertex at 0; shifted by 0.25:
-        let f = |x: f32| (x - 0.25) * (x - 0.25);
-        assert!((parabola_offset(f(-1.0), f(0.0), f(1.0)) - 0.25).abs() < 1e-6);
-        assert_eq!(parabola_offset(f32::NAN, 0.0, 1.0), 0.0);
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use crate::lattice::Lattice;
 use crate::{RefineError, RefineInput, RefineOptions, check_view};
 use retrofit_core::prob::{normalized_entropy, softmax_in_place};
-use retrofit_stereo::{FrontoParallelWarp, zncc_from_sums};
+use retrofit_stereo::{FrontoParallelWarp, mean_best_k, parabola_offset, zncc_from_sums};
 
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct PixelResult {
@@ -319,7 +319,7 @@ impl Refiner<'_> {
         for (ci, &k) in cands.iter().enumerate() {
             let rho = planes.rho(f64::from(k));
             for (si, warp) in self.warps.iter().enumerate() {
-                let all_valid = warp.warp_patch_plane(
+                let all_valid = warp.warp_patch(
                     self.input.sources[si].gray,
                     planes.slope,
                     rho,
@@ -811,39 +811,4 @@ impl Lists {
     pub(crate) fn get(&self, p: usize) -> &[u32] {
         &self.cands[self.range(p)]
     }
-}
-
-/// Mean of the `k` smallest finite values of `v` (fewer if fewer are finite), summed in
-/// ascending order; NaN if none. Reorders `v`.
-pub(crate) fn mean_best_k(v: &mut [f32], k: usize) -> f32 {
-    let mut n = 0;
-    for i in 0..v.len() {
-        let x = v[i];
-        if x.is_finite() {
-            // insertion into the sorted prefix v[..n]
-            let mut j = n;
-            while j > 0 && v[j - 1] > x {
-                v[j] = v[j - 1];
-                j -= 1;
-            }
-            v[j] = x;
-            n += 1;
-        }
-    }
-    if n == 0 {
-        return f32::NAN;
-    }
-    let k = k.min(n);
-    v[..k].iter().sum::<f32>() / k as f32
-}
-
-pub(crate) fn parabola_offset(cm: f32, c0: f32, cp: f32) -> f32 {
-    if !(cm.is_finite() && cp.is_finite()) {
-        return 0.0;
-    }
-    let den = cm - 2.0 * c0 + cp;
-    if den <= 1e-9 {
-        return 0.0;
-    }
-    (0.5 * (cm - cp) / den).clamp(-0.5, 0.5)
 }

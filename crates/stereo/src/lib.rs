@@ -11,11 +11,13 @@
 //!   [`window_sums`].
 //! - [`views`]: [`select_source_views`], [`depth_range_from_points`].
 
+pub mod cost;
 pub mod image;
 pub mod views;
 pub mod warp;
 pub mod zncc;
 
+pub use cost::{mean_best_k, parabola_offset};
 pub use image::{resize_area, rgb_f32_to_gray, rgb_to_gray};
 pub use views::{depth_range_from_points, select_source_views};
 pub use warp::{FrontoParallelWarp, plane_sweep_homography, sample_bilinear, warp_bilinear};

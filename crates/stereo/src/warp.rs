@@ -176,38 +176,22 @@ impl FrontoParallelWarp {
     }
 
     /// Warps the inside part (`rows` × `cols`, patch coordinates) of the patch whose top-left
-    /// pixel is `origin` (reference pixel indices) at inverse depth `rho` into `val` / `valid`
-    /// (row stride `pw`). The map is evaluated at absolute reference coordinates, so a pixel's
-    /// sample does not depend on the patch (the refiner's tiles share warps this way; `warp_block`
-    /// steps from the block's own first column, which the plane sweep needs, and rounds
-    /// differently). Returns true when every warped pixel is valid (the
-    /// corners map well inside the source, so by convexity every pixel does).
+    /// pixel is `origin` (reference pixel indices) into `val` / `valid` (row stride `pw`), for
+    /// the plane whose inverse depth at the reference continuous coordinate `(x, y)` is
+    /// `rho + slope.0 · x + slope.1 · y` (a plane in the reference camera has an inverse depth
+    /// affine in the pixel coordinates, so the homography is `A + b mᵀ` with
+    /// `m = (slope.0, slope.1, rho)`). A zero slope is the fronto-parallel plane at `rho`, and
+    /// takes the arithmetic without slope terms.
+    ///
+    /// The map is evaluated at absolute reference coordinates, so a pixel's sample does not
+    /// depend on the patch (the refiner's tiles share warps this way; `warp_block` steps from
+    /// the block's own first column, which the plane sweep needs, and rounds differently).
+    /// Returns true when every warped pixel is valid (the corners map well inside the source
+    /// and in front of it; the map is projective, so by convexity every pixel of the patch
+    /// does).
     #[allow(clippy::too_many_arguments)]
     #[inline]
     pub fn warp_patch(
-        &self,
-        src: &Map2<f32>,
-        rho: f64,
-        origin: (isize, isize),
-        pw: usize,
-        rows: (usize, usize),
-        cols: (usize, usize),
-        val: &mut [f32],
-        valid: &mut [f32],
-    ) -> bool {
-        self.warp_patch_plane(src, (0.0, 0.0), rho, origin, pw, rows, cols, val, valid)
-    }
-
-    /// [`Self::warp_patch`] for a slanted plane: the inverse depth of the plane at the
-    /// reference continuous coordinate `(x, y)` is `rho + slope.0 · x + slope.1 · y` (a plane
-    /// in the reference camera has an inverse depth affine in the pixel coordinates), so the
-    /// homography is `A + b mᵀ` with `m = (slope.0, slope.1, rho)`. With a zero slope this gives
-    /// the bits of [`Self::warp_patch`] at `rho`. Returns true when every warped pixel is valid
-    /// (the corners map well inside the source and in front of it; the map is projective, so
-    /// by convexity every pixel of the patch does).
-    #[allow(clippy::too_many_arguments)]
-    #[inline]
-    pub fn warp_patch_plane(
         &self,
         src: &Map2<f32>,
         slope: (f64, f64),
@@ -219,7 +203,7 @@ impl FrontoParallelWarp {
         val: &mut [f32],
         valid: &mut [f32],
     ) -> bool {
-        // zero slope: the fronto-parallel arithmetic (no slope terms, so the same bits)
+        // zero slope: the fronto-parallel arithmetic, without slope terms
         let slope = (slope != (0.0, 0.0)).then_some(slope);
         let (sw, sh) = (src.width(), src.height());
         let (i0, i1) = rows;
@@ -476,7 +460,7 @@ mod tests {
     }
 
     #[test]
-    fn warp_patch_plane_is_the_plane_homography_and_the_fronto_bits_at_zero_slope() {
+    fn warp_patch_is_the_plane_homography_with_and_without_slope() {
         let (rc, sc, rp, sp) = setup();
         let src = Map2::from_fn(300, 200, |c, r| {
             ((c as f32 * 0.13).sin() + (r as f32 * 0.07).cos()) * 0.5
@@ -484,59 +468,48 @@ mod tests {
         let warp = FrontoParallelWarp::new(&rc, &rp, &sc, &sp);
         let (pw, ph) = (24usize, 18usize);
         let origin = (140isize, 100isize);
-        let patch = |slope: (f64, f64), rho: f64, plane: bool| {
+        let patch = |slope: (f64, f64), rho: f64| {
             let mut val = vec![0.0f32; pw * ph];
             let mut valid = vec![0.0f32; pw * ph];
-            let all = if plane {
-                warp.warp_patch_plane(
-                    &src,
-                    slope,
-                    rho,
-                    origin,
-                    pw,
-                    (0, ph),
-                    (0, pw),
-                    &mut val,
-                    &mut valid,
-                )
-            } else {
-                warp.warp_patch(
-                    &src,
-                    rho,
-                    origin,
-                    pw,
-                    (0, ph),
-                    (0, pw),
-                    &mut val,
-                    &mut valid,
-                )
-            };
+            let all = warp.warp_patch(
+                &src,
+                slope,
+                rho,
+                origin,
+                pw,
+                (0, ph),
+                (0, pw),
+                &mut val,
+                &mut valid,
+            );
             (all, val, valid)
         };
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        let (a0, v0, m0) = patch((0.0, 0.0), 0.25, false);
-        let (a1, v1, m1) = patch((0.0, 0.0), 0.25, true);
-        assert_eq!((a0, bits(&v0), bits(&m0)), (a1, bits(&v1), bits(&m1)));
-        // a slanted plane: inverse depth rho + gx·x + gy·y, homography A + b mᵀ
-        let (gx, gy, rho) = (4e-4, -2.5e-4, 0.2);
-        let (all, v, m) = patch((gx, gy), rho, true);
-        assert!(all);
-        let a = warp.a;
-        let b = warp.b;
-        let h = Matrix3::from_fn(|i, j| a[i][j] + b[i] * [gx, gy, rho][j]);
-        let full = warp_bilinear(&src, &h, 320, 240);
-        let mut worst = 0.0f32;
-        for i in 0..ph {
-            for j in 0..pw {
-                let (c, r) = (origin.0 as usize + j, origin.1 as usize + i);
-                assert_eq!(m[i * pw + j], 1.0);
-                worst = worst.max((v[i * pw + j] - *full.get(c, r)).abs());
+        // the largest difference from the full-image warp by the plane's homography A + b mᵀ
+        let worst_against_homography = |(gx, gy, rho): (f64, f64, f64)| {
+            let (all, v, m) = patch((gx, gy), rho);
+            assert!(all);
+            let h = Matrix3::from_fn(|i, j| warp.a[i][j] + warp.b[i] * [gx, gy, rho][j]);
+            let full = warp_bilinear(&src, &h, 320, 240);
+            let mut worst = 0.0f32;
+            for i in 0..ph {
+                for j in 0..pw {
+                    let (c, r) = (origin.0 as usize + j, origin.1 as usize + i);
+                    assert_eq!(m[i * pw + j], 1.0);
+                    worst = worst.max((v[i * pw + j] - *full.get(c, r)).abs());
+                }
             }
-        }
+            (worst, v)
+        };
+        // fronto-parallel (zero slope) and slanted
+        let (worst_fronto, _) = worst_against_homography((0.0, 0.0, 0.25));
+        assert!(worst_fronto < 2e-3, "{worst_fronto}");
+        let (gx, gy, rho) = (4e-4, -2.5e-4, 0.2);
+        let (worst, v) = worst_against_homography((gx, gy, rho));
         assert!(worst < 2e-3, "{worst}");
-        // and it differs from the fronto-parallel warp at the patch centre's inverse depth
+        // and the slanted patch differs from the fronto-parallel one at the patch centre's
+        // inverse depth
         let centre = rho + gx * (origin.0 as f64 + 12.5) + gy * (origin.1 as f64 + 9.5);
-        let (_, vf, _) = patch((0.0, 0.0), centre, false);
+        let (_, vf, _) = patch((0.0, 0.0), centre);
         let diff = v
             .iter()
             .zip(&vf)

@@ -29,7 +29,8 @@ mod oracle;
 pub use oracle::{GtDepths, OracleBackbone};
 use rayon::prelude::*;
 use retrofit_core::{
-    Backbone, BackboneInput, BackboneView, Camera, Map2, Rigid3, UncertaintySource, ViewPrediction,
+    Backbone, BackboneInput, BackboneView, Camera, Done, Map2, Partial, Predictions, Rigid3,
+    UncertaintySource, ViewPrediction, predict_each,
 };
 use retrofit_stereo::{
     FrontoParallelWarp, mean_best_k, parabola_offset, rgb_f32_to_gray, window_sums, zncc_from_sums,
@@ -741,52 +742,29 @@ impl Backbone for PlaneSweep {
     /// Sweeps one reference view at a time (memory streams per view; the sweep itself is
     /// parallel). A view without a source view or a depth range, or whose sweep fails, has no
     /// prediction; the others go on.
-    fn predict(
-        &mut self,
-        views: &[BackboneInput],
-        done: &(dyn Fn(u64) + Sync),
-    ) -> Result<Vec<ViewPrediction>, retrofit_core::BackboneError> {
-        Ok((0..views.len())
-            .map(|i| self.predict_one(i, views, done))
-            .collect())
+    fn predict(&mut self, views: &[BackboneInput], done: &Done) -> Predictions {
+        let each = predict_each(views.len(), None, done, |i| self.predict_one(i, views));
+        Ok(each.into_iter().flatten().collect())
     }
 
     /// A view's sweep reads only its own and its source views' inputs: only the wanted views
     /// are swept.
-    fn predict_some(
-        &mut self,
-        views: &[BackboneInput],
-        wanted: &[bool],
-        done: &(dyn Fn(u64) + Sync),
-    ) -> Result<Vec<Option<ViewPrediction>>, retrofit_core::BackboneError> {
-        Ok((0..views.len())
-            .map(|i| {
-                wanted
-                    .get(i)
-                    .copied()
-                    .unwrap_or(false)
-                    .then(|| self.predict_one(i, views, done))
-            })
-            .collect())
+    fn predict_some(&mut self, views: &[BackboneInput], wanted: &[bool], done: &Done) -> Partial {
+        Ok(predict_each(views.len(), Some(wanted), done, |i| {
+            self.predict_one(i, views)
+        }))
     }
 }
 
 impl PlaneSweep {
-    fn predict_one(
-        &self,
-        i: usize,
-        views: &[BackboneInput],
-        done: &(dyn Fn(u64) + Sync),
-    ) -> ViewPrediction {
-        let r = if views[i].source_views.is_empty() {
+    fn predict_one(&self, i: usize, views: &[BackboneInput]) -> ViewPrediction {
+        if views[i].source_views.is_empty() {
             Err("no usable source view".to_string())
         } else if views[i].depth_range.is_none() {
             Err("no sparse points bound its depth (give a depth range)".to_string())
         } else {
             sweep_view(i, views, &self.opts).map_err(|e| retrofit_core::error_chain(&e).to_string())
-        };
-        done(1);
-        r
+        }
     }
 }
 

@@ -5,8 +5,8 @@
 //! it only as `dyn Backbone`.
 
 use retrofit_core::{
-    Backbone, BackboneError, BackboneInput, BackboneView, Map2, UncertaintySource, Vec2,
-    ViewPrediction,
+    Backbone, BackboneInput, BackboneView, Done, Map2, Partial, Predictions, UncertaintySource,
+    Vec2, ViewPrediction, predict_each,
 };
 use std::collections::HashMap;
 
@@ -96,11 +96,7 @@ impl Backbone for OracleBackbone {
         true
     }
 
-    fn predict(
-        &mut self,
-        views: &[BackboneInput],
-        done: &(dyn Fn(u64) + Sync),
-    ) -> Result<Vec<ViewPrediction>, BackboneError> {
+    fn predict(&mut self, views: &[BackboneInput], done: &Done) -> Predictions {
         let every = vec![true; views.len()];
         Ok(self
             .predict_some(views, &every, done)?
@@ -110,25 +106,12 @@ impl Backbone for OracleBackbone {
     }
 
     /// Each view is its own GT: only the wanted ones are read.
-    fn predict_some(
-        &mut self,
-        views: &[BackboneInput],
-        wanted: &[bool],
-        done: &(dyn Fn(u64) + Sync),
-    ) -> Result<Vec<Option<ViewPrediction>>, BackboneError> {
+    fn predict_some(&mut self, views: &[BackboneInput], wanted: &[bool], done: &Done) -> Partial {
         if self.depths.0.is_empty() {
             return Err("the oracle backbone was given no GT depth maps".into());
         }
-        Ok(views
-            .iter()
-            .zip(wanted)
-            .map(|(v, &w)| {
-                w.then(|| {
-                    let r = self.predict_view(v);
-                    done(1);
-                    r
-                })
-            })
-            .collect())
+        Ok(predict_each(views.len(), Some(wanted), done, |i| {
+            self.predict_view(&views[i])
+        }))
     }
 }

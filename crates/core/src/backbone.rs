@@ -59,6 +59,37 @@ pub type BackboneError = Box<dyn std::error::Error + Send + Sync + 'static>;
 /// depth range, …): the run goes on without it.
 pub type ViewPrediction = Result<BackboneView, String>;
 
+/// Every view's prediction, in scene order.
+pub type Predictions = Result<Vec<ViewPrediction>, BackboneError>;
+
+/// The wanted views' predictions, in scene order, `None` for the views not wanted.
+pub type Partial = Result<Vec<Option<ViewPrediction>>, BackboneError>;
+
+/// Progress of a prediction: called with `k` as `k` more views are finished.
+pub type Done<'a> = dyn Fn(u64) + Sync + 'a;
+
+/// For a backbone that predicts each view on its own: `predict_view(i)` for every view `i`
+/// with `wanted[i]` (every view when `wanted` is `None`), in scene order, each counted with
+/// `done(1)` when finished; `None` for the views not wanted.
+pub fn predict_each(
+    n: usize,
+    wanted: Option<&[bool]>,
+    done: &Done,
+    mut predict_view: impl FnMut(usize) -> ViewPrediction,
+) -> Vec<Option<ViewPrediction>> {
+    (0..n)
+        .map(|i| {
+            wanted
+                .is_none_or(|w| w.get(i).copied().unwrap_or(false))
+                .then(|| {
+                    let r = predict_view(i);
+                    done(1);
+                    r
+                })
+        })
+        .collect()
+}
+
 /// A low-resolution geometric predictor: the extension point of the pipeline, which works on
 /// `&mut dyn Backbone` built by one factory from its options. Implementations must be
 /// deterministic.
@@ -73,11 +104,7 @@ pub trait Backbone {
 
     /// Predict every view. `views` are in scene order; the output has one entry per view in the
     /// same order. `done(k)` is called as `k` more views are finished (for progress bars).
-    fn predict(
-        &mut self,
-        views: &[BackboneInput],
-        done: &(dyn Fn(u64) + Sync),
-    ) -> Result<Vec<ViewPrediction>, BackboneError>;
+    fn predict(&mut self, views: &[BackboneInput], done: &Done) -> Predictions;
 
     /// Predict only the views with `wanted[i]` (`None` for the others; `wanted` has one entry
     /// per view). The other views' inputs may still be read (a wanted view's source views).
@@ -89,12 +116,7 @@ pub trait Backbone {
     /// alone overrides this, so that a shard of the views (`reconstruct --shard`) runs only
     /// the sweeps it needs, each wanted view's prediction bit-identical to [`Self::predict`]'s.
     /// The default predicts every view, as a backbone that predicts the views jointly must.
-    fn predict_some(
-        &mut self,
-        views: &[BackboneInput],
-        wanted: &[bool],
-        done: &(dyn Fn(u64) + Sync),
-    ) -> Result<Vec<Option<ViewPrediction>>, BackboneError> {
+    fn predict_some(&mut self, views: &[BackboneInput], wanted: &[bool], done: &Done) -> Partial {
         let _ = wanted;
         Ok(self.predict(views, done)?.into_iter().map(Some).collect())
     }

@@ -22,7 +22,8 @@ pub mod spill;
 pub mod views;
 
 pub use backbone::{
-    Backbone, BackboneError, BackboneInput, BackboneView, UncertaintySource, ViewPrediction,
+    Backbone, BackboneError, BackboneInput, BackboneView, Done, Partial, Predictions,
+    UncertaintySource, ViewPrediction, predict_each,
 };
 pub use camera::{Camera, CameraModel};
 pub use error::{CoreError, ErrorChain, error_chain};

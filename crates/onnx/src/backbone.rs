@@ -33,7 +33,8 @@ use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
 use rayon::prelude::*;
 use retrofit_core::{
-    Backbone, BackboneInput, BackboneView, Camera, Map2, Rigid3, Sim3, UncertaintySource,
+    Backbone, BackboneInput, BackboneView, Camera, Map2, Predictions, Rigid3, Sim3,
+    UncertaintySource,
 };
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -655,11 +656,7 @@ impl Backbone for OnnxBackbone {
     }
 
     /// All views in one run (windows of `chunk_size`); a failure fails every view.
-    fn predict(
-        &mut self,
-        views: &[BackboneInput],
-        done: &(dyn Fn(u64) + Sync),
-    ) -> Result<Vec<retrofit_core::ViewPrediction>, retrofit_core::BackboneError> {
+    fn predict(&mut self, views: &[BackboneInput], done: &retrofit_core::Done) -> Predictions {
         let out = OnnxBackbone::predict(self, views)?;
         done(views.len() as u64);
         Ok(out.into_iter().map(Ok).collect())

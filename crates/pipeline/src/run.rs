@@ -894,9 +894,15 @@ impl SparseStage {
                 let yr = out.depth[k];
                 // the gate keeps the coarse depth where the refined one is invalid, and takes
                 // the refined one where the coarse one is
-                *depth.get_mut(c, r) =
-                    self.gate
-                        .fuse(opts.fusion, yc, yr, *entropy_full.get(c, r), out.entropy[k]);
+                *depth.get_mut(c, r) = self.gate.fuse(
+                    opts.fusion,
+                    retrofit_select::GatePixel::new(
+                        yc,
+                        yr,
+                        *entropy_full.get(c, r),
+                        out.entropy[k],
+                    ),
+                );
                 if yr.is_finite() {
                     *confidence.get_mut(c, r) = out.confidence[k];
                 }

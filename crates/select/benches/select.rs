@@ -94,7 +94,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             let s: f32 = px
                 .iter()
-                .map(|p| gate.fuse(FusionMode::Gated, p[0], p[1], p[2], p[3]))
+                .map(|p| gate.fuse(FusionMode::Gated, GatePixel::new(p[0], p[1], p[2], p[3])))
                 .sum();
             black_box(s)
         })

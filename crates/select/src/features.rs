@@ -83,14 +83,7 @@ impl PixelFeatures {
         maps: [Option<Map2<f32>>; NUM_FEATURES],
     ) -> Result<Self, SelectError> {
         for m in maps.iter().flatten() {
-            if m.width() != width || m.height() != height {
-                return Err(SelectError::SizeMismatch {
-                    got_w: m.width(),
-                    got_h: m.height(),
-                    want_w: width,
-                    want_h: height,
-                });
-            }
+            check_size(m, (width, height))?;
         }
         Ok(Self {
             width,
@@ -99,13 +92,10 @@ impl PixelFeatures {
         })
     }
 
+    /// `(width, height)` of every feature map.
     #[inline]
-    pub fn width(&self) -> usize {
-        self.width
-    }
-    #[inline]
-    pub fn height(&self) -> usize {
-        self.height
+    pub fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
     }
     /// Number of pixels.
     #[inline]
@@ -129,15 +119,8 @@ impl PixelFeatures {
 
     /// Replace (or add) one feature map; it must be `width × height`.
     pub fn set(&mut self, f: Feature, map: Option<Map2<f32>>) -> Result<(), SelectError> {
-        if let Some(m) = &map
-            && (m.width() != self.width || m.height() != self.height)
-        {
-            return Err(SelectError::SizeMismatch {
-                got_w: m.width(),
-                got_h: m.height(),
-                want_w: self.width,
-                want_h: self.height,
-            });
+        if let Some(m) = &map {
+            check_size(m, self.size())?;
         }
         self.maps[f.index()] = map;
         Ok(())
@@ -160,6 +143,19 @@ impl PixelFeatures {
     pub fn at(&self, col: usize, row: usize) -> [f32; NUM_FEATURES] {
         self.at_index(row * self.width + col)
     }
+}
+
+/// An error unless `m` is `want` = `(width, height)`.
+fn check_size(m: &Map2<f32>, want: (usize, usize)) -> Result<(), SelectError> {
+    if (m.width(), m.height()) == want {
+        return Ok(());
+    }
+    Err(SelectError::SizeMismatch {
+        got_w: m.width(),
+        got_h: m.height(),
+        want_w: want.0,
+        want_h: want.1,
+    })
 }
 
 /// `map` brought to `width × height`: `None` if empty, resampled (nearest) if its size differs.

@@ -61,6 +61,41 @@ pub struct GateSample {
     pub gt: f32,
 }
 
+impl GateSample {
+    /// The sample's depths and entropies, as the gate reads them.
+    pub fn pixel(&self) -> GatePixel {
+        GatePixel::new(self.coarse, self.refined, self.h_coarse, self.h_refined)
+    }
+}
+
+/// What the gate reads of one pixel: the coarse depth `Ŷ`, the refined depth `ΔY` and their
+/// normalised entropies.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GatePixel {
+    pub coarse: f32,
+    pub refined: f32,
+    pub h_coarse: f32,
+    pub h_refined: f32,
+}
+
+impl GatePixel {
+    #[inline]
+    pub fn new(coarse: f32, refined: f32, h_coarse: f32, h_refined: f32) -> Self {
+        Self {
+            coarse,
+            refined,
+            h_coarse,
+            h_refined,
+        }
+    }
+}
+
+/// An entropy as the gate reads it: clamped to [0, 1], NaN counting as 1 (unknown).
+#[inline]
+fn clamp_entropy(v: f32) -> f32 {
+    if v.is_nan() { 1.0 } else { v.clamp(0.0, 1.0) }
+}
+
 /// The gated ensembler: `Y = w·Ŷ + (1 − w)·ΔY` with the **coarse** weight
 /// `w = σ(w2 · tanh(W1·x + b1) + b2)`, a two-layer perceptron.
 ///
@@ -154,11 +189,15 @@ impl Gate {
 
     /// The scale-free MLP input (see the type's documentation). Depths must be finite and > 0.
     #[inline]
-    pub fn inputs(coarse: f32, refined: f32, h_coarse: f32, h_refined: f32) -> [f32; GATE_INPUTS] {
-        let rho = 100.0 * (refined / coarse).ln();
+    pub fn inputs(px: GatePixel) -> [f32; GATE_INPUTS] {
+        let rho = 100.0 * (px.refined / px.coarse).ln();
         let m = rho.abs().ln_1p();
-        let h = |v: f32| if v.is_nan() { 1.0 } else { v.clamp(0.0, 1.0) };
-        [rho.signum() * m, m, h(h_coarse), h(h_refined)]
+        [
+            rho.signum() * m,
+            m,
+            clamp_entropy(px.h_coarse),
+            clamp_entropy(px.h_refined),
+        ]
     }
 
     #[inline]
@@ -176,55 +215,38 @@ impl Gate {
 
     /// The coarse weight `w` in [0, 1]. If the refined depth is not finite and positive, 1
     /// (keep the coarse one); else if the coarse one is not, 0.
-    pub fn weight(&self, coarse: f32, refined: f32, h_coarse: f32, h_refined: f32) -> f32 {
-        self.mode_weight(FusionMode::Gated, coarse, refined, h_coarse, h_refined)
+    pub fn weight(&self, px: GatePixel) -> f32 {
+        self.mode_weight(FusionMode::Gated, px)
     }
 
     /// The coarse weight of `mode` (invalid depths as in [`Gate::weight`]).
-    pub fn mode_weight(
-        &self,
-        mode: FusionMode,
-        coarse: f32,
-        refined: f32,
-        h_coarse: f32,
-        h_refined: f32,
-    ) -> f32 {
-        if !valid_depth(refined) {
+    pub fn mode_weight(&self, mode: FusionMode, px: GatePixel) -> f32 {
+        if !valid_depth(px.refined) {
             return 1.0;
         }
-        if !valid_depth(coarse) {
+        if !valid_depth(px.coarse) {
             return 0.0;
         }
         match mode {
             FusionMode::Direct => 0.0,
             FusionMode::Entropy => {
-                let h = |v: f32| if v.is_nan() { 1.0 } else { v.clamp(0.0, 1.0) };
-                let (hc, hr) = (h(h_coarse), h(h_refined));
+                let (hc, hr) = (clamp_entropy(px.h_coarse), clamp_entropy(px.h_refined));
                 if hc + hr <= 0.0 { 0.5 } else { hr / (hc + hr) }
             }
-            FusionMode::Gated => {
-                sigmoid(self.logit(&Self::inputs(coarse, refined, h_coarse, h_refined)))
-            }
+            FusionMode::Gated => sigmoid(self.logit(&Self::inputs(px))),
         }
     }
 
     /// The fused depth `w·Ŷ + (1 − w)·ΔY` with `w` from `mode`. An invalid refined depth keeps
     /// the coarse one (which may itself be NaN); an invalid coarse depth takes the refined one.
-    pub fn fuse(
-        &self,
-        mode: FusionMode,
-        coarse: f32,
-        refined: f32,
-        h_coarse: f32,
-        h_refined: f32,
-    ) -> f32 {
-        let w = self.mode_weight(mode, coarse, refined, h_coarse, h_refined);
+    pub fn fuse(&self, mode: FusionMode, px: GatePixel) -> f32 {
+        let w = self.mode_weight(mode, px);
         if w >= 1.0 {
-            coarse
+            px.coarse
         } else if w <= 0.0 {
-            refined
+            px.refined
         } else {
-            w * coarse + (1.0 - w) * refined
+            w * px.coarse + (1.0 - w) * px.refined
         }
     }
 }
@@ -276,7 +298,7 @@ pub fn fit_gate(samples: &[GateSample], opts: &TrainOptions) -> Result<Gate, Sel
                 && s.h_refined.is_finite()
         })
         .map(|s| {
-            let x = Gate::inputs(s.coarse, s.refined, s.h_coarse, s.h_refined);
+            let x = Gate::inputs(s.pixel());
             Row {
                 x: x.map(f64::from),
                 c: f64::from(s.coarse),

@@ -30,7 +30,7 @@ pub use consistency::cross_view_consistency;
 pub use features::{
     Feature, NUM_FEATURES, PixelFeatures, compute_features, depth_gradient, image_gradient,
 };
-pub use gate::{FusionMode, GATE_INPUTS, Gate, GateSample, fit_gate};
+pub use gate::{FusionMode, GATE_INPUTS, Gate, GatePixel, GateSample, fit_gate};
 pub use learned::{Calibrations, LearnedModel, Logistic, SelectorSample, fit_selector};
 pub use metrics::{RECALL_ERROR_SHARE, recall_curve, selector_recall};
 pub use selector::{SelectOptions, Selector, SelectorKind, fraction_selected};

@@ -156,7 +156,7 @@ impl Selector {
     /// The raw (uncalibrated) selector value of every pixel; NaN where unknown. Random gives its
     /// seeded uniform values and All gives 1.
     pub fn raw(&self, f: &PixelFeatures) -> Map2<f32> {
-        let (w, h) = (f.width(), f.height());
+        let (w, h) = f.size();
         let nan = || Map2::filled(w, h, f32::NAN);
         match self.opts.kind {
             SelectorKind::Entropy => f.get(Feature::Entropy).cloned().unwrap_or_else(nan),

@@ -68,7 +68,7 @@ fn fit_gate_picks_the_right_source_and_beats_direct_and_a_constant_weight() {
         let v: Vec<f32> = test
             .iter()
             .filter(|s| s.1 == good)
-            .map(|(s, _)| gate.weight(s.coarse, s.refined, s.h_coarse, s.h_refined))
+            .map(|(s, _)| gate.weight(s.pixel()))
             .collect();
         v.iter().sum::<f32>() / v.len() as f32
     };
@@ -82,24 +82,8 @@ fn fit_gate_picks_the_right_source_and_beats_direct_and_a_constant_weight() {
         "coarse weight where the refinement is noise: {w_noise}"
     );
 
-    let gated = mean_rel_error(&test, |s| {
-        gate.fuse(
-            FusionMode::Gated,
-            s.coarse,
-            s.refined,
-            s.h_coarse,
-            s.h_refined,
-        )
-    });
-    let direct = mean_rel_error(&test, |s| {
-        gate.fuse(
-            FusionMode::Direct,
-            s.coarse,
-            s.refined,
-            s.h_coarse,
-            s.h_refined,
-        )
-    });
+    let gated = mean_rel_error(&test, |s| gate.fuse(FusionMode::Gated, s.pixel()));
+    let direct = mean_rel_error(&test, |s| gate.fuse(FusionMode::Direct, s.pixel()));
     // the best constant weight, chosen on the training set
     let best_c = (0..=100)
         .map(|k| k as f32 / 100.0)
@@ -168,36 +152,45 @@ fn fusion_modes() {
     let g = Gate::default_weights();
     assert!(g.validate().is_ok());
     // Direct replaces
-    assert_eq!(g.fuse(FusionMode::Direct, 2.0, 2.2, 0.1, 0.9), 2.2);
+    assert_eq!(
+        g.fuse(FusionMode::Direct, GatePixel::new(2.0, 2.2, 0.1, 0.9)),
+        2.2
+    );
     // Entropy: w = H(ΔY) / (H(Ŷ) + H(ΔY))
-    let e = g.fuse(FusionMode::Entropy, 2.0, 3.0, 0.2, 0.6);
+    let e = g.fuse(FusionMode::Entropy, GatePixel::new(2.0, 3.0, 0.2, 0.6));
     assert!((e - (0.75 * 2.0 + 0.25 * 3.0)).abs() < 1e-6, "{e}");
-    assert!((g.fuse(FusionMode::Entropy, 2.0, 3.0, 0.0, 0.0) - 2.5).abs() < 1e-6);
+    assert!((g.fuse(FusionMode::Entropy, GatePixel::new(2.0, 3.0, 0.0, 0.0)) - 2.5).abs() < 1e-6);
     // Gated is a convex combination and scale-free
     for (c, r, hc, hr) in [
         (2.0f32, 2.1f32, 0.1f32, 0.8f32),
         (5.0, 4.0, 0.9, 0.1),
         (1.0, 1.0, 0.5, 0.5),
     ] {
-        let y = g.fuse(FusionMode::Gated, c, r, hc, hr);
+        let y = g.fuse(FusionMode::Gated, GatePixel::new(c, r, hc, hr));
         assert!(y >= c.min(r) - 1e-6 && y <= c.max(r) + 1e-6);
-        let w = g.weight(c, r, hc, hr);
-        let w100 = g.weight(100.0 * c, 100.0 * r, hc, hr);
+        let w = g.weight(GatePixel::new(c, r, hc, hr));
+        let w100 = g.weight(GatePixel::new(100.0 * c, 100.0 * r, hc, hr));
         assert!((w - w100).abs() < 1e-5);
     }
     // the hand-set gate favours the less uncertain value; the trained (committed) one gives
     // the coarse depth less weight when it is the more uncertain of the two
     let h = Gate::hand_set();
-    assert!(h.weight(2.0, 2.1, 0.9, 0.1) < 0.5);
-    assert!(h.weight(2.0, 2.1, 0.1, 0.9) > 0.5);
-    let (w_unsure, w_sure) = (g.weight(2.0, 2.1, 0.9, 0.1), g.weight(2.0, 2.1, 0.1, 0.9));
+    assert!(h.weight(GatePixel::new(2.0, 2.1, 0.9, 0.1)) < 0.5);
+    assert!(h.weight(GatePixel::new(2.0, 2.1, 0.1, 0.9)) > 0.5);
+    let (w_unsure, w_sure) = (
+        g.weight(GatePixel::new(2.0, 2.1, 0.9, 0.1)),
+        g.weight(GatePixel::new(2.0, 2.1, 0.1, 0.9)),
+    );
     assert!(w_unsure < w_sure, "{w_unsure} vs {w_sure}");
     // invalid values: keep the valid one
     for mode in [FusionMode::Direct, FusionMode::Entropy, FusionMode::Gated] {
-        assert_eq!(g.fuse(mode, 2.0, f32::NAN, 0.1, 0.1), 2.0);
-        assert_eq!(g.fuse(mode, 2.0, 0.0, 0.1, 0.1), 2.0);
-        assert_eq!(g.fuse(mode, f32::NAN, 3.0, 0.1, 0.1), 3.0);
-        assert!(g.fuse(mode, f32::NAN, f32::NAN, 0.1, 0.1).is_nan());
+        assert_eq!(g.fuse(mode, GatePixel::new(2.0, f32::NAN, 0.1, 0.1)), 2.0);
+        assert_eq!(g.fuse(mode, GatePixel::new(2.0, 0.0, 0.1, 0.1)), 2.0);
+        assert_eq!(g.fuse(mode, GatePixel::new(f32::NAN, 3.0, 0.1, 0.1)), 3.0);
+        assert!(
+            g.fuse(mode, GatePixel::new(f32::NAN, f32::NAN, 0.1, 0.1))
+                .is_nan()
+        );
     }
     assert_eq!(
         "gated".parse::<FusionMode>().expect("parse"),

@@ -391,7 +391,7 @@ fn compute_features_reads_the_view_and_resamples_mismatched_inputs() {
     let v = view(depth, entropy.clone(), extras);
     let gray = Map2::from_fn(w, h, |c, _| 0.1 * c as f32);
     let f = compute_features(&v, &gray, None);
-    assert_eq!((f.width(), f.height()), (w, h));
+    assert_eq!(f.size(), (w, h));
     assert_eq!(f.get(Feature::Entropy), Some(&entropy));
     let x = f.at(3, 2);
     assert_eq!(x[Feature::MixtureEntropy.index()], 0.25);

@@ -54,17 +54,7 @@ pub fn run(ctx: &Context, mut args: Args) -> Result<()> {
         views: args.views,
         seed: args.seed,
     };
-    let opts = super::synth::options(&synth_args)?;
-    tracing::info!(
-        "synthesising a {} scene: {} views at {}x{}",
-        args.preset,
-        opts.num_views,
-        opts.width,
-        opts.height
-    );
-    let synth = retrofit_synth::generate(&opts)?;
-    retrofit_synth::write_eth3d(&synth, &scene_dir)?;
-    drop(synth);
+    drop(super::synth::write_scene(&synth_args)?);
     let t_synth = t0.elapsed().as_secs_f64();
 
     if args.pipeline.output.dump.is_none() {

@@ -3,7 +3,7 @@
 use super::{Context, out, print_json};
 use crate::args::PresetArg;
 use anyhow::{Context as _, Result};
-use retrofit_synth::SynthOptions;
+use retrofit_synth::{SynthOptions, SynthScene};
 use serde_json::json;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -44,17 +44,25 @@ pub fn options(args: &Args) -> Result<SynthOptions> {
     Ok(opts)
 }
 
-pub fn run(ctx: &Context, args: Args) -> Result<()> {
-    let opts = options(&args)?;
-    let t0 = Instant::now();
+/// Render the scene of `args` and write it to `args.out` in ETH3D layout (`synth`, and the
+/// scenes `demo` and `train-gate` make).
+pub fn write_scene(args: &Args) -> Result<SynthScene> {
+    let opts = options(args)?;
     tracing::info!(
-        "rendering {} views at {}x{}",
+        "rendering a {} scene: {} views at {}x{}",
+        args.preset,
         opts.num_views,
         opts.width,
         opts.height
     );
     let scene = retrofit_synth::generate(&opts).context("generating the synthetic scene")?;
     retrofit_synth::write_eth3d(&scene, &args.out)?;
+    Ok(scene)
+}
+
+pub fn run(ctx: &Context, args: Args) -> Result<()> {
+    let t0 = Instant::now();
+    let scene = write_scene(&args)?;
     let secs = t0.elapsed().as_secs_f64();
     let n_scan: usize = scene.scans.iter().map(|s| s.points_in_scan.len()).sum();
     if ctx.json {
@@ -62,8 +70,8 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
             "out": args.out,
             "preset": args.preset.to_string(),
             "num_views": scene.images.len(),
-            "width": opts.width,
-            "height": opts.height,
+            "width": args.width,
+            "height": args.height,
             "num_points3d": scene.model.points3d.len(),
             "num_scans": scene.scans.len(),
             "num_scan_points": n_scan,
@@ -74,8 +82,8 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         "wrote {} ({} views at {}x{}, {} sparse points, {} scans with {} points) in {secs:.1} s",
         args.out.display(),
         scene.images.len(),
-        opts.width,
-        opts.height,
+        args.width,
+        args.height,
         scene.model.points3d.len(),
         scene.scans.len(),
         n_scan

@@ -53,11 +53,8 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
             views: args.views,
             seed: 1000 + k as u64,
         };
-        let sopts = super::synth::options(&synth_args)?;
         tracing::info!("training scene {}/{}: synthesising", k + 1, args.scenes);
-        let synth = retrofit_synth::generate(&sopts)?;
-        retrofit_synth::write_eth3d(&synth, &scene_dir)?;
-        drop(synth);
+        drop(super::synth::write_scene(&synth_args)?);
         let scene = retrofit_io::eth3d::open_scene(&scene_dir, None)?;
         let mut gt = Vec::new();
         for image in scene.views() {

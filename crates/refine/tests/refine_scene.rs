@@ -1,8 +1,8 @@
 //! Sparse refinement on analytic scenes with exact GT.
 use retrofit_testkit::planes as scene;
 
-use retrofit_core::{BackboneView, Map2, UncertaintySource, Vec3};
-use retrofit_refine::{RefineError, RefineInput, RefineOptions, RefineView, refine_sparse};
+use retrofit_core::{BackboneView, Map2, Vec3};
+use retrofit_refine::{RefineError, RefineOptions, refine_sparse};
 use scene::Plane;
 
 mod support;
@@ -14,48 +14,13 @@ fn quantize(z: f32) -> f32 {
     (1.0 / (1.0 / NEAR - k * rho_step())) as f32
 }
 
-fn coarse_view(s: &Scene, depth: Map2<f32>) -> BackboneView {
-    let (w, h) = (depth.width(), depth.height());
-    BackboneView {
-        index: 0,
-        points: Map2::filled(w, h, [f32::NAN; 3]),
-        confidence: Map2::filled(w, h, 1.0),
-        entropy: Map2::filled(w, h, 0.0),
-        depth,
-        uncertainty_source: UncertaintySource::LogitEntropy { channels: DC },
-        camera: s.cam.rescaled(w as u32, h as u32),
-        cam_from_world: s.poses[0],
-        extras: vec![],
-    }
-}
-
 fn run(
     s: &Scene,
     coarse: &BackboneView,
     selected: &[(u32, u32)],
     opts: &RefineOptions,
 ) -> Result<retrofit_refine::RefineOutput, RefineError> {
-    let reference = RefineView {
-        gray: &s.grays[0],
-        camera: &s.cam,
-        cam_from_world: &s.poses[0],
-    };
-    let sources = (1..s.grays.len())
-        .map(|i| RefineView {
-            gray: &s.grays[i],
-            camera: &s.cam,
-            cam_from_world: &s.poses[i],
-        })
-        .collect();
-    let input = RefineInput {
-        reference,
-        sources,
-        coarse,
-        depth_range: (NEAR, FAR),
-        num_coarse_planes: DC,
-        selected,
-    };
-    refine_sparse(&input, opts)
+    refine_sparse(&input(s, coarse, selected), opts)
 }
 
 fn edge_scene() -> Vec<Plane> {
@@ -315,18 +280,9 @@ fn input_errors() {
         run(&s, &coarse, &[(640, 0)], &RefineOptions::default()),
         Err(RefineError::PixelOutOfBounds { col: 640, .. })
     ));
-    let reference = RefineView {
-        gray: &s.grays[0],
-        camera: &s.cam,
-        cam_from_world: &s.poses[0],
-    };
-    let input = RefineInput {
-        reference,
+    let input = retrofit_refine::RefineInput {
         sources: vec![],
-        coarse: &coarse,
-        depth_range: (NEAR, FAR),
-        num_coarse_planes: DC,
-        selected: &[(1, 1)],
+        ..input(&s, &coarse, &[(1, 1)])
     };
     assert_eq!(
         refine_sparse(&input, &RefineOptions::default()),

@@ -3,7 +3,8 @@
 //! coarse (160×120) resolution.
 #![allow(dead_code)]
 
-use retrofit_core::{Camera, Map2, Rigid3, Vec3};
+use retrofit_core::{BackboneView, Camera, Map2, Rigid3, UncertaintySource, Vec3};
+use retrofit_refine::{RefineInput, RefineView};
 use retrofit_testkit::planes::{Plane, look_at, render};
 
 pub const NEAR: f64 = 2.5;
@@ -54,4 +55,41 @@ pub fn build(planes: &[Plane]) -> Scene {
 
 pub fn rho_step() -> f64 {
     (1.0 / NEAR - 1.0 / FAR) / (DC - 1) as f64
+}
+
+/// The reference's coarse prediction with `depth` (at any resolution; confident, zero entropy).
+pub fn coarse_view(s: &Scene, depth: Map2<f32>) -> BackboneView {
+    let (w, h) = (depth.width(), depth.height());
+    BackboneView {
+        index: 0,
+        points: Map2::filled(w, h, [f32::NAN; 3]),
+        confidence: Map2::filled(w, h, 1.0),
+        entropy: Map2::filled(w, h, 0.0),
+        depth,
+        uncertainty_source: UncertaintySource::LogitEntropy { channels: DC },
+        camera: s.cam.rescaled(w as u32, h as u32),
+        cam_from_world: s.poses[0],
+        extras: vec![],
+    }
+}
+
+/// The refiner's (and the polish's) input: view 0 the reference, the others its sources.
+pub fn input<'a>(
+    s: &'a Scene,
+    coarse: &'a BackboneView,
+    selected: &'a [(u32, u32)],
+) -> RefineInput<'a> {
+    let view = |i: usize| RefineView {
+        gray: &s.grays[i],
+        camera: &s.cam,
+        cam_from_world: &s.poses[i],
+    };
+    RefineInput {
+        reference: view(0),
+        sources: (1..s.grays.len()).map(view).collect(),
+        coarse,
+        depth_range: (NEAR, FAR),
+        num_coarse_planes: DC,
+        selected,
+    }
 }

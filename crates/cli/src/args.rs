@@ -266,6 +266,14 @@ pub struct RefineArgs {
     /// centre's (default: always take the best match).
     #[arg(long)]
     pub polish_keep_margin: Option<f32>,
+    /// Polish: accept a depth-edge pixel's polished depth only at a cost of at most this (0
+    /// drops every edge pixel; default: the same limit as the others).
+    #[arg(long)]
+    pub polish_edge_max_cost: Option<f32>,
+    /// Polish: a pixel is a depth-edge pixel where its cell's 3×3 coarse depths differ by more
+    /// than this (relative) or one has no depth [default: 0.05].
+    #[arg(long)]
+    pub polish_edge_tolerance: Option<f64>,
 }
 
 /// Fusion options (`--fusion`, `--voxel`).
@@ -447,6 +455,8 @@ impl PipelineArgs {
             p.max_slant_deg = r.polish_max_slant.unwrap_or(p.max_slant_deg);
             p.fit_tolerance = r.polish_fit_tolerance.unwrap_or(p.fit_tolerance);
             p.keep_margin = r.polish_keep_margin.or(p.keep_margin);
+            p.edge_max_cost = r.polish_edge_max_cost.or(p.edge_max_cost);
+            p.edge_tolerance = r.polish_edge_tolerance.unwrap_or(p.edge_tolerance);
         }
         opts.fuse.voxel_size = f.voxel.or(opts.fuse.voxel_size);
         if let Some(n) = f.min_consistent_views {
@@ -493,6 +503,10 @@ mod tests {
             "0.5",
             "--polish-keep-margin",
             "0.02",
+            "--polish-edge-max-cost",
+            "0.2",
+            "--polish-edge-tolerance",
+            "0.1",
         ])
         .expect("slanted");
         let p = o.polish.expect("polish on");
@@ -506,6 +520,7 @@ mod tests {
             ),
             (0.125, 80.0, 0.5, Some(0.02))
         );
+        assert_eq!((p.edge_max_cost, p.edge_tolerance), (Some(0.2), 0.1));
         let p = parse(&["--polish-planes", "fronto"])
             .expect("fronto")
             .polish;
@@ -520,6 +535,9 @@ mod tests {
             &["--polish-max-slant", "90"],
             &["--polish-fit-tolerance", "-1"],
             &["--polish-keep-margin", "-0.1"],
+            &["--polish-edge-max-cost", "0.6"],
+            &["--polish-edge-max-cost", "-1"],
+            &["--polish-edge-tolerance", "0"],
         ] {
             assert!(parse(bad).is_err(), "{bad:?}");
         }

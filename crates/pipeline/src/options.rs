@@ -387,6 +387,14 @@ mod tests {
                 keep_margin: Some(-1.0),
                 ..p()
             },
+            retrofit_refine::PolishOptions {
+                edge_max_cost: Some(1.0),
+                ..p()
+            },
+            retrofit_refine::PolishOptions {
+                edge_tolerance: 0.0,
+                ..p()
+            },
         ] {
             assert!(!ok(Some(bad.clone())), "{bad:?}");
         }

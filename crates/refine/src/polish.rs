@@ -82,6 +82,16 @@ pub struct PolishOptions {
     /// Keep the centre depth unless the best candidate costs more than this less than the
     /// centre candidate (`None`: always the best); finite, ≥ 0.
     pub keep_margin: Option<f32>,
+    /// Depth edges: a pixel whose low-resolution cell has, in its 3×3 coarse neighbourhood, a
+    /// depth more than `edge_tolerance` (relative) off another, or no valid depth, is an edge
+    /// pixel; with `Some(c)` its polished depth is accepted only at a cost of at most `c` (a
+    /// window straddling the edge matches the foreground's texture at a middling cost: the
+    /// "fattened" foreground). `Some(0.0)` rejects every edge pixel. `None` (default): edge
+    /// pixels are treated as the others. In [0, `max_cost`].
+    pub edge_max_cost: Option<f32>,
+    /// What makes a cell an edge cell for `edge_max_cost` (relative depth range of its 3×3
+    /// neighbourhood); > 0.
+    pub edge_tolerance: f64,
 }
 
 impl Default for PolishOptions {
@@ -100,6 +110,8 @@ impl Default for PolishOptions {
             max_slant_deg: 85.0,
             fit_tolerance: 1.0,
             keep_margin: None,
+            edge_max_cost: None,
+            edge_tolerance: 0.05,
         }
     }
 }
@@ -160,6 +172,20 @@ impl PolishOptions {
         {
             return bad(format!("polish keep_margin = {m} must be finite and ≥ 0"));
         }
+        if let Some(c) = self.edge_max_cost
+            && !(c >= 0.0 && c <= self.max_cost)
+        {
+            return bad(format!(
+                "polish edge_max_cost = {c} must be in [0, max_cost = {}]",
+                self.max_cost
+            ));
+        }
+        if !(self.edge_tolerance.is_finite() && self.edge_tolerance > 0.0) {
+            return bad(format!(
+                "polish edge_tolerance = {} must be finite and > 0",
+                self.edge_tolerance
+            ));
+        }
         Ok(())
     }
 
@@ -188,6 +214,8 @@ pub struct PolishOutput {
     pub slanted: usize,
     /// Pixels that kept their centre depth (`keep_margin`).
     pub kept: usize,
+    /// Edge pixels (only counted with `edge_max_cost`).
+    pub edge: usize,
 }
 
 /// The bias of a slanted family's indices (so that they stay positive).
@@ -241,6 +269,31 @@ pub(crate) fn fit_cell_planes(depth: &Map2<f32>, tolerance: f64) -> Vec<Option<C
             if worst <= tolerance {
                 out[y * lw + x] = Some(p);
             }
+        }
+    }
+    out
+}
+
+/// Whether each cell of `depth` is an edge cell: a cell of its 3×3 neighbourhood (clamped to
+/// the map) without a positive finite depth, or a depth range above `tolerance` (relative).
+pub(crate) fn edge_cells(depth: &Map2<f32>, tolerance: f64) -> Vec<bool> {
+    let (lw, lh) = (depth.width(), depth.height());
+    let mut out = vec![false; lw * lh];
+    for y in 0..lh {
+        for x in 0..lw {
+            let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+            let mut hole = false;
+            for yy in y.saturating_sub(1)..(y + 2).min(lh) {
+                for xx in x.saturating_sub(1)..(x + 2).min(lw) {
+                    let z = f64::from(*depth.get(xx, yy));
+                    if !(z.is_finite() && z > 0.0) {
+                        hole = true;
+                    }
+                    lo = lo.min(z);
+                    hi = hi.max(z);
+                }
+            }
+            out[y * lw + x] = hole || hi > lo * (1.0 + tolerance);
         }
     }
     out
@@ -397,19 +450,44 @@ pub fn polish_sparse(
         })
         .collect();
     let n = input.selected.len();
+    // the edge pixels' cost limit
+    let edge: Vec<bool> = match opts.edge_max_cost {
+        Some(_) if !input.coarse.depth.is_empty() => {
+            let coarse = &input.coarse.depth;
+            let (lw, lh) = (coarse.width(), coarse.height());
+            let cells = edge_cells(coarse, opts.edge_tolerance);
+            let (sx, sy) = (lw as f64 / refiner.w as f64, lh as f64 / refiner.h as f64);
+            input
+                .selected
+                .iter()
+                .map(|&(c, r)| {
+                    let (x, y) = centre_of((c as usize, r as usize));
+                    let cx = ((x * sx) as usize).min(lw - 1);
+                    let cy = ((y * sy) as usize).min(lh - 1);
+                    cells[cy * lw + cx]
+                })
+                .collect()
+        }
+        _ => Vec::new(),
+    };
     let mut out = PolishOutput {
         depth: vec![f32::NAN; n],
         best_cost: vec![f32::NAN; n],
         slanted: order.iter().filter(|e| e.1.key != (0, 0)).count(),
+        edge: edge.iter().filter(|&&e| e).count(),
         ..PolishOutput::default()
     };
     for (i, res, kept) in results.into_iter().flatten() {
         out.best_cost[i] = res.cost;
-        if kept {
+        let limit = match opts.edge_max_cost {
+            Some(c) if edge.get(i).copied().unwrap_or(false) => c,
+            _ => opts.max_cost,
+        };
+        if kept && !(limit < opts.max_cost && res.cost > limit) {
             out.depth[i] = res.depth;
             out.accepted += 1;
             out.kept += 1;
-        } else if !res.at_window_end && res.cost.is_finite() && res.cost <= opts.max_cost {
+        } else if !kept && !res.at_window_end && res.cost.is_finite() && res.cost <= limit {
             out.depth[i] = res.depth;
             out.accepted += 1;
         }
@@ -560,6 +638,18 @@ mod tests {
                 keep_margin: Some(-0.1),
                 ..Default::default()
             },
+            PolishOptions {
+                edge_max_cost: Some(0.51),
+                ..Default::default()
+            },
+            PolishOptions {
+                edge_max_cost: Some(f32::NAN),
+                ..Default::default()
+            },
+            PolishOptions {
+                edge_tolerance: -1.0,
+                ..Default::default()
+            },
         ] {
             assert!(o.validate().is_err(), "{o:?}");
         }
@@ -602,5 +692,29 @@ mod tests {
         assert_eq!(fits[2 * w + 3], None);
         assert_eq!(fits[2 * w + 4], None);
         assert!(fits[2 * w + 1].is_some() && fits[2 * w + 6].is_some());
+    }
+
+    #[test]
+    fn edge_cells_mark_steps_and_holes() {
+        let (w, h) = (8usize, 6usize);
+        // a 10 % step between columns 3 and 4
+        let step = Map2::from_fn(w, h, |x, _| if x < 4 { 3.0 } else { 3.3 });
+        let e = edge_cells(&step, 0.05);
+        for y in 0..h {
+            for x in 0..w {
+                assert_eq!(e[y * w + x], x == 3 || x == 4, "({x}, {y})");
+            }
+        }
+        // within the tolerance: no edge
+        assert!(edge_cells(&step, 0.2).iter().all(|&b| !b));
+        // a hole marks its 3×3 neighbourhood (clamped at the border)
+        let mut holes = Map2::filled(w, h, 4.0f32);
+        *holes.get_mut(0, 0) = f32::NAN;
+        let e = edge_cells(&holes, 0.05);
+        let marked: Vec<(usize, usize)> = (0..h)
+            .flat_map(|y| (0..w).map(move |x| (x, y)))
+            .filter(|&(x, y)| e[y * w + x])
+            .collect();
+        assert_eq!(marked, vec![(0, 0), (1, 0), (0, 1), (1, 1)]);
     }
 }

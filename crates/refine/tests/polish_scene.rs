@@ -1,10 +1,8 @@
 //! The full-resolution polish of unrefined depths on analytic scenes with exact GT.
 use retrofit_testkit::planes as scene;
 
-use retrofit_core::{BackboneView, Map2, UncertaintySource, Vec3};
-use retrofit_refine::{
-    PolishOptions, PolishOutput, RefineError, RefineInput, RefineView, polish_sparse,
-};
+use retrofit_core::{BackboneView, Map2, Vec3};
+use retrofit_refine::{PolishOptions, PolishOutput, RefineError, polish_sparse};
 use scene::Plane;
 
 mod support;
@@ -16,31 +14,13 @@ fn quantize_off(z: f32, steps: f64) -> f32 {
     (1.0 / (1.0 / NEAR - (k - steps) * rho_step())) as f32
 }
 
-fn coarse_view(s: &Scene) -> BackboneView {
-    coarse_of(s.gt_low.clone(), s)
-}
-
-fn coarse_of(depth: Map2<f32>, s: &Scene) -> BackboneView {
-    BackboneView {
-        index: 0,
-        points: Map2::filled(LW, LH, [f32::NAN; 3]),
-        confidence: Map2::filled(LW, LH, 1.0),
-        entropy: Map2::filled(LW, LH, 0.0),
-        depth,
-        uncertainty_source: UncertaintySource::LogitEntropy { channels: DC },
-        camera: s.cam.rescaled(LW as u32, LH as u32),
-        cam_from_world: s.poses[0],
-        extras: vec![],
-    }
-}
-
 fn run(
     s: &Scene,
     pixels: &[(u32, u32)],
     centres: &[f32],
     opts: &PolishOptions,
 ) -> Result<PolishOutput, RefineError> {
-    run_on(s, &coarse_view(s), pixels, centres, opts)
+    run_on(s, &coarse_view(s, s.gt_low.clone()), pixels, centres, opts)
 }
 
 fn run_on(
@@ -50,27 +30,7 @@ fn run_on(
     centres: &[f32],
     opts: &PolishOptions,
 ) -> Result<PolishOutput, RefineError> {
-    let reference = RefineView {
-        gray: &s.grays[0],
-        camera: &s.cam,
-        cam_from_world: &s.poses[0],
-    };
-    let sources = (1..s.grays.len())
-        .map(|i| RefineView {
-            gray: &s.grays[i],
-            camera: &s.cam,
-            cam_from_world: &s.poses[i],
-        })
-        .collect();
-    let input = RefineInput {
-        reference,
-        sources,
-        coarse,
-        depth_range: (NEAR, FAR),
-        num_coarse_planes: DC,
-        selected: pixels,
-    };
-    polish_sparse(&input, centres, opts)
+    polish_sparse(&input(s, coarse, pixels), centres, opts)
 }
 
 fn slanted() -> Scene {
@@ -299,7 +259,7 @@ fn bits(v: &[f32]) -> Vec<u32> {
 fn slanted_planes_recover_a_steep_plane_more_exactly_than_fronto_parallel_windows() {
     let s = tilted(60.0);
     let (low, up) = snapped(&s);
-    let coarse = coarse_of(low, &s);
+    let coarse = coarse_view(&s, low);
     let pixels: Vec<(u32, u32)> = interior(&s).into_iter().step_by(3).collect();
     assert!(pixels.len() > 20_000, "{}", pixels.len());
     let centres = centres_of(&up, &pixels);
@@ -356,7 +316,14 @@ fn degenerate_or_grazing_planes_fall_back_to_fronto_parallel_windows() {
         slanted: false,
         ..Default::default()
     };
-    let of = run_on(&s, &coarse_of(low.clone(), &s), &pixels, &centres, &fronto).expect("fronto");
+    let of = run_on(
+        &s,
+        &coarse_view(&s, low.clone()),
+        &pixels,
+        &centres,
+        &fronto,
+    )
+    .expect("fronto");
     // every plane is beyond a 20° limit (the 60° plane, its slope fitted to the snapped
     // coarse depth at least 30° off): all fall back, to the fronto-parallel bits
     let grazing = PolishOptions {
@@ -364,7 +331,14 @@ fn degenerate_or_grazing_planes_fall_back_to_fronto_parallel_windows() {
         max_slant_deg: 20.0,
         ..Default::default()
     };
-    let og = run_on(&s, &coarse_of(low.clone(), &s), &pixels, &centres, &grazing).expect("g");
+    let og = run_on(
+        &s,
+        &coarse_view(&s, low.clone()),
+        &pixels,
+        &centres,
+        &grazing,
+    )
+    .expect("g");
     assert_eq!(og.slanted, 0);
     assert_eq!(bits(&og.depth), bits(&of.depth));
     // holes (NaN) in the coarse depth: the pixels whose cell's 3×3 touches one fall back
@@ -377,7 +351,7 @@ fn degenerate_or_grazing_planes_fall_back_to_fronto_parallel_windows() {
         slanted: true,
         ..Default::default()
     };
-    let oh = run_on(&s, &coarse_of(low, &s), &pixels, &centres, &slanted).expect("holes");
+    let oh = run_on(&s, &coarse_view(&s, low), &pixels, &centres, &slanted).expect("holes");
     let near_hole = |&(c, r): &(u32, u32)| {
         let (x, y) = (c as usize * LW / W, r as usize * LH / H);
         (59..=80).contains(&x) && (39..=60).contains(&y)
@@ -397,7 +371,7 @@ fn degenerate_or_grazing_planes_fall_back_to_fronto_parallel_windows() {
 fn slanted_results_do_not_depend_on_tiles_or_subsets() {
     let s = tilted(60.0);
     let (low, up) = snapped(&s);
-    let coarse = coarse_of(low, &s);
+    let coarse = coarse_view(&s, low);
     let all: Vec<(u32, u32)> = (140..200u32)
         .flat_map(|r| (250..330u32).map(move |c| (c, r)))
         .collect();
@@ -417,4 +391,106 @@ fn slanted_results_do_not_depend_on_tiles_or_subsets() {
     let o = run_on(&s, &coarse, &sub, &centres_of(&up, &sub), &opts(16)).expect("polish");
     let want: Vec<f32> = one.depth.iter().copied().step_by(3).collect();
     assert_eq!(bits(&o.depth), bits(&want));
+}
+
+/// A foreground plane at 3 m in front of a background at 5 m, with its edge at column 260; the
+/// coarse depth fattens the foreground by 2 low-resolution cells (8 full-resolution pixels), as
+/// the plane sweep does, and the polish starts from its nearest upsampling.
+#[test]
+fn edge_limit_rejects_fattened_depths() {
+    let s = build(&[
+        {
+            let mut p = Plane::z(5.0, 1);
+            p.scale = 0.04;
+            p
+        },
+        {
+            let mut p = Plane::z(3.0, 2);
+            p.scale = 0.04;
+            p.clip = Some((Vec3::x(), -0.3));
+            p
+        },
+    ]);
+    let q = s.gt_low.map(|&z| quantize_off(z, 0.0));
+    let fat = Map2::from_fn(LW, LH, |c, r| {
+        (c.saturating_sub(2)..(c + 3).min(LW))
+            .map(|x| *q.get(x, r))
+            .fold(f32::INFINITY, f32::min)
+    });
+    let up = fat.resize_nearest(W, H);
+    let coarse = coarse_view(&s, fat);
+    let pixels: Vec<(u32, u32)> = (100..380u32)
+        .flat_map(|r| (236..284u32).map(move |c| (c, r)))
+        .collect();
+    let centres: Vec<f32> = pixels
+        .iter()
+        .map(|&(c, r)| *up.get(c as usize, r as usize))
+        .collect();
+    let rel = |d: f32, (c, r): (u32, u32)| {
+        (f64::from(d) / f64::from(*s.gt.get(c as usize, r as usize)) - 1.0).abs()
+    };
+    // (accepted, accepted more than 1 % off)
+    let score = |o: &PolishOutput| {
+        let acc = o.depth.iter().filter(|d| d.is_finite()).count();
+        let bad = pixels
+            .iter()
+            .zip(&o.depth)
+            .filter(|(p, d)| d.is_finite() && rel(**d, **p) > 0.01)
+            .count();
+        (acc, bad)
+    };
+    let base = PolishOptions {
+        slanted: false,
+        ..Default::default()
+    };
+    let plain = run_on(&s, &coarse, &pixels, &centres, &base).expect("polish");
+    let limited = PolishOptions {
+        edge_max_cost: Some(0.2),
+        ..base.clone()
+    };
+    let lim = run_on(&s, &coarse, &pixels, &centres, &limited).expect("polish");
+    let (pa, pb) = score(&plain);
+    let (la, lb) = score(&lim);
+    assert_eq!(plain.edge, 0);
+    assert!(lim.edge > 0 && lim.edge < pixels.len());
+    // the limit only rejects: every depth it keeps is the plain polish's, bit for bit
+    for (a, b) in lim.depth.iter().zip(&plain.depth) {
+        assert!(a.is_nan() || a.to_bits() == b.to_bits());
+    }
+    // measured: 11631 accepted, 660 of them more than 1 % off, without the limit; with it 95
+    // fewer of the 2240 edge pixels are accepted, every one of them a wrong depth
+    assert_eq!(pa - la, pb - lb, "accepted {pa} → {la}, bad {pb} → {lb}");
+    assert!(pb - lb > 50, "bad {pb} → {lb}");
+    // degenerate: 0 rejects every edge pixel and only those; the tolerance and the cost are
+    // validated
+    let drop = PolishOptions {
+        edge_max_cost: Some(0.0),
+        ..base.clone()
+    };
+    let d = run_on(&s, &coarse, &pixels, &centres, &drop).expect("polish");
+    let accepted = d.depth.iter().filter(|x| x.is_finite()).count();
+    assert!(accepted > 0 && accepted + d.edge <= pixels.len());
+    for bad in [
+        PolishOptions {
+            edge_max_cost: Some(-0.1),
+            ..base.clone()
+        },
+        PolishOptions {
+            edge_max_cost: Some(0.6),
+            ..base.clone()
+        },
+        PolishOptions {
+            edge_tolerance: 0.0,
+            ..base.clone()
+        },
+        PolishOptions {
+            edge_tolerance: f64::NAN,
+            ..base.clone()
+        },
+    ] {
+        assert!(matches!(
+            run_on(&s, &coarse, &pixels, &centres, &bad),
+            Err(RefineError::InvalidOptions(_))
+        ));
+    }
 }

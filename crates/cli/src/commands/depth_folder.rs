@@ -101,6 +101,16 @@ pub fn depth_options_json(a: &PipelineArgs) -> Value {
         "polish-max-cost": s(r.polish_max_cost),
         "polish-keep-rejected": r.polish_keep_rejected,
         "polish-recentre": s(r.polish_recentre),
+        "polish-planes": s(r.polish_planes.map(|p| match p {
+            crate::args::PolishPlanesArg::Fronto => "fronto",
+            crate::args::PolishPlanesArg::Slanted => "slanted",
+        })),
+        "polish-slope-quantum": s(r.polish_slope_quantum),
+        "polish-max-slant": s(r.polish_max_slant),
+        "polish-fit-tolerance": s(r.polish_fit_tolerance),
+        "polish-keep-margin": s(r.polish_keep_margin),
+        "polish-edge-max-cost": s(r.polish_edge_max_cost),
+        "polish-edge-tolerance": s(r.polish_edge_tolerance),
         "fusion": a.fuse.fusion.to_string(),
         "resolution": s(o.resolution),
     });

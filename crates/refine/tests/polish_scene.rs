@@ -146,19 +146,7 @@ fn a_depth_beyond_the_window_is_rejected_or_walked_back() {
 
 #[test]
 fn tiles_and_subsets_change_no_result() {
-    let s = build(&[
-        {
-            let mut p = Plane::z(5.0, 1);
-            p.scale = 0.04;
-            p
-        },
-        {
-            let mut p = Plane::z(3.0, 2);
-            p.scale = 0.04;
-            p.clip = Some((Vec3::x(), -0.3));
-            p
-        },
-    ]);
+    let s = build(&edge_scene());
     let up = s.gt_low.map(|&z| quantize_off(z, 0.0)).resize_nearest(W, H);
     let all: Vec<(u32, u32)> = (140..200u32)
         .flat_map(|r| (230..310u32).map(move |c| (c, r)))
@@ -398,25 +386,9 @@ fn slanted_results_do_not_depend_on_tiles_or_subsets() {
 /// the plane sweep does, and the polish starts from its nearest upsampling.
 #[test]
 fn edge_limit_rejects_fattened_depths() {
-    let s = build(&[
-        {
-            let mut p = Plane::z(5.0, 1);
-            p.scale = 0.04;
-            p
-        },
-        {
-            let mut p = Plane::z(3.0, 2);
-            p.scale = 0.04;
-            p.clip = Some((Vec3::x(), -0.3));
-            p
-        },
-    ]);
+    let s = build(&edge_scene());
     let q = s.gt_low.map(|&z| quantize_off(z, 0.0));
-    let fat = Map2::from_fn(LW, LH, |c, r| {
-        (c.saturating_sub(2)..(c + 3).min(LW))
-            .map(|x| *q.get(x, r))
-            .fold(f32::INFINITY, f32::min)
-    });
+    let fat = fattened(&q, 2);
     let up = fat.resize_nearest(W, H);
     let coarse = coarse_view(&s, fat);
     let pixels: Vec<(u32, u32)> = (100..380u32)

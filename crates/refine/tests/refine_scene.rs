@@ -23,26 +23,12 @@ fn run(
     refine_sparse(&input(s, coarse, selected), opts)
 }
 
-fn edge_scene() -> Vec<Plane> {
-    let mut bg = Plane::z(5.0, 1);
-    bg.scale = 0.04;
-    let mut fg = Plane::z(3.0, 2);
-    fg.scale = 0.04;
-    fg.clip = Some((Vec3::x(), -0.3)); // edge at full-res column 260
-    vec![bg, fg]
-}
-
 #[test]
 fn fixes_a_coarse_map_fattened_across_a_depth_edge() {
     let s = build(&edge_scene());
     // coarse: GT snapped to the coarse planes, with the foreground fattened by 2 cells
     let q = s.gt_low.map(|&z| quantize(z));
-    let fat = Map2::from_fn(LW, LH, |c, r| {
-        (c.saturating_sub(2)..(c + 3).min(LW))
-            .map(|x| *q.get(x, r))
-            .fold(f32::INFINITY, f32::min)
-    });
-    let coarse = coarse_view(&s, fat);
+    let coarse = coarse_view(&s, fattened(&q, 2));
     let up = coarse.depth.resize_nearest(W, H);
     let selected: Vec<(u32, u32)> = (100..380u32)
         .flat_map(|r| (236..284u32).map(move |c| (c, r)))

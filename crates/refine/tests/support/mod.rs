@@ -93,3 +93,25 @@ pub fn input<'a>(
         selected,
     }
 }
+
+/// A textured background plane at 5 m and a foreground plane at 3 m whose edge is at
+/// full-resolution column 260.
+pub fn edge_scene() -> Vec<Plane> {
+    let mut bg = Plane::z(5.0, 1);
+    bg.scale = 0.04;
+    let mut fg = Plane::z(3.0, 2);
+    fg.scale = 0.04;
+    fg.clip = Some((Vec3::x(), -0.3)); // edge at full-res column 260
+    vec![bg, fg]
+}
+
+/// `q` (a low-resolution map) with the nearer depth fattened by `cells` cells along the rows,
+/// as the plane sweep fattens a foreground.
+pub fn fattened(q: &Map2<f32>, cells: usize) -> Map2<f32> {
+    let (w, h) = (q.width(), q.height());
+    Map2::from_fn(w, h, |c, r| {
+        (c.saturating_sub(cells)..(c + cells + 1).min(w))
+            .map(|x| *q.get(x, r))
+            .fold(f32::INFINITY, f32::min)
+    })
+}

@@ -1,8 +1,8 @@
 //! Sparse refinement on analytic scenes with exact GT.
 use retrofit_testkit::planes as scene;
 
-use retrofit_core::{BackboneView, Map2, UncertaintySource, Vec3};
-use retrofit_refine::{RefineError, RefineInput, RefineOptions, RefineView, refine_sparse};
+use retrofit_core::{BackboneView, Map2, Vec3};
+use retrofit_refine::{RefineError, RefineOptions, refine_sparse};
 use scene::Plane;
 
 mod support;
@@ -14,57 +14,13 @@ fn quantize(z: f32) -> f32 {
     (1.0 / (1.0 / NEAR - k * rho_step())) as f32
 }
 
-fn coarse_view(s: &Scene, depth: Map2<f32>) -> BackboneView {
-    let (w, h) = (depth.width(), depth.height());
-    BackboneView {
-        index: 0,
-        points: Map2::filled(w, h, [f32::NAN; 3]),
-        confidence: Map2::filled(w, h, 1.0),
-        entropy: Map2::filled(w, h, 0.0),
-        depth,
-        uncertainty_source: UncertaintySource::LogitEntropy { channels: DC },
-        camera: s.cam.rescaled(w as u32, h as u32),
-        cam_from_world: s.poses[0],
-        extras: vec![],
-    }
-}
-
 fn run(
     s: &Scene,
     coarse: &BackboneView,
     selected: &[(u32, u32)],
     opts: &RefineOptions,
 ) -> Result<retrofit_refine::RefineOutput, RefineError> {
-    let reference = RefineView {
-        gray: &s.grays[0],
-        camera: &s.cam,
-        cam_from_world: &s.poses[0],
-    };
-    let sources = (1..s.grays.len())
-        .map(|i| RefineView {
-            gray: &s.grays[i],
-            camera: &s.cam,
-            cam_from_world: &s.poses[i],
-        })
-        .collect();
-    let input = RefineInput {
-        reference,
-        sources,
-        coarse,
-        depth_range: (NEAR, FAR),
-        num_coarse_planes: DC,
-        selected,
-    };
-    refine_sparse(&input, opts)
-}
-
-fn edge_scene() -> Vec<Plane> {
-    let mut bg = Plane::z(5.0, 1);
-    bg.scale = 0.04;
-    let mut fg = Plane::z(3.0, 2);
-    fg.scale = 0.04;
-    fg.clip = Some((Vec3::x(), -0.3)); // edge at full-res column 260
-    vec![bg, fg]
+    refine_sparse(&input(s, coarse, selected), opts)
 }
 
 #[test]
@@ -72,12 +28,7 @@ fn fixes_a_coarse_map_fattened_across_a_depth_edge() {
     let s = build(&edge_scene());
     // coarse: GT snapped to the coarse planes, with the foreground fattened by 2 cells
     let q = s.gt_low.map(|&z| quantize(z));
-    let fat = Map2::from_fn(LW, LH, |c, r| {
-        (c.saturating_sub(2)..(c + 3).min(LW))
-            .map(|x| *q.get(x, r))
-            .fold(f32::INFINITY, f32::min)
-    });
-    let coarse = coarse_view(&s, fat);
+    let coarse = coarse_view(&s, fattened(&q, 2));
     let up = coarse.depth.resize_nearest(W, H);
     let selected: Vec<(u32, u32)> = (100..380u32)
         .flat_map(|r| (236..284u32).map(move |c| (c, r)))
@@ -315,18 +266,9 @@ fn input_errors() {
         run(&s, &coarse, &[(640, 0)], &RefineOptions::default()),
         Err(RefineError::PixelOutOfBounds { col: 640, .. })
     ));
-    let reference = RefineView {
-        gray: &s.grays[0],
-        camera: &s.cam,
-        cam_from_world: &s.poses[0],
-    };
-    let input = RefineInput {
-        reference,
+    let input = retrofit_refine::RefineInput {
         sources: vec![],
-        coarse: &coarse,
-        depth_range: (NEAR, FAR),
-        num_coarse_planes: DC,
-        selected: &[(1, 1)],
+        ..input(&s, &coarse, &[(1, 1)])
     };
     assert_eq!(
         refine_sparse(&input, &RefineOptions::default()),

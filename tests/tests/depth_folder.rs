@@ -262,6 +262,41 @@ fn depth_folder_runs_equal_the_one_process_run_and_bad_folders_are_refused() {
     refused(reconstruct(&scene).arg("--no-fuse"));
 }
 
+/// `fuse` replays the options a folder's sidecars record: every flag that changes the maps must
+/// be among them, or the replayed fingerprint differs and the folder is refused.
+#[test]
+fn a_folder_made_with_non_default_polish_flags_is_fused_to_the_one_process_bits() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let t = tmp.path();
+    let scene = synth(t, "thin", 3, 6);
+    let flags = [
+        "--polish-planes",
+        "slanted",
+        "--polish-fit-tolerance",
+        "0.5",
+        "--polish-edge-max-cost",
+        "0.2",
+    ];
+    let one = t.join("one.ply");
+    ok(reconstruct(&scene).args(flags).arg("--out").arg(&one));
+    let d = t.join("depth");
+    ok(reconstruct(&scene)
+        .args(flags)
+        .arg("--depth-dir")
+        .arg(&d)
+        .arg("--no-fuse"));
+    let fused = t.join("fused.ply");
+    ok(&mut fuse(&scene, &d, &fused));
+    assert_same(&one, &fused);
+    // the same folder with the default polish: refused, the flag named
+    let err = refused(&mut reconstruct_via(&scene, &d, &t.join("y.ply")));
+    assert!(err.contains("polish"), "{err}");
+    // the default cloud differs, so the flags did change the maps
+    let default = t.join("default.ply");
+    ok(reconstruct(&scene).arg("--out").arg(&default));
+    assert_ne!(bytes(&default), bytes(&one));
+}
+
 /// Polls `cond` every 2 ms for at most 300 s.
 fn wait_for(mut cond: impl FnMut() -> bool) -> bool {
     let t0 = Instant::now();

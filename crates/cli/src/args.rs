@@ -288,6 +288,10 @@ pub struct OutputArgs {
     /// Longer side of the output depth maps (default: the images' own resolution).
     #[arg(long)]
     pub resolution: Option<u32>,
+    /// Sparse mode: rows of full-resolution pixels the per-view stage works on at a time
+    /// (memory and time only, never a bit of the result; default: about 1 MP a band).
+    #[arg(long, value_name = "ROWS")]
+    pub strip_rows: Option<usize>,
     /// Write per-view PNGs (image, coarse depth, entropy, selection, refined depth, error vs GT) and PFMs here.
     #[arg(long)]
     pub dump: Option<PathBuf>,
@@ -394,6 +398,7 @@ impl PipelineArgs {
             },
             backbone_longer_side: b.backbone_resolution,
             output_longer_side: o.resolution,
+            strip_rows: o.strip_rows,
             depth_range: b.depth_range,
             dense_window: b.dense_window,
             align_keypoints: !b.align_centres_only,

@@ -1,21 +1,23 @@
-//! The views' full-resolution pixels, loaded from the [`ViewSource`] on demand and a few of
+//! The views' full-resolution grey images, loaded from the [`ViewSource`] on demand and a few of
 //! them held ([`Lru`]), so that a run holds the images of the views it works on, not of every
-//! view.
+//! view. The per-view stage reads only grey (the refiner and the polish match grey windows);
+//! the colours, which fusion and the kept maps read, are loaded again where they are needed
+//! ([`crate::run`]'s `Prepared::rgb`), never held here.
 
 use crate::lru::Lru;
 use retrofit_core::{Map2, ViewSource};
 
-/// One view's pixels at the output resolution.
+/// One view's pixels at the output resolution, as loaded.
 #[derive(Debug)]
 pub(crate) struct Pixels {
     pub(crate) rgb: Map2<[u8; 3]>,
     pub(crate) gray: Map2<f32>,
 }
 
-/// The views' pixels by image id, `capacity` views held at once.
+/// The views' grey images by image id, `capacity` views held at once.
 pub(crate) struct ImageCache<'s> {
     pub(crate) source: &'s dyn ViewSource,
-    pub(crate) held: Lru<u32, Pixels>,
+    pub(crate) held: Lru<u32, Map2<f32>>,
 }
 
 impl<'s> ImageCache<'s> {

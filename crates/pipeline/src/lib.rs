@@ -34,14 +34,14 @@ mod upsample;
 
 pub use backbones::make_backbone;
 pub use budget::{MemoryPlan, plan_memory};
-pub use options::{BackboneKind, Mode, ReconstructOptions};
+pub use options::{BackboneKind, DEFAULT_STRIP_PIXELS, Mode, ReconstructOptions};
 pub use progress::{NoProgress, Progress};
 pub use run::{
     CoarseCache, DEFAULT_MAPS_IN_MEMORY, MapSource, Prepared, Reconstruction, RefineCache,
     StageTimes, StoreError, StoredMaps, ViewMaps, ViewReport, ViewSink, finish, finish_to_sink,
     fuse_stored, fuse_stored_to, prepare, prepare_for, reconstruct,
 };
-pub use upsample::upsample_depth_smooth;
+pub use upsample::{upsample_depth_smooth, upsample_depth_smooth_rows};
 
 use thiserror::Error;
 

@@ -109,12 +109,20 @@ pub struct ReconstructOptions {
     /// accuracy at 1 cm there but cost fountain-P11 0.001 of recall at 1 and 2 cm.
     pub polish: Option<retrofit_refine::PolishOptions>,
     pub fuse: retrofit_fuse::FuseOptions,
-    /// How many views' full-resolution images (RGB and grey) are held at once; the others are
+    /// How many views' full-resolution grey images are held at once (the per-view stage reads
+    /// grey only; colours are loaded where fusion or the kept maps need them); the others are
     /// loaded again when a stage needs them (bit-identical), so that memory does not grow with
     /// the number of views. `None` (default): the views one view's per-view stage reads, that
     /// is [`Self::num_sources`] + 1, and one more. At least 1; `Some(usize::MAX)` holds every
     /// view (benchmarks that run many variants on one preparation).
     pub images_in_memory: Option<usize>,
+    /// Sparse mode: the per-view stage (upsampling, polish, refinement, gate) works on bands of
+    /// this many full-resolution rows at a time, so that its per-pixel lists are a band's, not
+    /// the view's; every pixel's result is the same at any height (they depend on the pixel,
+    /// not on the other pixels worked on), so this changes memory and time only. `None`
+    /// (default): [`DEFAULT_STRIP_PIXELS`] pixels a band (the whole view up to 1 MP; 171 rows
+    /// of a 6144-px-wide view). At least 1.
+    pub strip_rows: Option<usize>,
     /// Keep the per-view maps in the result (for `--dump` and benchmarks).
     pub keep_maps: bool,
     /// Fuse the depth maps into a cloud (default); false stops at the per-view depth maps
@@ -126,6 +134,11 @@ pub struct ReconstructOptions {
     /// Fusion gate instead of the committed `weights/gate.json`.
     pub gate: Option<retrofit_select::Gate>,
 }
+
+/// Pixels of a band of the per-view stage by default ([`ReconstructOptions::strip_rows`]):
+/// about 180 MB of the polish's and the refiner's per-pixel lists at 24 MP
+/// (`retrofit_core::memory::BAND_BPP`).
+pub const DEFAULT_STRIP_PIXELS: usize = 1 << 20;
 
 impl Default for ReconstructOptions {
     fn default() -> Self {
@@ -149,6 +162,7 @@ impl Default for ReconstructOptions {
             polish: Some(retrofit_refine::PolishOptions::default()),
             fuse: retrofit_fuse::FuseOptions::default(),
             images_in_memory: None,
+            strip_rows: None,
             keep_maps: false,
             fuse_cloud: true,
             selector_model: None,
@@ -161,6 +175,14 @@ impl ReconstructOptions {
     /// How many views' images are held at once ([`Self::images_in_memory`]).
     pub fn images_held(&self) -> usize {
         self.images_in_memory.unwrap_or(self.num_sources + 2)
+    }
+
+    /// Rows of a band of the per-view stage for views `width` pixels wide
+    /// ([`Self::strip_rows`]).
+    pub fn strip_rows_for(&self, width: usize) -> usize {
+        self.strip_rows
+            .unwrap_or_else(|| DEFAULT_STRIP_PIXELS.div_ceil(width.max(1)))
+            .max(1)
     }
 
     /// The selector `select` describes, with [`Self::selector_model`] or else the committed
@@ -208,6 +230,9 @@ impl ReconstructOptions {
         }
         if self.images_in_memory == Some(0) {
             return bad("at least one view's image must be held in memory".into());
+        }
+        if self.strip_rows == Some(0) {
+            return bad("a band of the per-view stage needs at least one row".into());
         }
         if self.dense_num_depths < 2 {
             return bad("the dense sweep needs at least 2 depth hypotheses".into());

@@ -176,29 +176,37 @@ impl Prepared<'_> {
         (self.load_s, self.backbone_s)
     }
 
-    /// Loaded view `i`'s full-resolution pixels: held, or loaded again (bit-identical).
-    pub(crate) fn pixels(&self, i: usize) -> Result<Arc<Pixels>, PipelineError> {
+    /// Loaded view `i`'s full-resolution pixels, loaded again (bit-identical).
+    fn reload(&self, i: usize) -> Result<Pixels, PipelineError> {
         let v = &self.views[i];
-        self.images.held.get_or_load(v.image.id, || {
-            load_pixels(self.images.source, v.image, self.output_longer_side)
-                .map(|(_, p)| p)
-                .map_err(|why| PipelineError::Reload {
-                    view: v.image.name.clone(),
-                    why,
-                })
-        })
+        load_pixels(self.images.source, v.image, self.output_longer_side)
+            .map(|(_, p)| p)
+            .map_err(|why| PipelineError::Reload {
+                view: v.image.name.clone(),
+                why,
+            })
     }
 
-    /// The full-resolution pixels of view `i` and of its source views, in order.
-    fn pixels_with_sources(
-        &self,
-        i: usize,
-        sources: &[usize],
-    ) -> Result<(Arc<Pixels>, Vec<Arc<Pixels>>), PipelineError> {
-        let own = self.pixels(i)?;
+    /// Loaded view `i`'s full-resolution grey image: held, or loaded again (bit-identical).
+    pub(crate) fn gray(&self, i: usize) -> Result<Arc<Map2<f32>>, PipelineError> {
+        let id = self.views[i].image.id;
+        self.images
+            .held
+            .get_or_load(id, || self.reload(i).map(|p| p.gray))
+    }
+
+    /// Loaded view `i`'s full-resolution colours, loaded again (they are not held: only
+    /// fusion and the kept maps read them).
+    pub(crate) fn rgb(&self, i: usize) -> Result<Map2<[u8; 3]>, PipelineError> {
+        self.reload(i).map(|p| p.rgb)
+    }
+
+    /// The full-resolution grey images of view `i` and of its source views, in order.
+    fn grays_with_sources(&self, i: usize, sources: &[usize]) -> Result<Grays, PipelineError> {
+        let own = self.gray(i)?;
         let src = sources
             .iter()
-            .map(|&j| self.pixels(j))
+            .map(|&j| self.gray(j))
             .collect::<Result<_, _>>()?;
         Ok((own, src))
     }
@@ -213,8 +221,8 @@ impl Prepared<'_> {
         let Ok(bv) = self.predictions.get(i)? else {
             return Ok(None);
         };
-        let gray = &self.pixels(i)?.gray;
-        let gray_low = retrofit_stereo::resize_area(gray, bv.depth.width(), bv.depth.height());
+        let gray = self.gray(i)?;
+        let gray_low = retrofit_stereo::resize_area(&gray, bv.depth.width(), bv.depth.height());
         let mut nbs: Vec<Arc<BackboneView>> = Vec::new();
         for &j in &self.sources[i] {
             if let Ok(p) = self.predictions.get(j)? {
@@ -336,7 +344,7 @@ pub fn prepare_for<'s>(
     let held = ImageCache::new(scene, opts.images_held());
     let loaded = load_views(scene, &images, opts, progress, &|v, px| {
         v.rgb_low = backbone_rgb(v, &px.rgb, opts, full_resolution);
-        held.held.insert(v.image.id, Arc::new(px));
+        held.held.insert(v.image.id, Arc::new(px.gray));
     });
     let mut views: Vec<Loaded<'_>> = Vec::new();
     let mut skipped = Vec::new();
@@ -746,7 +754,7 @@ fn per_view_stage(
             }
         };
         let out = match (opts.mode, &sparse) {
-            (Mode::Coarse, _) => coarse_view(v, &*prepared.pixels(i)?, &bv, opts.keep_maps),
+            (Mode::Coarse, _) => coarse_view(v, prepared.rgb(i)?, &bv, opts.keep_maps),
             (Mode::Dense, _) => dense_view(prepared, i, &bv, opts.keep_maps)?,
             (Mode::Sparse, Some(stage)) => {
                 let out = stage.view(prepared, i, &bv, opts, cache, &mut pv.times)?;
@@ -783,19 +791,20 @@ fn per_view_stage(
 }
 
 /// Coarse mode: the backbone's maps, fused at the backbone's resolution.
-fn coarse_view(v: &Loaded<'_>, px: &Pixels, bv: &BackboneView, keep_maps: bool) -> ViewOut {
+fn coarse_view(v: &Loaded<'_>, rgb: Map2<[u8; 3]>, bv: &BackboneView, keep_maps: bool) -> ViewOut {
     let (w, h) = (bv.depth.width(), bv.depth.height());
+    let colors_low = resize_rgb(&rgb, w, h);
     ViewOut {
         work: Work {
             depth: bv.depth.clone(),
             confidence: bv.confidence.clone(),
             camera: bv.camera.clone(),
-            colors_low: Some(resize_rgb(&px.rgb, w, h)),
+            colors_low: Some(colors_low),
         },
         width: w as u32,
         height: h as u32,
         selected: 0,
-        maps: keep_maps.then(|| view_maps(v, px, bv, None, None, None, bv.depth.clone())),
+        maps: keep_maps.then(|| view_maps(v, rgb, bv, None, None, None, bv.depth.clone())),
     }
 }
 
@@ -810,7 +819,7 @@ fn dense_view(
     let maps = match keep_maps {
         true => Some(view_maps(
             v,
-            &*prepared.pixels(i)?,
+            prepared.rgb(i)?,
             bv,
             None,
             None,
@@ -841,7 +850,10 @@ struct SparseStage {
 
 impl SparseStage {
     /// Sparse mode: select the uncertain pixels, refine them at full resolution and gate the
-    /// coarse and refined depths.
+    /// coarse and refined depths. The selection is the view's; the rest works on bands of
+    /// [`ReconstructOptions::strip_rows_for`] rows at a time ([`SparseStage::band`]), writing
+    /// into the view's final maps, so that only those and a band's lists are held at full
+    /// resolution (every pixel's result is the same at any band height).
     fn view(
         &self,
         prepared: &Prepared<'_>,
@@ -859,72 +871,64 @@ impl SparseStage {
             .features(i)?
             .ok_or(PipelineError::Internal("a prepared view without features"))?;
         let score_low = self.selector.score(&features);
+        drop(features);
         let score_full = score_low.resize_nearest(w, h);
-        let selected = self.selector.select(&score_full);
+        let mut selected = self.selector.select(&score_full);
+        drop(score_full);
+        // by row, then column: each band's pixels are then one run of them
+        if !selected.is_sorted_by_key(|&(c, r)| (r, c)) {
+            selected.sort_unstable_by_key(|&(c, r)| (r, c));
+        }
         times.select_s += t.elapsed().as_secs_f64();
 
-        let t = Instant::now();
-        let coarse_full = bv.depth.resize_nearest(w, h);
-        let entropy_full = bv.entropy.resize_nearest(w, h);
-        let mut confidence = bv.confidence.resize_nearest(w, h);
-        let mut depth = match opts.coarse_smooth_tolerance {
-            Some(tol) => crate::upsample_depth_smooth(&bv.depth, w, h, tol),
-            None => coarse_full.clone(),
+        let mut out = BandMaps {
+            depth: Map2::filled(w, h, f32::NAN),
+            confidence: Map2::filled(w, h, 0.0),
+            refined: opts.keep_maps.then(|| Map2::filled(w, h, f32::NAN)),
+            selected: opts.keep_maps.then(|| Map2::filled(w, h, false)),
+            polished: 0,
+            accepted: 0,
         };
-        let mut refined_map = opts.keep_maps.then(|| Map2::filled(w, h, f32::NAN));
-        let mut selected_map = opts.keep_maps.then(|| Map2::filled(w, h, false));
-        if let Some(popts) = &opts.polish
-            && !sources.is_empty()
-        {
-            polish_view(prepared, i, bv, &selected, &mut depth, popts, opts)?;
-        }
-        if !selected.is_empty() && !sources.is_empty() {
-            let out = match cache
-                .and_then(|c| c.per_view.get(i))
-                .and_then(|o| o.as_ref())
-            {
-                Some(all) => lookup(all, w, &selected),
-                None => refine_view(prepared, i, sources, bv, &selected, opts)?,
+        // the grey images the polish and the refiner read, held for every band
+        let grays = match sources.is_empty() {
+            true => None,
+            false => Some(prepared.grays_with_sources(i, sources)?),
+        };
+        let rows = opts.strip_rows_for(w);
+        for r0 in (0..h).step_by(rows) {
+            let r1 = (r0 + rows).min(h);
+            let lo = selected.partition_point(|&(_, r)| (r as usize) < r0);
+            let hi = selected.partition_point(|&(_, r)| (r as usize) < r1);
+            let band = Band {
+                rows: r0..r1,
+                selected: &selected[lo..hi],
             };
-            times.refine_s += t.elapsed().as_secs_f64();
-            let t = Instant::now();
-            for (k, &(c, r)) in selected.iter().enumerate() {
-                let (c, r) = (c as usize, r as usize);
-                let yc = *coarse_full.get(c, r);
-                let yr = out.depth[k];
-                // the gate keeps the coarse depth where the refined one is invalid, and takes
-                // the refined one where the coarse one is
-                *depth.get_mut(c, r) =
-                    self.gate
-                        .fuse(opts.fusion, yc, yr, *entropy_full.get(c, r), out.entropy[k]);
-                if yr.is_finite() {
-                    *confidence.get_mut(c, r) = out.confidence[k];
-                }
-                if let Some(m) = refined_map.as_mut() {
-                    *m.get_mut(c, r) = yr;
-                }
-                if let Some(m) = selected_map.as_mut() {
-                    *m.get_mut(c, r) = true;
-                }
-            }
-            times.gate_s += t.elapsed().as_secs_f64();
+            self.band(prepared, i, bv, grays.as_ref(), &band, opts, cache, times, &mut out)?;
+        }
+        if opts.polish.is_some() && grays.is_some() {
+            tracing::debug!(
+                "{}: polished {} of {} unrefined px",
+                v.image.name,
+                out.accepted,
+                out.polished
+            );
         }
         let maps = match opts.keep_maps {
             true => Some(view_maps(
                 v,
-                &*prepared.pixels(i)?,
+                prepared.rgb(i)?,
                 bv,
                 Some(score_low),
-                selected_map,
-                refined_map,
-                depth.clone(),
+                out.selected,
+                out.refined,
+                out.depth.clone(),
             )),
             false => None,
         };
         Ok(ViewOut {
             work: Work {
-                depth,
-                confidence,
+                depth: out.depth,
+                confidence: out.confidence,
                 camera: v.camera.clone(),
                 colors_low: None,
             },
@@ -934,6 +938,109 @@ impl SparseStage {
             maps,
         })
     }
+
+    /// One band of [`SparseStage::view`]: the coarse depth, entropy and confidence of its rows
+    /// upsampled, its unselected pixels polished, its selected ones refined (or looked up in
+    /// `cache`) and gated, written into `out`'s rows.
+    #[allow(clippy::too_many_arguments)]
+    fn band(
+        &self,
+        prepared: &Prepared<'_>,
+        i: usize,
+        bv: &BackboneView,
+        grays: Option<&Grays>,
+        band: &Band<'_>,
+        opts: &ReconstructOptions,
+        cache: Option<&RefineCache>,
+        times: &mut StageTimes,
+        out: &mut BandMaps,
+    ) -> Result<(), PipelineError> {
+        let t = Instant::now();
+        let (w, h) = (out.depth.width(), out.depth.height());
+        let r0 = band.rows.start;
+        let span = r0 * w..band.rows.end * w;
+        let n = span.len();
+        let at = |c: u32, r: u32| (r as usize - r0) * w + c as usize;
+        let mut coarse = vec![0.0f32; n];
+        crate::upsample::nearest_rows(&bv.depth, (w, h), band.rows.clone(), &mut coarse);
+        let mut entropy = vec![0.0f32; n];
+        crate::upsample::nearest_rows(&bv.entropy, (w, h), band.rows.clone(), &mut entropy);
+        let confidence = &mut out.confidence.as_mut_slice()[span.clone()];
+        crate::upsample::nearest_rows(&bv.confidence, (w, h), band.rows.clone(), confidence);
+        let depth = &mut out.depth.as_mut_slice()[span];
+        match opts.coarse_smooth_tolerance {
+            Some(tol) => crate::upsample_depth_smooth_rows(
+                &bv.depth,
+                (w, h),
+                tol,
+                band.rows.clone(),
+                depth,
+            ),
+            None => depth.copy_from_slice(&coarse),
+        }
+        let Some(grays) = grays else {
+            times.refine_s += t.elapsed().as_secs_f64();
+            return Ok(());
+        };
+        if let Some(popts) = &opts.polish {
+            let (polished, accepted) = polish_band(prepared, i, bv, grays, band, depth, popts, opts)?;
+            out.polished += polished;
+            out.accepted += accepted;
+        }
+        if band.selected.is_empty() {
+            times.refine_s += t.elapsed().as_secs_f64();
+            return Ok(());
+        }
+        let refined = match cache
+            .and_then(|c| c.per_view.get(i))
+            .and_then(|o| o.as_ref())
+        {
+            Some(all) => lookup(all, w, band.selected),
+            None => refine_pixels(prepared, i, grays, bv, band.selected, opts)?,
+        };
+        times.refine_s += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let confidence = &mut out.confidence.as_mut_slice()[r0 * w..band.rows.end * w];
+        for (k, &(c, r)) in band.selected.iter().enumerate() {
+            let p = at(c, r);
+            let yr = refined.depth[k];
+            // the gate keeps the coarse depth where the refined one is invalid, and takes
+            // the refined one where the coarse one is
+            depth[p] = self
+                .gate
+                .fuse(opts.fusion, coarse[p], yr, entropy[p], refined.entropy[k]);
+            if yr.is_finite() {
+                confidence[p] = refined.confidence[k];
+            }
+            if let Some(m) = out.refined.as_mut() {
+                *m.get_mut(c as usize, r as usize) = yr;
+            }
+            if let Some(m) = out.selected.as_mut() {
+                *m.get_mut(c as usize, r as usize) = true;
+            }
+        }
+        times.gate_s += t.elapsed().as_secs_f64();
+        Ok(())
+    }
+}
+
+/// A view's and its source views' grey images, in that order.
+type Grays = (Arc<Map2<f32>>, Vec<Arc<Map2<f32>>>);
+
+/// Rows `rows` of a view, and its selected pixels in them (by row, then column).
+struct Band<'a> {
+    rows: std::ops::Range<usize>,
+    selected: &'a [(u32, u32)],
+}
+
+/// The full-resolution maps [`SparseStage::band`] writes, and the polish's counts.
+struct BandMaps {
+    depth: Map2<f32>,
+    confidence: Map2<f32>,
+    refined: Option<Map2<f32>>,
+    selected: Option<Map2<bool>>,
+    polished: usize,
+    accepted: usize,
 }
 
 /// Fuse the views that have a depth map (`works[i]` for loaded view `i`) with the source
@@ -964,24 +1071,24 @@ fn fuse_works(
     let neighbours = kept_neighbours(&kept, sources);
     // the full-resolution colours of the views fused at full resolution (this fusion holds
     // every view's maps, so their images too)
-    let pixels: Vec<Option<Arc<Pixels>>> = kept
+    let colors: Vec<Option<Map2<[u8; 3]>>> = kept
         .iter()
         .map(|&(i, w)| match w.colors_low {
             Some(_) => Ok(None),
-            None => prepared.pixels(i).map(Some),
+            None => prepared.rgb(i).map(Some),
         })
         .collect::<Result<_, _>>()?;
     let fuse_views: Vec<FuseView<'_>> = kept
         .iter()
         .zip(&neighbours)
-        .zip(&pixels)
-        .map(|((&(i, w), n), px)| FuseView {
+        .zip(&colors)
+        .map(|((&(i, w), n), rgb)| FuseView {
             name: &views[i].image.name,
             camera: &w.camera,
             cam_from_world: &views[i].image.cam_from_world,
             depth: &w.depth,
             confidence: Some(&w.confidence),
-            colors: w.colors_low.as_ref().or(px.as_ref().map(|p| &p.rgb)),
+            colors: w.colors_low.as_ref().or(rgb.as_ref()),
             neighbours: n,
         })
         .collect();
@@ -1204,54 +1311,57 @@ pub(crate) fn source_indices(
         .collect()
 }
 
-/// Polish the depth of every pixel of view `i` that is not `selected` (at full resolution,
-/// around its current `depth`), in place where the polish accepts it.
-fn polish_view(
+/// Polish the depth of every pixel of `band` of view `i` that is not selected (at full
+/// resolution, around its current `depth`, the band's rows), in place where the polish accepts
+/// it. Returns how many pixels were polished and how many accepted.
+#[allow(clippy::too_many_arguments)]
+fn polish_band(
     prepared: &Prepared<'_>,
     i: usize,
     coarse: &BackboneView,
-    selected: &[(u32, u32)],
-    depth: &mut Map2<f32>,
+    grays: &Grays,
+    band: &Band<'_>,
+    depth: &mut [f32],
     popts: &retrofit_refine::PolishOptions,
     opts: &ReconstructOptions,
-) -> Result<(), PipelineError> {
+) -> Result<(usize, usize), PipelineError> {
     let v = &prepared.views[i];
-    let (w, h) = (depth.width(), depth.height());
-    let mut is_sel = vec![false; w * h];
-    for &(c, r) in selected {
-        is_sel[r as usize * w + c as usize] = true;
+    let w = v.camera.width as usize;
+    let r0 = band.rows.start;
+    let mut is_sel = vec![false; depth.len()];
+    for &(c, r) in band.selected {
+        is_sel[(r as usize - r0) * w + c as usize] = true;
     }
-    let pixels: Vec<(u32, u32)> = (0..h as u32)
-        .flat_map(|r| (0..w as u32).map(move |c| (c, r)))
-        .filter(|&(c, r)| !is_sel[r as usize * w + c as usize])
+    let pixels: Vec<(u32, u32)> = band
+        .rows
+        .clone()
+        .flat_map(|r| (0..w).map(move |c| (c as u32, r as u32)))
+        .zip(&is_sel)
+        .filter(|(_, s)| !**s)
+        .map(|(p, _)| p)
         .collect();
-    let centres: Vec<f32> = pixels
-        .iter()
-        .map(|&(c, r)| *depth.get(c as usize, r as usize))
-        .collect();
+    drop(is_sel);
+    if pixels.is_empty() {
+        return Ok((0, 0));
+    }
+    let at = |(c, r): (u32, u32)| (r as usize - r0) * w + c as usize;
+    let centres: Vec<f32> = pixels.iter().map(|&p| depth[at(p)]).collect();
     let sources = &prepared.sources[i];
-    let (own, src) = prepared.pixels_with_sources(i, sources)?;
-    let input = refine_input(prepared, i, sources, (&own, &src), coarse, &pixels, opts);
+    let input = refine_input(prepared, i, sources, grays, coarse, &pixels, opts);
     let out = retrofit_refine::polish_sparse(&input, &centres, popts).map_err(|source| {
         PipelineError::Refine {
             view: v.image.name.clone(),
             source,
         }
     })?;
-    for (&(c, r), &d) in pixels.iter().zip(&out.depth) {
+    for (&p, &d) in pixels.iter().zip(&out.depth) {
         if d.is_finite() && d > 0.0 {
-            *depth.get_mut(c as usize, r as usize) = d;
+            depth[at(p)] = d;
         } else if popts.drop_rejected {
-            *depth.get_mut(c as usize, r as usize) = f32::NAN;
+            depth[at(p)] = f32::NAN;
         }
     }
-    tracing::debug!(
-        "{}: polished {} of {} unrefined px",
-        v.image.name,
-        out.accepted,
-        pixels.len()
-    );
-    Ok(())
+    Ok((pixels.len(), out.accepted))
 }
 
 /// Refine the `selected` full-resolution pixels of view `i` against its sources.
@@ -1263,9 +1373,22 @@ pub(crate) fn refine_view(
     selected: &[(u32, u32)],
     opts: &ReconstructOptions,
 ) -> Result<retrofit_refine::RefineOutput, PipelineError> {
+    let grays = prepared.grays_with_sources(i, sources)?;
+    refine_pixels(prepared, i, &grays, coarse, selected, opts)
+}
+
+/// [`refine_view`] with the grey images of the view and its sources given.
+fn refine_pixels(
+    prepared: &Prepared<'_>,
+    i: usize,
+    grays: &Grays,
+    coarse: &BackboneView,
+    selected: &[(u32, u32)],
+    opts: &ReconstructOptions,
+) -> Result<retrofit_refine::RefineOutput, PipelineError> {
     let v = &prepared.views[i];
-    let (own, src) = prepared.pixels_with_sources(i, sources)?;
-    let input = refine_input(prepared, i, sources, (&own, &src), coarse, selected, opts);
+    let sources = &prepared.sources[i];
+    let input = refine_input(prepared, i, sources, grays, coarse, selected, opts);
     let out = retrofit_refine::refine_sparse(&input, &opts.refine).map_err(|source| {
         PipelineError::Refine {
             view: v.image.name.clone(),
@@ -1284,21 +1407,21 @@ pub(crate) fn refine_view(
 }
 
 /// What the refiner and the polish read of view `i`: its and its `sources`' grey images
-/// (`pixels`, in that order) and calibrations at the output resolution, and its `selected`
+/// (`grays`, in that order) and calibrations at the output resolution, and its `selected`
 /// pixels around the `coarse` prediction.
 fn refine_input<'v>(
     prepared: &'v Prepared<'_>,
     i: usize,
     sources: &[usize],
-    (own, src): (&'v Pixels, &'v [Arc<Pixels>]),
+    (own, src): &'v Grays,
     coarse: &'v BackboneView,
     selected: &'v [(u32, u32)],
     opts: &ReconstructOptions,
 ) -> retrofit_refine::RefineInput<'v> {
-    let view = |j: usize, px: &'v Pixels| {
+    let view = |j: usize, gray: &'v Map2<f32>| {
         let v = &prepared.views[j];
         retrofit_refine::RefineView {
-            gray: &px.gray,
+            gray,
             camera: &v.camera,
             cam_from_world: &v.image.cam_from_world,
         }
@@ -1332,7 +1455,7 @@ fn skipped_report(image: &Image, why: String) -> ViewReport {
 
 fn view_maps(
     v: &Loaded<'_>,
-    px: &Pixels,
+    rgb: Map2<[u8; 3]>,
     bv: &BackboneView,
     score: Option<Map2<f32>>,
     selected: Option<Map2<bool>>,
@@ -1343,7 +1466,7 @@ fn view_maps(
         name: v.image.name.clone(),
         image: v.image.clone(),
         camera: v.camera.clone(),
-        rgb: px.rgb.clone(),
+        rgb,
         coarse_depth: bv.depth.clone(),
         entropy: bv.entropy.clone(),
         score,

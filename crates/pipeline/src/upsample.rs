@@ -22,30 +22,40 @@ pub fn upsample_depth_smooth(
     height: usize,
     tolerance: f64,
 ) -> Map2<f32> {
+    let mut out = vec![0.0; width * height];
+    upsample_depth_smooth_rows(depth, (width, height), tolerance, 0..height, &mut out);
+    Map2::from_vec(width, height, out).unwrap_or_else(|_| unreachable!("sized above"))
+}
+
+/// The rows `rows` of [`upsample_depth_smooth`]`(depth, width, height, tolerance)`, row-major
+/// into `out` (`width × rows.len()` values): the same values as the whole map's rows.
+pub fn upsample_depth_smooth_rows(
+    depth: &Map2<f32>,
+    (width, height): (usize, usize),
+    tolerance: f64,
+    rows: std::ops::Range<usize>,
+    out: &mut [f32],
+) {
+    nearest_rows(depth, (width, height), rows.clone(), out);
     let (w0, h0) = (depth.width(), depth.height());
-    let nearest = depth.resize_nearest(width, height);
     if w0 < 2 || h0 < 2 {
-        return nearest;
+        return;
     }
     let sx = w0 as f64 / width as f64;
     let sy = h0 as f64 / height as f64;
     // per output column: left low-res column and weight of the right one (clamped at borders)
-    let axis = |n: usize, n0: usize, s: f64| -> Vec<(usize, f64)> {
-        (0..n)
-            .map(|c| {
-                let u = ((c as f64 + 0.5) * s - 0.5).clamp(0.0, (n0 - 1) as f64);
-                let c0 = (u as usize).min(n0 - 2);
-                (c0, u - c0 as f64)
-            })
-            .collect()
+    let axis = |c: usize, n0: usize, s: f64| -> (usize, f64) {
+        let u = ((c as f64 + 0.5) * s - 0.5).clamp(0.0, (n0 - 1) as f64);
+        let c0 = (u as usize).min(n0 - 2);
+        (c0, u - c0 as f64)
     };
-    let cols = axis(width, w0, sx);
-    let rows = axis(height, h0, sy);
+    let cols: Vec<(usize, f64)> = (0..width).map(|c| axis(c, w0, sx)).collect();
     let valid = |d: f32| d > 0.0 && d < f32::INFINITY;
-    let mut out = nearest;
-    for (r, &(r0, ay)) in rows.iter().enumerate() {
+    for (k, r) in rows.enumerate() {
+        let (r0, ay) = axis(r, h0, sy);
         let top = depth.row(r0);
         let bot = depth.row(r0 + 1);
+        let line = &mut out[k * width..(k + 1) * width];
         for (c, &(c0, ax)) in cols.iter().enumerate() {
             let (d00, d01, d10, d11) = (top[c0], top[c0 + 1], bot[c0], bot[c0 + 1]);
             if !(valid(d00) && valid(d01) && valid(d10) && valid(d11)) {
@@ -59,10 +69,30 @@ pub fn upsample_depth_smooth(
             let inv = |d: f32| 1.0 / f64::from(d);
             let i = (1.0 - ay) * ((1.0 - ax) * inv(d00) + ax * inv(d01))
                 + ay * ((1.0 - ax) * inv(d10) + ax * inv(d11));
-            *out.get_mut(c, r) = (1.0 / i) as f32;
+            line[c] = (1.0 / i) as f32;
         }
     }
-    out
+}
+
+/// The rows `rows` of `map.resize_nearest(width, height)` ([`Map2::resize_nearest`]: the same
+/// source pixel for every output pixel), row-major into `out` (`width × rows.len()` values).
+pub(crate) fn nearest_rows<T: Copy>(
+    map: &Map2<T>,
+    (width, height): (usize, usize),
+    rows: std::ops::Range<usize>,
+    out: &mut [T],
+) {
+    let (w0, h0) = (map.width(), map.height());
+    let cols: Vec<usize> = (0..width)
+        .map(|c| (((c as f64 + 0.5) * w0 as f64 / width as f64) as usize).min(w0 - 1))
+        .collect();
+    for (k, r) in rows.enumerate() {
+        let src_r = (((r as f64 + 0.5) * h0 as f64 / height as f64) as usize).min(h0 - 1);
+        let src = map.row(src_r);
+        for (o, &c) in out[k * width..(k + 1) * width].iter_mut().zip(&cols) {
+            *o = src[c];
+        }
+    }
 }
 
 #[cfg(test)]
@@ -132,5 +162,35 @@ mod tests {
         // a tolerance of 0 interpolates only where the four agree exactly: here nowhere
         let up0 = upsample_depth_smooth(&low, w, h, 0.0);
         assert_eq!(up0, low.resize_nearest(w, h));
+    }
+
+    /// Any band of rows is the whole map's rows, for both upsamplings, at sizes that are not
+    /// multiples of the low resolution.
+    #[test]
+    fn bands_of_rows_are_the_whole_maps_rows() {
+        let low = Map2::from_fn(13, 9, |c, r| {
+            if (c * 7 + r * 3) % 11 == 0 {
+                f32::NAN
+            } else {
+                1.0 + ((c * 31 + r * 17) % 23) as f32 * 0.01
+            }
+        });
+        let (w, h) = (50, 37);
+        let near = low.resize_nearest(w, h);
+        let smooth = upsample_depth_smooth(&low, w, h, 0.1);
+        for (r0, r1) in [(0, h), (0, 1), (5, 6), (7, 19), (36, 37)] {
+            let mut a = vec![0.0; w * (r1 - r0)];
+            nearest_rows(&low, (w, h), r0..r1, &mut a);
+            let mut b = vec![0.0; w * (r1 - r0)];
+            upsample_depth_smooth_rows(&low, (w, h), 0.1, r0..r1, &mut b);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&near.as_slice()[r0 * w..r1 * w]), "{r0}..{r1}");
+            assert_eq!(bits(&b), bits(&smooth.as_slice()[r0 * w..r1 * w]), "{r0}..{r1}");
+        }
+        // the smooth map differs from the nearest one somewhere (the test is not vacuous)
+        assert_ne!(
+            near.as_slice().iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+            smooth.as_slice().iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+        );
     }
 }

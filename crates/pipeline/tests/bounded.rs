@@ -85,9 +85,89 @@ fn holding_one_image_gives_the_bits_of_holding_every_image() {
         a.cloud.positions.len()
     );
     assert_eq!(a.cloud, b.cloud);
-    // holding all, each image is read once; holding one, the images are read again
-    assert_eq!(all.loads.load(Ordering::Relaxed), 6);
-    assert!(one.loads.load(Ordering::Relaxed) > 6 + 6);
+    // holding all, each image is read once, and once more for its colours (the held images are
+    // grey; fusion reads the colours); holding one, the grey images are read again too
+    assert_eq!(all.loads.load(Ordering::Relaxed), 6 + 6);
+    assert!(one.loads.load(Ordering::Relaxed) > 6 + 6 + 6);
+}
+
+/// Every view's final maps and the fused cloud of a run with bands of `strip_rows` rows.
+fn run_in_bands(
+    v: &MemoryViews,
+    opts: &ReconstructOptions,
+    strip_rows: Option<usize>,
+) -> (Vec<(String, Vec<u32>, Vec<u32>)>, retrofit_fuse::FusedCloud) {
+    let opts = ReconstructOptions {
+        strip_rows,
+        ..opts.clone()
+    };
+    let mut maps = Collect::default();
+    let p = prepare(v, &opts, &NoProgress).expect("prepare");
+    let r = finish_to_sink(&p, &opts, &NoProgress, &mut maps).expect("per-view stage");
+    assert_eq!(r.views.iter().filter(|r| r.skipped.is_none()).count(), 6);
+    let cloud = retrofit_pipeline::finish(&p, &opts, &NoProgress, None)
+        .expect("finish")
+        .cloud;
+    (maps.0, cloud)
+}
+
+#[test]
+fn bands_of_any_height_give_the_bits_of_one_band() {
+    let v = views(6);
+    // the default stage (polish on), and the smooth upsampling with the slanted polish, whose
+    // plane fits read the coarse neighbourhood across band edges
+    let mut smooth = ReconstructOptions {
+        coarse_smooth_tolerance: Some(0.05),
+        ..small_opts()
+    };
+    if let Some(p) = smooth.polish.as_mut() {
+        p.slanted = true;
+    }
+    for opts in [small_opts(), smooth] {
+        // 160x120 is under a band's default pixels: `None` is one band, the whole view
+        let (whole, cloud) = run_in_bands(&v, &opts, Some(120));
+        assert!(cloud.positions.len() > 1000, "{}", cloud.positions.len());
+        // some pixels refined, some polished, some dropped: the maps are not trivial
+        let depth = &whole[0].1;
+        let finite = depth.iter().filter(|b| f32::from_bits(**b).is_finite()).count();
+        assert!(finite > depth.len() / 4 && finite < depth.len(), "{finite}");
+        for rows in [None, Some(1), Some(7), Some(119), Some(500)] {
+            let (maps, c) = run_in_bands(&v, &opts, rows);
+            assert_eq!(maps, whole, "bands of {rows:?} rows");
+            assert_eq!(c, cloud, "bands of {rows:?} rows");
+        }
+    }
+}
+
+#[test]
+fn a_band_of_no_rows_is_refused() {
+    let opts = ReconstructOptions {
+        strip_rows: Some(0),
+        ..small_opts()
+    };
+    let err = opts.validate().expect_err("0 rows");
+    assert!(err.to_string().contains("at least one row"), "{err}");
+    assert!(
+        ReconstructOptions {
+            strip_rows: Some(1),
+            ..small_opts()
+        }
+        .validate()
+        .is_ok()
+    );
+    // the default: about a megapixel a band, at least one row
+    let d = ReconstructOptions::default();
+    assert_eq!(d.strip_rows_for(6144), 171);
+    assert_eq!(d.strip_rows_for(1024), 1024);
+    assert_eq!(d.strip_rows_for(usize::MAX), 1);
+    assert_eq!(
+        ReconstructOptions {
+            strip_rows: Some(9),
+            ..d
+        }
+        .strip_rows_for(6144),
+        9
+    );
 }
 
 /// A store of predictions in memory, counting what goes in and out.

@@ -14,10 +14,12 @@ pub(crate) struct Pixels {
     pub(crate) gray: Map2<f32>,
 }
 
-/// The views' grey images by image id, `capacity` views held at once.
+/// The views' grey images by image id, `capacity` views held at once, and as many views' RGB
+/// at the backbone's resolution (the backbone's input, while the backbone runs).
 pub(crate) struct ImageCache<'s> {
     pub(crate) source: &'s dyn ViewSource,
     pub(crate) held: Lru<u32, Map2<f32>>,
+    pub(crate) low: Lru<u32, Map2<[u8; 3]>>,
 }
 
 impl<'s> ImageCache<'s> {
@@ -25,6 +27,7 @@ impl<'s> ImageCache<'s> {
         Self {
             source,
             held: Lru::new(capacity),
+            low: Lru::new(capacity),
         }
     }
 }

@@ -138,7 +138,7 @@ pub struct ReconstructOptions {
 /// Pixels of a band of the per-view stage by default ([`ReconstructOptions::strip_rows`]):
 /// about 180 MB of the polish's and the refiner's per-pixel lists at 24 MP
 /// (`retrofit_core::memory::BAND_BPP`).
-pub const DEFAULT_STRIP_PIXELS: usize = 1 << 20;
+pub const DEFAULT_STRIP_PIXELS: usize = retrofit_core::memory::DEFAULT_BAND_PIXELS as usize;
 
 impl Default for ReconstructOptions {
     fn default() -> Self {
@@ -180,8 +180,9 @@ impl ReconstructOptions {
     /// Rows of a band of the per-view stage for views `width` pixels wide
     /// ([`Self::strip_rows`]).
     pub fn strip_rows_for(&self, width: usize) -> usize {
+        let width = width.min(u32::MAX as usize) as u32;
         self.strip_rows
-            .unwrap_or_else(|| DEFAULT_STRIP_PIXELS.div_ceil(width.max(1)))
+            .unwrap_or_else(|| retrofit_core::memory::default_band_rows(width) as usize)
             .max(1)
     }
 

@@ -75,9 +75,10 @@ pub(crate) struct Loaded<'a> {
     pub(crate) image: &'a Image,
     /// Output-resolution camera.
     pub(crate) camera: Camera,
-    /// RGB at the backbone's resolution (the output resolution in dense mode): the backbone's
-    /// input. Empty where no backbone runs (fusion of stored maps).
-    pub(crate) rgb_low: Map2<[u8; 3]>,
+    /// The size of its RGB at the backbone's resolution (the output resolution in dense mode):
+    /// the backbone's input, held for a few views ([`ImageCache::low`]) and made again from the
+    /// image for the others. `(0, 0)` where no backbone runs (fusion of stored maps).
+    pub(crate) low_size: (u32, u32),
     pub(crate) depth_range: Option<(f64, f64)>,
 }
 
@@ -343,7 +344,9 @@ pub fn prepare_for<'s>(
     let full_resolution = opts.mode == Mode::Dense;
     let held = ImageCache::new(scene, opts.images_held());
     let loaded = load_views(scene, &images, opts, progress, &|v, px| {
-        v.rgb_low = backbone_rgb(v, &px.rgb, opts, full_resolution);
+        let low = backbone_rgb(v, &px.rgb, opts, full_resolution);
+        v.low_size = (low.width() as u32, low.height() as u32);
+        held.low.insert(v.image.id, Arc::new(low));
         held.held.insert(v.image.id, Arc::new(px.gray));
     });
     let mut views: Vec<Loaded<'_>> = Vec::new();
@@ -382,8 +385,11 @@ pub fn prepare_for<'s>(
             let inputs: Vec<BackboneInput> = views
                 .iter()
                 .enumerate()
-                .map(|(i, v)| backbone_input(i, v, &sources[i], true))
-                .collect();
+                .map(|(i, v)| {
+                    let rgb = held.backbone_rgb(v, opts)?;
+                    Ok(backbone_input(i, v, &sources[i], Some(&rgb)))
+                })
+                .collect::<Result<_, PipelineError>>()?;
             let (preds, name, uncertainty, rms) = crate::backbones::run_backbone(
                 backbone.as_mut(),
                 model,
@@ -400,7 +406,7 @@ pub fn prepare_for<'s>(
         Some(store) => {
             let (preds, uncertainty) = predict_into_store(
                 backbone.as_mut(),
-                &views,
+                (&views, &held, opts),
                 &sources,
                 &own,
                 &wanted,
@@ -438,7 +444,7 @@ pub fn prepare_for<'s>(
 #[allow(clippy::too_many_arguments)]
 fn predict_into_store<'s>(
     backbone: &mut dyn retrofit_core::Backbone,
-    views: &[Loaded<'_>],
+    (views, held, opts): (&[Loaded<'_>], &ImageCache<'_>, &ReconstructOptions),
     sources: &[Vec<usize>],
     own: &[bool],
     wanted: &[bool],
@@ -476,10 +482,13 @@ fn predict_into_store<'s>(
             .iter()
             .enumerate()
             .map(|(j, v)| {
-                let pixels = j == i || sources[i].contains(&j);
-                backbone_input(j, v, &sources[j], pixels)
+                let rgb = match j == i || sources[i].contains(&j) {
+                    true => Some(held.backbone_rgb(v, opts)?),
+                    false => None,
+                };
+                Ok(backbone_input(j, v, &sources[j], rgb.as_deref()))
             })
-            .collect();
+            .collect::<Result<_, PipelineError>>()?;
         let mut mask = vec![false; n];
         mask[i] = true;
         let mut out = backbone
@@ -516,7 +525,7 @@ fn predict_into_store<'s>(
 /// The frame of view `v`'s prediction: its camera at the backbone's resolution (the size of
 /// its backbone input) and its calibrated pose.
 fn frame_of(v: &Loaded<'_>) -> Frame {
-    let (w, h) = (v.rgb_low.width() as u32, v.rgb_low.height() as u32);
+    let (w, h) = v.low_size;
     Frame {
         name: v.image.name.clone(),
         camera: v.camera.rescaled(w, h),
@@ -1553,10 +1562,30 @@ pub(crate) fn load_view<'a>(
     let v = Loaded {
         image,
         camera,
-        rgb_low: Map2::filled(0, 0, [0; 3]),
+        low_size: (0, 0),
         depth_range,
     };
     Ok((v, pixels))
+}
+
+impl ImageCache<'_> {
+    /// View `v`'s RGB at the backbone's resolution: held, or made again from its image
+    /// (bit-identical).
+    fn backbone_rgb(
+        &self,
+        v: &Loaded<'_>,
+        opts: &ReconstructOptions,
+    ) -> Result<Arc<Map2<[u8; 3]>>, PipelineError> {
+        self.low.get_or_load(v.image.id, || {
+            let (_, px) = load_pixels(self.source, v.image, opts.output_longer_side).map_err(
+                |why| PipelineError::Reload {
+                    view: v.image.name.clone(),
+                    why,
+                },
+            )?;
+            Ok(backbone_rgb(v, &px.rgb, opts, opts.mode == Mode::Dense))
+        })
+    }
 }
 
 /// A view's RGB at the backbone's resolution (`full`: the output resolution).
@@ -1574,21 +1603,21 @@ fn backbone_rgb(
     resize_rgb(rgb, w as usize, h as usize)
 }
 
-/// View `v`'s backbone input (loaded view `i`); without `pixels`, its image is left empty (a
-/// view the backbone is not to read).
+/// View `v`'s backbone input (loaded view `i`) with its RGB at the backbone's resolution;
+/// without it, its image is left empty (a view the backbone is not to read).
 pub(crate) fn backbone_input(
     i: usize,
     v: &Loaded<'_>,
     sources: &[usize],
-    pixels: bool,
+    rgb: Option<&Map2<[u8; 3]>>,
 ) -> BackboneInput {
-    let (w, h) = (v.rgb_low.width() as u32, v.rgb_low.height() as u32);
+    let (w, h) = v.low_size;
     BackboneInput {
         index: i,
         name: v.image.name.clone(),
-        rgb: match pixels {
-            true => rgb_to_f32(&v.rgb_low),
-            false => Map2::filled(0, 0, [0.0; 3]),
+        rgb: match rgb {
+            Some(rgb) => rgb_to_f32(rgb),
+            None => Map2::filled(0, 0, [0.0; 3]),
         },
         camera: Some(v.camera.rescaled(w, h)),
         cam_from_world: Some(v.image.cam_from_world),

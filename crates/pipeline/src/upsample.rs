@@ -177,12 +177,12 @@ mod tests {
         });
         let (w, h) = (50, 37);
         let near = low.resize_nearest(w, h);
-        let smooth = upsample_depth_smooth(&low, w, h, 0.1);
+        let smooth = upsample_depth_smooth(&low, w, h, 0.5);
         for (r0, r1) in [(0, h), (0, 1), (5, 6), (7, 19), (36, 37)] {
             let mut a = vec![0.0; w * (r1 - r0)];
             nearest_rows(&low, (w, h), r0..r1, &mut a);
             let mut b = vec![0.0; w * (r1 - r0)];
-            upsample_depth_smooth_rows(&low, (w, h), 0.1, r0..r1, &mut b);
+            upsample_depth_smooth_rows(&low, (w, h), 0.5, r0..r1, &mut b);
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&a), bits(&near.as_slice()[r0 * w..r1 * w]), "{r0}..{r1}");
             assert_eq!(bits(&b), bits(&smooth.as_slice()[r0 * w..r1 * w]), "{r0}..{r1}");

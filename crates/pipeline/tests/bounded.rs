@@ -96,7 +96,7 @@ fn run_in_bands(
     v: &MemoryViews,
     opts: &ReconstructOptions,
     strip_rows: Option<usize>,
-) -> (Vec<(String, Vec<u32>, Vec<u32>)>, retrofit_fuse::FusedCloud) {
+) -> (Vec<ViewBits>, retrofit_fuse::FusedCloud) {
     let opts = ReconstructOptions {
         strip_rows,
         ..opts.clone()
@@ -192,9 +192,12 @@ impl CoarseCache for MemoryStore {
     }
 }
 
+/// A view's name and the bits of its final depth and confidence.
+type ViewBits = (String, Vec<u32>, Vec<u32>);
+
 /// Every view's final depth and confidence, by name.
 #[derive(Default)]
-struct Collect(Vec<(String, Vec<u32>, Vec<u32>)>);
+struct Collect(Vec<ViewBits>);
 
 impl ViewSink for Collect {
     fn wants(&self, _: &str) -> bool {

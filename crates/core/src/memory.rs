@@ -56,9 +56,11 @@ pub const BAND_BPP: u64 = 180;
 pub const DEFAULT_BAND_PIXELS: u64 = 1 << 20;
 /// A view's maps held by fusion, per pixel: depth and confidence (f32 each), colour (u8 × 3).
 pub const FUSE_VIEW_BPP: u64 = 11;
-/// The points of one seed view held by fusion before they are written, per seed pixel: at most
-/// one point a pixel of [`POINT_BYTES_FUSED`], in vectors that grow by doubling.
-pub const SEED_POINTS_BPP: u64 = 2 * POINT_BYTES_FUSED;
+/// The points of one seed view held by fusion before they are written, per seed pixel: half a
+/// point a pixel of [`POINT_BYTES_FUSED`], twice (the bands' vectors and the seed's, which grow
+/// by doubling). Measured: at most 0.21 points a pixel on the 2× fountain (5.3 M of 25.2 M),
+/// 0.38 on `synth --preset thin`.
+pub const SEED_POINTS_BPP: u64 = POINT_BYTES_FUSED;
 /// Cost volume and its softmax, per backbone pixel and depth hypothesis.
 pub const SWEEP_BYTES_PER_HYPOTHESIS: u64 = 8;
 /// One fused point while the whole cloud is held: `FusedCloud` (21 B) and the PLY copy (19 B).
@@ -269,11 +271,11 @@ mod tests {
         let band = 180 * 6048 * 174;
         assert_eq!(v.stage_bytes(6), 6 * 4 * p + 10 * p + band);
         assert_eq!(v.load_bytes(6, 2), 6 * 4 * p + 2 * (3 + 7) * p);
-        assert_eq!(v.fuse_bytes(6), (6 * 11 + 42) * p);
-        // fusion's six views' maps set the peak: about 2.7 GB for one such view
+        assert_eq!(v.fuse_bytes(6), (6 * 11 + 21) * p);
+        // fusion's six views' maps set the peak: about 2.2 GB for one such view
         let peak = peak_bytes_bounded(&[v], &DEFAULTS);
         assert_eq!(peak, BASE_BYTES + p.div_ceil(8) + v.fuse_bytes(6));
-        assert!((2.6e9..2.7e9).contains(&(peak as f64)), "{peak}");
+        assert!((2.1e9..2.2e9).contains(&(peak as f64)), "{peak}");
         // bands of one row: the stage is the held images, the maps and a row's lists
         let thin = ViewMemory { band_rows: 1, ..v };
         assert_eq!(thin.stage_bytes(6), 6 * 4 * p + 10 * p + 180 * 6048);
@@ -296,6 +298,11 @@ mod tests {
         let stage = (BASE_BYTES + v.stage_bytes(6)) as f64;
         let measured = 1_170_936.0 * 1024.0;
         assert!((stage / measured - 1.0).abs() < 0.15, "{stage} vs {measured}");
+        // the whole run of its 11 views peaked in fusion at 1.98 GB (1 980 988 kB): the model
+        // is above it, by less than a fifth
+        let run = peak_bytes_bounded(&[v; 11], &DEFAULTS) as f64;
+        let measured = 1_980_988.0 * 1024.0;
+        assert!(run > measured && run < 1.2 * measured, "{run} vs {measured}");
     }
 
     #[test]

@@ -123,16 +123,10 @@ impl<T: Clone> Map2<T> {
     /// coarse predictions. Pixel centres are aligned with the (0.5, 0.5) convention: output
     /// pixel `c` reads input pixel `floor((c + 0.5) · w_in / w_out)`.
     pub fn resize_nearest(&self, width: usize, height: usize) -> Self {
-        let cols: Vec<usize> = (0..width)
-            .map(|c| {
-                (((c as f64 + 0.5) * self.width as f64 / width as f64) as usize).min(self.width - 1)
-            })
-            .collect();
+        let cols = nearest_sources(self.width, width);
         let mut data = Vec::with_capacity(width * height);
         for r in 0..height {
-            let src_r = (((r as f64 + 0.5) * self.height as f64 / height as f64) as usize)
-                .min(self.height - 1);
-            let src = self.row(src_r);
+            let src = self.row(nearest_source(r, self.height, height));
             data.extend(cols.iter().map(|&c| src[c].clone()));
         }
         Self {
@@ -141,6 +135,35 @@ impl<T: Clone> Map2<T> {
             data,
         }
     }
+
+    /// Rows `rows` of [`Self::resize_nearest`]`(width, height)`, row-major into `out`
+    /// (`width × rows.len()` values), without making the whole map.
+    pub fn resize_nearest_rows(
+        &self,
+        (width, height): (usize, usize),
+        rows: std::ops::Range<usize>,
+        out: &mut [T],
+    ) {
+        let cols = nearest_sources(self.width, width);
+        for (k, r) in rows.enumerate() {
+            let src = self.row(nearest_source(r, self.height, height));
+            for (o, &c) in out[k * width..(k + 1) * width].iter_mut().zip(&cols) {
+                *o = src[c].clone();
+            }
+        }
+    }
+}
+
+/// The input index that output index `i` of `n_out` reads from `n_in` in a nearest-neighbour
+/// resampling: `floor((i + 0.5) · n_in / n_out)`, clamped.
+#[inline]
+fn nearest_source(i: usize, n_in: usize, n_out: usize) -> usize {
+    (((i as f64 + 0.5) * n_in as f64 / n_out as f64) as usize).min(n_in - 1)
+}
+
+/// [`nearest_source`] of every output index.
+fn nearest_sources(n_in: usize, n_out: usize) -> Vec<usize> {
+    (0..n_out).map(|i| nearest_source(i, n_in, n_out)).collect()
 }
 
 #[cfg(test)]

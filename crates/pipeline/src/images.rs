@@ -7,13 +7,6 @@
 use crate::lru::Lru;
 use retrofit_core::{Map2, ViewSource};
 
-/// One view's pixels at the output resolution, as loaded.
-#[derive(Debug)]
-pub(crate) struct Pixels {
-    pub(crate) rgb: Map2<[u8; 3]>,
-    pub(crate) gray: Map2<f32>,
-}
-
 /// The views' grey images by image id, `capacity` views held at once, and as many views' RGB
 /// at the backbone's resolution (the backbone's input, while the backbone runs).
 pub(crate) struct ImageCache<'s> {

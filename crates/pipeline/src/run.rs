@@ -1,4 +1,4 @@
-use crate::images::{ImageCache, Pixels};
+use crate::images::ImageCache;
 use crate::predictions::{Frame, Predictions, Slot, from_cached, to_cached};
 use crate::{Mode, PipelineError, Progress, ReconstructOptions};
 use rayon::prelude::*;
@@ -178,29 +178,22 @@ impl Prepared<'_> {
         (self.load_s, self.backbone_s)
     }
 
-    /// Loaded view `i`'s full-resolution pixels, loaded again (bit-identical).
-    fn reload(&self, i: usize) -> Result<Pixels, PipelineError> {
-        let v = &self.views[i];
-        load_pixels(self.images.source, v.image, self.output_longer_side)
-            .map(|(_, p)| p)
-            .map_err(|why| PipelineError::Reload {
-                view: v.image.name.clone(),
-                why,
-            })
-    }
-
     /// Loaded view `i`'s full-resolution grey image: held, or loaded again (bit-identical).
     pub(crate) fn gray(&self, i: usize) -> Result<Arc<Map2<f32>>, PipelineError> {
         let id = self.views[i].image.id;
-        self.images
-            .held
-            .get_or_load(id, || self.reload(i).map(|p| p.gray))
+        self.images.held.get_or_load(id, || {
+            self.rgb(i).map(|rgb| retrofit_stereo::rgb_to_gray(&rgb))
+        })
     }
 
     /// Loaded view `i`'s full-resolution colours, loaded again (they are not held: only
     /// fusion and the kept maps read them).
     pub(crate) fn rgb(&self, i: usize) -> Result<Map2<[u8; 3]>, PipelineError> {
-        self.reload(i).map(|p| p.rgb)
+        reload_rgb(
+            self.images.source,
+            self.views[i].image,
+            self.output_longer_side,
+        )
     }
 
     /// The full-resolution grey images of view `i` and of its source views, in order.
@@ -344,11 +337,13 @@ pub fn prepare_for<'s>(
     let t = Instant::now();
     let full_resolution = opts.mode == Mode::Dense;
     let held = ImageCache::new(scene, opts.images_held());
-    let loaded = load_views(scene, &images, opts, progress, &|v, px| {
-        let low = backbone_rgb(v, &px.rgb, opts, full_resolution);
+    let loaded = load_views(scene, &images, opts, progress, &|v, rgb| {
+        let low = backbone_rgb(v, &rgb, opts, full_resolution);
         v.low_size = (low.width() as u32, low.height() as u32);
         held.low.insert(v.image.id, Arc::new(low));
-        held.held.insert(v.image.id, Arc::new(px.gray));
+        let gray = retrofit_stereo::rgb_to_gray(&rgb);
+        drop(rgb);
+        held.held.insert(v.image.id, Arc::new(gray));
     });
     let mut views: Vec<Loaded<'_>> = Vec::new();
     let mut skipped = Vec::new();
@@ -982,11 +977,14 @@ impl SparseStage {
         let n = span.len();
         let at = |c: u32, r: u32| (r as usize - r0) * w + c as usize;
         let mut coarse = vec![0.0f32; n];
-        crate::upsample::nearest_rows(&bv.depth, (w, h), band.rows.clone(), &mut coarse);
+        bv.depth
+            .resize_nearest_rows((w, h), band.rows.clone(), &mut coarse);
         let mut entropy = vec![0.0f32; n];
-        crate::upsample::nearest_rows(&bv.entropy, (w, h), band.rows.clone(), &mut entropy);
+        bv.entropy
+            .resize_nearest_rows((w, h), band.rows.clone(), &mut entropy);
         let confidence = &mut out.confidence.as_mut_slice()[span.clone()];
-        crate::upsample::nearest_rows(&bv.confidence, (w, h), band.rows.clone(), confidence);
+        bv.confidence
+            .resize_nearest_rows((w, h), band.rows.clone(), confidence);
         let depth = &mut out.depth.as_mut_slice()[span];
         match opts.coarse_smooth_tolerance {
             Some(tol) => {
@@ -1266,15 +1264,10 @@ pub fn fuse_stored_to(
                 .into(),
             });
         }
-        let (_, full) = load_pixels(scene, v.image, opts.output_longer_side).map_err(|why| {
-            PipelineError::Reload {
-                view: name.clone(),
-                why,
-            }
-        })?;
+        let full = reload_rgb(scene, v.image, opts.output_longer_side)?;
         let colors = match opts.mode {
-            Mode::Coarse => resize_rgb(&full.rgb, w, h),
-            Mode::Sparse | Mode::Dense => full.rgb,
+            Mode::Coarse => resize_rgb(&full, w, h),
+            Mode::Sparse | Mode::Dense => full,
         };
         Ok(retrofit_fuse::LoadedMaps {
             depth,
@@ -1495,20 +1488,20 @@ fn view_maps(
 }
 
 /// Every view of `images` loaded in parallel (one "load" progress stage), in order; a view
-/// that fails to load is its reason. `keep(view, pixels)` gets each loaded view's pixels.
+/// that fails to load is its reason. `keep(view, rgb)` gets each loaded view's colours.
 fn load_views<'a>(
     scene: &'a dyn ViewSource,
     images: &[&'a Image],
     opts: &ReconstructOptions,
     progress: &dyn Progress,
-    keep: &(dyn Fn(&mut Loaded<'a>, Pixels) + Sync),
+    keep: &(dyn Fn(&mut Loaded<'a>, Map2<[u8; 3]>) + Sync),
 ) -> Vec<Result<Loaded<'a>, String>> {
     progress.stage("load", images.len() as u64);
     let loaded = images
         .par_iter()
         .map(|image| {
-            let r = load_view(scene, image, opts).map(|(mut v, px)| {
-                keep(&mut v, px);
+            let r = load_view(scene, image, opts).map(|(mut v, rgb)| {
+                keep(&mut v, rgb);
                 v
             });
             progress.advance(1);
@@ -1519,13 +1512,13 @@ fn load_views<'a>(
     loaded
 }
 
-/// A view's pixels read from `scene` and checked against its calibration, at the output
+/// A view's colours read from `scene` and checked against its calibration, at the output
 /// resolution (`output_longer_side`, or the image's own), with the camera at that resolution.
-pub(crate) fn load_pixels(
+pub(crate) fn load_rgb(
     scene: &dyn ViewSource,
     image: &Image,
     output_longer_side: Option<u32>,
-) -> Result<(Camera, Pixels), String> {
+) -> Result<(Camera, Map2<[u8; 3]>), String> {
     let camera = scene
         .model()
         .camera_of(image)
@@ -1553,18 +1546,32 @@ pub(crate) fn load_pixels(
         }
         _ => (camera.clone(), rgb),
     };
-    let gray = retrofit_stereo::rgb_to_gray(&rgb);
-    Ok((camera, Pixels { rgb, gray }))
+    Ok((camera, rgb))
+}
+
+/// [`load_rgb`] for a view loaded before (bit-identical), whose failure now is an error of
+/// the run.
+fn reload_rgb(
+    scene: &dyn ViewSource,
+    image: &Image,
+    output_longer_side: Option<u32>,
+) -> Result<Map2<[u8; 3]>, PipelineError> {
+    load_rgb(scene, image, output_longer_side)
+        .map(|(_, rgb)| rgb)
+        .map_err(|why| PipelineError::Reload {
+            view: image.name.clone(),
+            why,
+        })
 }
 
 /// A view loaded: what the run keeps of it ([`Loaded`], without a backbone input yet) and its
-/// pixels.
+/// colours.
 pub(crate) fn load_view<'a>(
     scene: &'a dyn ViewSource,
     image: &'a Image,
     opts: &ReconstructOptions,
-) -> Result<(Loaded<'a>, Pixels), String> {
-    let (camera, pixels) = load_pixels(scene, image, opts.output_longer_side)?;
+) -> Result<(Loaded<'a>, Map2<[u8; 3]>), String> {
+    let (camera, rgb) = load_rgb(scene, image, opts.output_longer_side)?;
     let depth_range = opts
         .depth_range
         .or_else(|| retrofit_stereo::depth_range_from_points(scene.model(), image));
@@ -1574,7 +1581,7 @@ pub(crate) fn load_view<'a>(
         low_size: (0, 0),
         depth_range,
     };
-    Ok((v, pixels))
+    Ok((v, rgb))
 }
 
 impl ImageCache<'_> {
@@ -1586,14 +1593,8 @@ impl ImageCache<'_> {
         opts: &ReconstructOptions,
     ) -> Result<Arc<Map2<[u8; 3]>>, PipelineError> {
         self.low.get_or_load(v.image.id, || {
-            let (_, px) =
-                load_pixels(self.source, v.image, opts.output_longer_side).map_err(|why| {
-                    PipelineError::Reload {
-                        view: v.image.name.clone(),
-                        why,
-                    }
-                })?;
-            Ok(backbone_rgb(v, &px.rgb, opts, opts.mode == Mode::Dense))
+            let rgb = reload_rgb(self.source, v.image, opts.output_longer_side)?;
+            Ok(backbone_rgb(v, &rgb, opts, opts.mode == Mode::Dense))
         })
     }
 }

@@ -36,7 +36,7 @@ pub fn upsample_depth_smooth_rows(
     rows: std::ops::Range<usize>,
     out: &mut [f32],
 ) {
-    nearest_rows(depth, (width, height), rows.clone(), out);
+    depth.resize_nearest_rows((width, height), rows.clone(), out);
     let (w0, h0) = (depth.width(), depth.height());
     if w0 < 2 || h0 < 2 {
         return;
@@ -70,27 +70,6 @@ pub fn upsample_depth_smooth_rows(
             let i = (1.0 - ay) * ((1.0 - ax) * inv(d00) + ax * inv(d01))
                 + ay * ((1.0 - ax) * inv(d10) + ax * inv(d11));
             line[c] = (1.0 / i) as f32;
-        }
-    }
-}
-
-/// The rows `rows` of `map.resize_nearest(width, height)` ([`Map2::resize_nearest`]: the same
-/// source pixel for every output pixel), row-major into `out` (`width × rows.len()` values).
-pub(crate) fn nearest_rows<T: Copy>(
-    map: &Map2<T>,
-    (width, height): (usize, usize),
-    rows: std::ops::Range<usize>,
-    out: &mut [T],
-) {
-    let (w0, h0) = (map.width(), map.height());
-    let cols: Vec<usize> = (0..width)
-        .map(|c| (((c as f64 + 0.5) * w0 as f64 / width as f64) as usize).min(w0 - 1))
-        .collect();
-    for (k, r) in rows.enumerate() {
-        let src_r = (((r as f64 + 0.5) * h0 as f64 / height as f64) as usize).min(h0 - 1);
-        let src = map.row(src_r);
-        for (o, &c) in out[k * width..(k + 1) * width].iter_mut().zip(&cols) {
-            *o = src[c];
         }
     }
 }
@@ -180,7 +159,7 @@ mod tests {
         let smooth = upsample_depth_smooth(&low, w, h, 0.5);
         for (r0, r1) in [(0, h), (0, 1), (5, 6), (7, 19), (36, 37)] {
             let mut a = vec![0.0; w * (r1 - r0)];
-            nearest_rows(&low, (w, h), r0..r1, &mut a);
+            low.resize_nearest_rows((w, h), r0..r1, &mut a);
             let mut b = vec![0.0; w * (r1 - r0)];
             upsample_depth_smooth_rows(&low, (w, h), 0.5, r0..r1, &mut b);
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();

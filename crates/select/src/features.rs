@@ -83,7 +83,7 @@ impl PixelFeatures {
         maps: [Option<Map2<f32>>; NUM_FEATURES],
     ) -> Result<Self, SelectError> {
         for m in maps.iter().flatten() {
-            check_size(m, (width, height))?;
+            m.check_size(width, height)?;
         }
         Ok(Self {
             width,
@@ -120,7 +120,7 @@ impl PixelFeatures {
     /// Replace (or add) one feature map; it must be `width × height`.
     pub fn set(&mut self, f: Feature, map: Option<Map2<f32>>) -> Result<(), SelectError> {
         if let Some(m) = &map {
-            check_size(m, self.size())?;
+            m.check_size(self.width, self.height)?;
         }
         self.maps[f.index()] = map;
         Ok(())
@@ -143,19 +143,6 @@ impl PixelFeatures {
     pub fn at(&self, col: usize, row: usize) -> [f32; NUM_FEATURES] {
         self.at_index(row * self.width + col)
     }
-}
-
-/// An error unless `m` is `want` = `(width, height)`.
-fn check_size(m: &Map2<f32>, want: (usize, usize)) -> Result<(), SelectError> {
-    if (m.width(), m.height()) == want {
-        return Ok(());
-    }
-    Err(SelectError::SizeMismatch {
-        got_w: m.width(),
-        got_h: m.height(),
-        want_w: want.0,
-        want_h: want.1,
-    })
 }
 
 /// `map` brought to `width × height`: `None` if empty, resampled (nearest) if its size differs.

@@ -265,7 +265,8 @@ fn depth_folder_runs_equal_the_one_process_run_and_bad_folders_are_refused() {
 /// `fuse` replays the options a folder's sidecars record: every flag that changes the maps must
 /// be among them, or the replayed fingerprint differs and the folder is refused.
 #[test]
-fn a_folder_made_with_non_default_polish_flags_is_fused_to_the_one_process_bits() {
+fn a_folder_made_with_non_default_polish_flags_is_fused_to_the_one_process_bits_at_any_fusion_tolerance()
+ {
     let tmp = tempfile::tempdir().expect("tempdir");
     let t = tmp.path();
     let scene = synth(t, "thin", 3, 6);
@@ -288,6 +289,23 @@ fn a_folder_made_with_non_default_polish_flags_is_fused_to_the_one_process_bits(
     let fused = t.join("fused.ply");
     ok(&mut fuse(&scene, &d, &fused));
     assert_same(&one, &fused);
+    // fusion's own tolerances are not the folder's: `fuse` takes them as `reconstruct` does
+    let strict = [
+        "--fuse-max-depth-error",
+        "0.005",
+        "--fuse-max-reproj-error",
+        "1",
+    ];
+    let one_strict = t.join("one-strict.ply");
+    ok(reconstruct(&scene)
+        .args(flags)
+        .args(strict)
+        .arg("--out")
+        .arg(&one_strict));
+    let fused_strict = t.join("fused-strict.ply");
+    ok(fuse(&scene, &d, &fused_strict).args(strict));
+    assert_same(&one_strict, &fused_strict);
+    assert_ne!(bytes(&one_strict), bytes(&one));
     // the same folder with the default polish: refused, the flag named
     let err = refused(&mut reconstruct_via(&scene, &d, &t.join("y.ply")));
     assert!(err.contains("polish"), "{err}");

@@ -288,6 +288,14 @@ pub struct FuseArgs {
     /// Views (the seed included) that must agree for a point to be kept (default 3).
     #[arg(long)]
     pub min_consistent_views: Option<usize>,
+    /// A neighbour agrees with a seed when the depths differ by at most this, relative to the
+    /// neighbour's (default 0.01).
+    #[arg(long)]
+    pub fuse_max_depth_error: Option<f64>,
+    /// A neighbour agrees with a seed when its point lands within this many pixels of the seed
+    /// pixel (default 2).
+    #[arg(long)]
+    pub fuse_max_reproj_error: Option<f64>,
 }
 
 /// Output options (`--resolution`, `--dump`).
@@ -467,6 +475,11 @@ impl PipelineArgs {
         if let Some(n) = f.min_consistent_views {
             opts.fuse.min_consistent_views = n;
         }
+        let fuse = &mut opts.fuse;
+        fuse.max_relative_depth_error = f
+            .fuse_max_depth_error
+            .unwrap_or(fuse.max_relative_depth_error);
+        fuse.max_reproj_error_px = f.fuse_max_reproj_error.unwrap_or(fuse.max_reproj_error_px);
         opts.validate()?;
         Ok(opts)
     }
@@ -543,6 +556,37 @@ mod tests {
             &["--polish-edge-max-cost", "0.6"],
             &["--polish-edge-max-cost", "-1"],
             &["--polish-edge-tolerance", "0"],
+        ] {
+            assert!(parse(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn fusion_tolerance_flags_reach_the_options_and_bad_values_are_rejected() {
+        let d = parse(&[]).expect("defaults").fuse;
+        let o = parse(&[
+            "--fuse-max-depth-error",
+            "0.005",
+            "--fuse-max-reproj-error",
+            "1.5",
+        ])
+        .expect("fusion");
+        assert_eq!(
+            (o.fuse.max_relative_depth_error, o.fuse.max_reproj_error_px),
+            (0.005, 1.5)
+        );
+        assert_ne!(
+            (d.max_relative_depth_error, d.max_reproj_error_px),
+            (0.005, 1.5)
+        );
+        assert_eq!(o.fuse.min_consistent_views, d.min_consistent_views);
+        for bad in [
+            &["--fuse-max-depth-error", "0"][..],
+            &["--fuse-max-depth-error", "1"],
+            &["--fuse-max-depth-error", "NaN"],
+            &["--fuse-max-reproj-error", "0"],
+            &["--fuse-max-reproj-error", "-2"],
+            &["--fuse-max-reproj-error", "inf"],
         ] {
             assert!(parse(bad).is_err(), "{bad:?}");
         }

@@ -2,7 +2,8 @@
 //!
 //! - **What a view's maps depend on.** Every sidecar stores the depth-affecting flags of the run
 //!   (`options`, by their long names: `mode`, `backbone-resolution`, …; not the fusion flags
-//!   `--voxel` and `--min-consistent-views`, nor `--dump`) and a fingerprint of the inputs:
+//!   `--voxel`, `--min-consistent-views`, `--fuse-max-depth-error` and
+//!   `--fuse-max-reproj-error`, nor `--dump`) and a fingerprint of the inputs:
 //!   the calibration files' bytes, every image's name, size and modification time, the ONNX model's
 //!   and the `--weights` files' size and modification time, the resolved pipeline options and the
 //!   retrofit version. A folder whose sidecars differ is refused, naming what differs.

@@ -2,8 +2,9 @@
 //! `reconstruct --depth-dir` (one process, or the shards of `--shard I/N --no-fuse`) into one
 //! cloud, bit-identical to the one-process `reconstruct` with the same options.
 //!
-//! The depth-affecting options are the folder's (its sidecars store them); `--voxel` and
-//! `--min-consistent-views` are fusion's own and can differ from the reconstruction's.
+//! The depth-affecting options are the folder's (its sidecars store them); `--voxel`,
+//! `--min-consistent-views`, `--fuse-max-depth-error` and `--fuse-max-reproj-error` are
+//! fusion's own and can differ from the reconstruction's.
 
 use super::depth_folder::{self, Folder, State};
 use super::{Context, out, print_json};
@@ -31,6 +32,14 @@ pub struct Args {
     /// Views (the seed included) that must agree for a point to be kept (default 3).
     #[arg(long)]
     pub min_consistent_views: Option<usize>,
+    /// A neighbour agrees with a seed when the depths differ by at most this, relative to the
+    /// neighbour's (default 0.01).
+    #[arg(long)]
+    pub fuse_max_depth_error: Option<f64>,
+    /// A neighbour agrees with a seed when its point lands within this many pixels of the seed
+    /// pixel (default 2).
+    #[arg(long)]
+    pub fuse_max_reproj_error: Option<f64>,
     /// Fuse the views that are in the folder when some are missing (a warning lists them),
     /// instead of exiting 1.
     #[arg(long)]
@@ -68,6 +77,8 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     let mut pargs = depth_folder::replay_options(&value["options"], &first)?;
     pargs.fuse.voxel = args.voxel;
     pargs.fuse.min_consistent_views = args.min_consistent_views;
+    pargs.fuse.fuse_max_depth_error = args.fuse_max_depth_error;
+    pargs.fuse.fuse_max_reproj_error = args.fuse_max_reproj_error;
     let opts = pargs.to_options()?;
     super::reconstruct::check_before_work(&scene, &opts, &pargs, Some(&args.out))?;
     let folder = Folder::new(dir.clone(), false, &scene, &pargs, &opts)?;

@@ -56,6 +56,29 @@ pub struct SynthScene {
 }
 
 impl SynthScene {
+    /// The scan-label sidecar's content: the objects as primitives, and every scan's labels.
+    pub fn scan_labels(&self) -> retrofit_io::ScanLabels {
+        retrofit_io::ScanLabels {
+            primitives: self
+                .mesh
+                .objects
+                .iter()
+                .map(|o| retrofit_io::Primitive {
+                    id: o.id,
+                    name: o.name.clone(),
+                    kind: o.kind.name().to_string(),
+                    thin: o.kind.is_thin(),
+                    diameter_m: o.thickness_m,
+                })
+                .collect(),
+            scans: self
+                .scans
+                .iter()
+                .map(|s| (s.filename.clone(), s.labels.clone()))
+                .collect(),
+        }
+    }
+
     /// The image names, in view order.
     pub fn image_names(&self) -> Vec<String> {
         self.model

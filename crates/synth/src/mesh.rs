@@ -30,6 +30,20 @@ impl ObjectKind {
     pub fn is_thin(self) -> bool {
         matches!(self, Self::Pole | Self::Cable | Self::Rail)
     }
+
+    /// Its name in lower case, as the scan-label sidecar writes it (`"ground"`, `"pole"`…).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ground => "ground",
+            Self::Wall => "wall",
+            Self::Box => "box",
+            Self::Sphere => "sphere",
+            Self::Plane => "plane",
+            Self::Pole => "pole",
+            Self::Cable => "cable",
+            Self::Rail => "rail",
+        }
+    }
 }
 
 /// One object of the scene. Its triangles are those with `triangle_object[t] == id`.

@@ -8,6 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use retrofit_core::nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use retrofit_core::{Rigid3, Vec3};
+use retrofit_io::PointLabel;
 
 /// One GT laser scan, as the ETH3D evaluator reads it.
 #[derive(Debug, Clone, PartialEq)]
@@ -18,6 +19,9 @@ pub struct SynthScan {
     pub global_from_scan: Rigid3,
     /// Hit points in scanner-local coordinates, in grid order (inclination-major).
     pub points_in_scan: Vec<[f32; 3]>,
+    /// Per point (same order): the object id ([`crate::SceneObject::id`]) of the hit triangle
+    /// and its unit normal in world coordinates, oriented towards the scanner.
+    pub labels: Vec<PointLabel>,
 }
 
 impl SynthScan {
@@ -103,7 +107,7 @@ pub(crate) fn cast_scan(
     let n_inc = ((opts.scan_fov_deg[1] / opts.scan_step_deg).round() as usize).max(1);
     let origin = global_from_scan.translation;
     let rot = global_from_scan.rotation;
-    let rows: Vec<Vec<[f32; 3]>> = (0..n_inc)
+    let rows: Vec<Vec<([f32; 3], PointLabel)>> = (0..n_inc)
         .into_par_iter()
         .map(|i| {
             let inc = (inc0 + (i as f64 - (n_inc as f64 - 1.0) / 2.0) * step)
@@ -112,15 +116,25 @@ pub(crate) fn cast_scan(
             for a in 0..n_az {
                 let az = az0 + (a as f64 - (n_az as f64 - 1.0) / 2.0) * step;
                 let d = direction(az, inc);
-                if let Some(t) = mesh.cast_ray(origin, rot * d, 1.0e3) {
-                    let p = d * t;
-                    row.push([p.x as f32, p.y as f32, p.z as f32]);
+                let dir = rot * d;
+                if let Some(hit) = mesh.cast_ray_hit(origin, dir, 1.0e3) {
+                    let p = d * hit.t;
+                    let n = if hit.normal.dot(&dir) > 0.0 {
+                        -hit.normal
+                    } else {
+                        hit.normal
+                    };
+                    let label = PointLabel {
+                        primitive: hit.object,
+                        normal: [n.x as f32, n.y as f32, n.z as f32],
+                    };
+                    row.push(([p.x as f32, p.y as f32, p.z as f32], label));
                 }
             }
             row
         })
         .collect();
-    let mut points: Vec<[f32; 3]> = rows.into_iter().flatten().collect();
+    let (mut points, labels): (Vec<[f32; 3]>, Vec<PointLabel>) = rows.into_iter().flatten().unzip();
     if opts.scan_noise_m > 0.0 {
         // Gaussian range noise (Box–Muller), sequential so it does not depend on threads
         let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ (0x0015_E000_0000_0000 + index as u64));
@@ -138,5 +152,6 @@ pub(crate) fn cast_scan(
         filename: format!("scan{}.ply", index + 1),
         global_from_scan: *global_from_scan,
         points_in_scan: points,
+        labels,
     }
 }

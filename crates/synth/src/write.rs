@@ -24,7 +24,10 @@ fn mkdir(dir: &Path) -> Result<(), IoError> {
 /// - `dslr_calibration_undistorted/{cameras,images,points3D}.txt`;
 /// - `ground_truth_depth/<NAME>`: raw little-endian f32, row-major, `+inf` where there is no GT
 ///   (the file keeps the image's name, as ETH3D does);
-/// - `dslr_scan_eval/scan_alignment.mlp` and `scan1.ply`… (binary float32 x, y, z, scanner-local).
+/// - `dslr_scan_eval/scan_alignment.mlp` and `scan1.ply`… (binary float32 x, y, z, scanner-local);
+/// - `dslr_scan_eval/scan_labels.txt` ([`retrofit_io::scan_labels`]): the object table and, per
+///   scan point, the object it lies on and the surface normal there (a sidecar the ETH3D
+///   evaluator does not read).
 ///
 /// Folders are created as needed; existing files are replaced (atomically, file by file).
 pub fn write_eth3d(scene: &SynthScene, root: &Path) -> Result<(), IoError> {
@@ -61,6 +64,10 @@ pub fn write_eth3d(scene: &SynthScene, root: &Path) -> Result<(), IoError> {
         .map(|s| (s.filename.clone(), s.global_from_scan))
         .collect();
     retrofit_io::mlp::write_mlp(&eval.join("scan_alignment.mlp"), &entries)?;
+    retrofit_io::scan_labels::write_scan_labels(
+        &eval.join(retrofit_io::scan_labels::SCAN_LABELS_FILE),
+        &scene.scan_labels(),
+    )?;
     tracing::info!(root = %root.display(), views = scene.images.len(), "synth: wrote ETH3D scene");
     Ok(())
 }

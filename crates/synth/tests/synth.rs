@@ -23,8 +23,13 @@ fn v3(p: [f32; 3]) -> Vec3 {
 
 /// Möller–Trumbore over every triangle: the brute-force oracle for the BVH ray cast.
 fn brute_force_cast(scene: &SynthScene, o: Vec3, d: Vec3) -> Option<f64> {
-    let mut best: Option<f64> = None;
-    for tri in &scene.mesh.triangles {
+    brute_force_hit(scene, o, d).map(|(t, _)| t)
+}
+
+/// As [`brute_force_cast`], with the index of the triangle hit.
+fn brute_force_hit(scene: &SynthScene, o: Vec3, d: Vec3) -> Option<(f64, usize)> {
+    let mut best: Option<(f64, usize)> = None;
+    for (ti, tri) in scene.mesh.triangles.iter().enumerate() {
         let (a, b, c) = (
             v3(scene.mesh.vertices[tri[0] as usize]),
             v3(scene.mesh.vertices[tri[1] as usize]),
@@ -47,8 +52,8 @@ fn brute_force_cast(scene: &SynthScene, o: Vec3, d: Vec3) -> Option<f64> {
             continue;
         }
         let t = e2.dot(&q) / det;
-        if t > 0.0 && best.is_none_or(|b| t < b) {
-            best = Some(t);
+        if t > 0.0 && best.is_none_or(|b| t < b.0) {
+            best = Some((t, ti));
         }
     }
     best
@@ -117,6 +122,57 @@ fn gt_depth_unprojects_onto_the_mesh() {
         }
     }
     assert!(misses > 0, "the oracle check should see some sky");
+}
+
+/// Distance from `p` to the polyline `axis`.
+fn distance_to_polyline(p: Vec3, axis: &[Vec3]) -> f64 {
+    axis.windows(2)
+        .map(|w| {
+            let (a, b) = (w[0], w[1]);
+            let ab = b - a;
+            let s = ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
+            (a + ab * s - p).norm()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn scan_labels_match_an_independent_check() {
+    let scene = small_scene();
+    let mut thin = 0usize;
+    for scan in &scene.scans {
+        assert_eq!(scan.labels.len(), scan.points_in_scan.len());
+        let origin = scan.global_from_scan.translation;
+        for (p, l) in scan.points_in_world().into_iter().zip(&scan.labels) {
+            let obj = &scene.mesh.objects[l.primitive as usize];
+            let n = v3(l.normal);
+            assert!((n.norm() - 1.0).abs() < 1e-5);
+            // oriented towards the scanner
+            assert!(n.dot(&(origin - p)) > 0.0, "normal {n:?} faces away at {p:?}");
+            if obj.kind.is_thin() {
+                // a point on a thin structure lies within its radius of its axis (and on the
+                // tessellated tube, not far inside)
+                let r = 0.5 * obj.thickness_m.expect("thin objects have a diameter");
+                let d = distance_to_polyline(p, &obj.axis_in_world);
+                assert!(
+                    d <= r + 1e-4 && d >= 0.8 * r,
+                    "{}: {d} m from the axis, radius {r}",
+                    obj.name
+                );
+                thin += 1;
+            }
+        }
+        // a sample re-cast by brute force: the same triangle's object and plane normal
+        for (q, l) in scan.points_in_scan.iter().zip(&scan.labels).step_by(1009) {
+            let q = v3(*q);
+            let dir = scan.global_from_scan.rotation * (q / q.norm());
+            let (_, tri) = brute_force_hit(scene, origin, dir).expect("hit");
+            assert_eq!(scene.mesh.triangle_object[tri], l.primitive);
+            let cos = scene.mesh.triangle_normal(tri as u32).dot(&v3(l.normal)).abs();
+            assert!(cos > 1.0 - 1e-6, "normal off by acos({cos})");
+        }
+    }
+    assert!(thin > 50, "only {thin} scan points on thin structures");
 }
 
 #[test]

@@ -46,6 +46,7 @@ fn writes_the_eth3d_layout_and_reads_back() {
         "dslr_scan_eval/scan1.ply".to_string(),
         "dslr_scan_eval/scan2.ply".to_string(),
         "dslr_scan_eval/scan_alignment.mlp".to_string(),
+        "dslr_scan_eval/scan_labels.txt".to_string(),
     ];
     for i in 0..3 {
         want.push(format!(
@@ -83,6 +84,27 @@ fn writes_the_eth3d_layout_and_reads_back() {
             - want.global_from_scan.transform_point(&p))
         .norm();
         assert!(d < 1e-9, "global_from_scan differs by {d}");
+    }
+    // the sidecar: the object table and one label per scan point, normals to 4 decimals
+    let labels = retrofit_io::read_scan_labels(&root.join("dslr_scan_eval/scan_labels.txt"))
+        .expect("scan labels");
+    assert_eq!(labels.primitives.len(), scene.mesh.objects.len());
+    for (p, o) in labels.primitives.iter().zip(&scene.mesh.objects) {
+        assert_eq!((p.id, &p.name, p.thin), (o.id, &o.name, o.kind.is_thin()));
+        assert_eq!(p.kind, o.kind.name());
+        assert_eq!(p.diameter_m, o.thickness_m);
+    }
+    assert_eq!(labels.scans.len(), scene.scans.len());
+    for (s, want) in scene.scans.iter().zip(&labels.scans) {
+        let got = labels.scan(&s.filename).expect("scan listed");
+        assert_eq!(want.0, s.filename);
+        assert_eq!(got.len(), s.points_in_scan.len());
+        for (a, b) in got.iter().zip(&s.labels) {
+            assert_eq!(a.primitive, b.primitive);
+            for k in 0..3 {
+                assert!((a.normal[k] - b.normal[k]).abs() <= 0.5e-4 + 1e-6);
+            }
+        }
     }
 }
 

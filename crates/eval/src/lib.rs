@@ -5,10 +5,13 @@
 //!   with its float32 arithmetic, plus the official stdout formatting ([`format`]);
 //! - [`nn`]: plain nearest-neighbour precision / recall / F1 and Chamfer-style means/medians;
 //! - [`depth`]: per-view and pooled depth-map metrics (AbsRel, RMSE, δ < τ);
+//! - [`breakdown`]: the ETH3D per-point results split by GT label (per-primitive completeness,
+//!   accuracy per surface class), to see where the error is;
 //! - [`kdtree`]: the exact NN tree used by all of them.
 //!
 //! No function here touches the filesystem: callers read clouds with `retrofit-io`.
 
+pub mod breakdown;
 pub mod depth;
 pub mod error;
 pub mod eth3d;

@@ -33,6 +33,7 @@ use retrofit_cli::harness::{
     synth_options,
 };
 use retrofit_core::Map2;
+use retrofit_eval::breakdown::{SurfaceClass, accuracy_by_class, completeness_by_label};
 use retrofit_eval::{Eth3dOptions, GtScan, NnOptions};
 use retrofit_pipeline::{Mode, NoProgress, Prepared, ReconstructOptions, Reconstruction};
 use retrofit_select::{FusionMode, SelectorKind};
@@ -257,6 +258,15 @@ struct Gt {
     depths: Vec<Map2<f32>>,
     scans: Vec<GtScan>,
     points: Vec<[f32; 3]>,
+    /// The synthetic scene's scan labels, where `dslr_scan_eval/scan_labels.txt` exists.
+    labels: Option<GtLabels>,
+}
+
+/// Per GT point (in the order of `Gt::points`): its primitive and its surface class.
+struct GtLabels {
+    primitives: Vec<retrofit_io::Primitive>,
+    primitive: Vec<u32>,
+    class: Vec<u32>,
 }
 
 fn read_gt(scene: &retrofit_io::eth3d::Eth3dScene) -> Result<Option<Gt>> {
@@ -270,7 +280,17 @@ fn read_gt(scene: &retrofit_io::eth3d::Eth3dScene) -> Result<Option<Gt>> {
         };
         depths.push(d);
     }
-    let scans: Vec<GtScan> = retrofit_io::mlp::read_scans(&mlp)?
+    let refs = retrofit_io::mlp::read_scans(&mlp)?;
+    let names: Vec<String> = refs
+        .iter()
+        .map(|(r, _)| {
+            r.path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        })
+        .collect();
+    let scans: Vec<GtScan> = refs
         .into_iter()
         .map(|(r, pts)| GtScan {
             global_from_scan: r.global_from_scan,
@@ -278,17 +298,149 @@ fn read_gt(scene: &retrofit_io::eth3d::Eth3dScene) -> Result<Option<Gt>> {
         })
         .collect();
     let points = retrofit_eval::eth3d_gt_points_global(&scans);
+    let labels_path = mlp.with_file_name(retrofit_io::scan_labels::SCAN_LABELS_FILE);
+    let labels = if labels_path.is_file() {
+        let cams: Vec<[f64; 3]> = scene
+            .views()
+            .iter()
+            .map(|i| {
+                let c = i.cam_from_world.inverse().translation;
+                [c.x, c.y, c.z]
+            })
+            .collect();
+        Some(gt_labels(
+            &retrofit_io::read_scan_labels(&labels_path)?,
+            &names,
+            &scans,
+            &points,
+            &cams,
+        )
+        .with_context(|| format!("{}", labels_path.display()))?)
+    } else {
+        None
+    };
     Ok(Some(Gt {
         depths,
         scans,
         points,
+        labels,
+    }))
+}
+
+/// The labels of every GT point, scan by scan in the `.mlp`'s order (`names`: its scans' file
+/// names), and their surface classes ([`SurfaceClass::of`], camera centres `cams`).
+fn gt_labels(
+    l: &retrofit_io::ScanLabels,
+    names: &[String],
+    scans: &[GtScan],
+    points: &[[f32; 3]],
+    cams: &[[f64; 3]],
+) -> Result<GtLabels> {
+    let mut primitive = Vec::with_capacity(points.len());
+    let mut class = Vec::with_capacity(points.len());
+    for (name, s) in names.iter().zip(scans) {
+        let pts = l
+            .scan(name)
+            .with_context(|| format!("no labels for scan {name}"))?;
+        anyhow::ensure!(
+            pts.len() == s.points_in_scan.len(),
+            "{} labels for the {} points of {name}",
+            pts.len(),
+            s.points_in_scan.len()
+        );
+        for p in pts {
+            let prim = l
+                .primitives
+                .get(p.primitive as usize)
+                .context("primitive id out of range")?;
+            primitive.push(p.primitive);
+            let q = points[primitive.len() - 1];
+            class.push(SurfaceClass::of(prim.thin, p.normal, q, cams) as u32);
+        }
+    }
+    Ok(GtLabels {
+        primitives: l.primitives.clone(),
+        primitive,
+        class,
+    })
+}
+
+/// Where the error is (issue 13), for one cloud: completeness per primitive and of the thin
+/// primitives together, and accuracy per surface class (each reconstruction point in the class
+/// of its nearest GT point), per tolerance. Point shares, not the voxel-weighted official ones.
+fn label_breakdown(
+    points: &[[f32; 3]],
+    gt: &Gt,
+    labels: &GtLabels,
+    eth: &retrofit_eval::Eth3dResult,
+) -> Result<Value> {
+    let (Some(complete), Some(classes)) = (&eth.gt_complete, &eth.recon_classes) else {
+        anyhow::bail!("the evaluation kept no per-point results");
+    };
+    let np = labels.primitives.len();
+    let per_tol: Vec<Vec<Option<f64>>> = complete
+        .iter()
+        .map(|c| completeness_by_label(c, &labels.primitive, np))
+        .collect::<Result<_, _>>()?;
+    let thin_of: Vec<u32> = labels
+        .primitive
+        .iter()
+        .map(|&p| u32::from(labels.primitives[p as usize].thin))
+        .collect();
+    let thin: Vec<Vec<Option<f64>>> = complete
+        .iter()
+        .map(|c| completeness_by_label(c, &thin_of, 2))
+        .collect::<Result<_, _>>()?;
+    let mut counts = vec![0usize; np];
+    for &p in &labels.primitive {
+        counts[p as usize] += 1;
+    }
+    let prims: Vec<Value> = labels
+        .primitives
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| counts[*i] > 0)
+        .map(|(i, p)| {
+            json!({"id": p.id, "name": p.name, "kind": p.kind, "thin": p.thin,
+                   "gt_points": counts[i],
+                   "completeness": per_tol.iter().map(|v| v[i]).collect::<Vec<_>>()})
+        })
+        .collect();
+    let near = retrofit_eval::breakdown::nearest_gt(points, &gt.points)?;
+    let point_class: Vec<u32> = near
+        .iter()
+        .map(|&i| labels.class.get(i as usize).copied().unwrap_or(u32::MAX))
+        .collect();
+    let by: Vec<Vec<retrofit_eval::breakdown::ClassAccuracy>> = classes
+        .iter()
+        .map(|c| accuracy_by_class(c, &point_class, SurfaceClass::ALL.len()))
+        .collect::<Result<_, _>>()?;
+    let gt_n = labels.class.len().max(1) as f64;
+    let surfaces: Vec<Value> = SurfaceClass::ALL
+        .iter()
+        .map(|&c| {
+            let k = c as usize;
+            json!({"class": c.name(),
+                   "gt_share": labels.class.iter().filter(|&&x| x == c as u32).count() as f64 / gt_n,
+                   "points": by[0][k].points, "share": by[0][k].share,
+                   "accuracy": by.iter().map(|b| b[k].accuracy).collect::<Vec<_>>(),
+                   "share_of_inaccurate": by.iter().map(|b| b[k].share_of_inaccurate).collect::<Vec<_>>()})
+        })
+        .collect();
+    Ok(json!({
+        "primitives": prims,
+        "thin_completeness": thin.iter().map(|v| v[1]).collect::<Vec<_>>(),
+        "non_thin_completeness": thin.iter().map(|v| v[0]).collect::<Vec<_>>(),
+        "surface_classes": surfaces,
     }))
 }
 
 const TOL: [f64; 3] = [0.01, 0.02, 0.05];
 
-/// Cloud metrics against the GT: ETH3D F1 and NN accuracy / completeness.
-fn cloud_metrics(points: &[[f32; 3]], gt: &Gt) -> Result<Value> {
+/// Cloud metrics against the GT: ETH3D F1 and NN accuracy / completeness; with `by_label` and a
+/// labelled GT, also [`label_breakdown`].
+fn cloud_metrics(points: &[[f32; 3]], gt: &Gt, by_label: bool) -> Result<Value> {
+    let labels = gt.labels.as_ref().filter(|_| by_label);
     if points.is_empty() {
         return Ok(json!(null));
     }
@@ -299,7 +451,8 @@ fn cloud_metrics(points: &[[f32; 3]], gt: &Gt) -> Result<Value> {
             tolerances: TOL.to_vec(),
             ..Eth3dOptions::default()
         },
-        false,
+        // the per-point results only where the breakdown by label needs them
+        labels.is_some(),
     )?;
     let nn = retrofit_eval::evaluate_nn(
         points,
@@ -308,11 +461,15 @@ fn cloud_metrics(points: &[[f32; 3]], gt: &Gt) -> Result<Value> {
             tolerances: TOL.to_vec(),
         },
     )?;
-    Ok(json!({
+    let mut v = json!({
         "f1": eth.f1, "eth3d_accuracy": eth.accuracy, "eth3d_completeness": eth.completeness,
         "nn_acc_mean": nn.accuracy_mean, "nn_acc_median": nn.accuracy_median,
         "nn_comp_mean": nn.completeness_mean, "nn_comp_median": nn.completeness_median,
-    }))
+    });
+    if let Some(l) = labels {
+        v["by_label"] = label_breakdown(points, gt, l, &eth)?;
+    }
+    Ok(v)
 }
 
 fn times_json(r: &Reconstruction) -> Value {
@@ -363,7 +520,7 @@ impl Ctx<'_> {
         });
         if fuse {
             v["points"] = json!(rec.cloud.positions.len());
-            v["cloud"] = cloud_metrics(&rec.cloud.positions, self.gt)?;
+            v["cloud"] = cloud_metrics(&rec.cloud.positions, self.gt, false)?;
         }
         Ok(v)
     }
@@ -516,7 +673,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
         (0usize, &coarse, &coarse_depths),
         (1, &sparse, &sparse_depths),
     ] {
-        rows[row]["cloud"] = cloud_metrics(&rec.cloud.positions, &gt)?;
+        rows[row]["cloud"] = cloud_metrics(&rec.cloud.positions, &gt, true)?;
         rows[row]["bad_share"] = json!(bad_share(&depths.iter().collect::<Vec<_>>(), &gt.depths));
     }
     results["error_breakdown"] = error_breakdown(&sparse.maps, &gt.depths);
@@ -612,7 +769,7 @@ pub fn run(ctx: &Context, args: Args) -> Result<()> {
     if let Some((d, p, c)) = &dense {
         let mut row = main_row("dense", d, *p, *c);
         let depths = full_depths(d);
-        row["cloud"] = cloud_metrics(&d.cloud.positions, &gt)?;
+        row["cloud"] = cloud_metrics(&d.cloud.positions, &gt, true)?;
         row["bad_share"] = json!(bad_share(&depths.iter().collect::<Vec<_>>(), &gt.depths));
         rows.push(row);
         add_speedups(&mut rows);
@@ -776,6 +933,7 @@ fn synth_tables(r: &Value) -> String {
             f(&m["speedup_cpu"], 1)
         );
     }
+    s += &label_tables(r);
     let table = |s: &mut String, title: &str, key: &str, col: &str| {
         let Some(rows) = r[key].as_array() else {
             return;
@@ -861,6 +1019,63 @@ fn synth_tables(r: &Value) -> String {
                     vals.join(" | ")
                 );
             }
+        }
+    }
+    s
+}
+
+/// Per mode with a labelled GT: completeness per primitive (and of the thin ones together) and
+/// accuracy per surface class, at 1 / 2 / 5 cm. Nothing for an unlabelled GT.
+fn label_tables(r: &Value) -> String {
+    let mut s = String::new();
+    let three = |v: &Value| {
+        (0..3)
+            .map(|i| f(&v[i], 3))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
+    for m in r["main"].as_array().into_iter().flatten() {
+        let b = &m["cloud"]["by_label"];
+        if b.is_null() {
+            continue;
+        }
+        let mode = m["mode"].as_str().unwrap_or("");
+        let _ = writeln!(
+            s,
+            "\n{mode}: completeness per primitive (share of its GT points within 1 / 2 / 5 cm)\n\n| primitive | kind | GT points | completeness |\n|---|---|---|---|"
+        );
+        for p in b["primitives"].as_array().into_iter().flatten() {
+            let _ = writeln!(
+                s,
+                "| {} | {}{} | {} | {} |",
+                p["name"].as_str().unwrap_or(""),
+                p["kind"].as_str().unwrap_or(""),
+                if p["thin"] == true { " (thin)" } else { "" },
+                p["gt_points"],
+                three(&p["completeness"])
+            );
+        }
+        let _ = writeln!(
+            s,
+            "| **thin together** | | | **{}** |\n| not thin | | | {} |",
+            three(&b["thin_completeness"]),
+            three(&b["non_thin_completeness"])
+        );
+        let _ = writeln!(
+            s,
+            "\n{mode}: accuracy per surface class (each point in the class of its nearest GT point)\n\n| class | GT share | share of points | accuracy 1 / 2 / 5 cm | share of the inaccurate @1 / 2 cm |\n|---|---|---|---|---|"
+        );
+        for c in b["surface_classes"].as_array().into_iter().flatten() {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} / {} |",
+                c["class"].as_str().unwrap_or(""),
+                pct(&c["gt_share"]),
+                pct(&c["share"]),
+                three(&c["accuracy"]),
+                pct(&c["share_of_inaccurate"][0]),
+                pct(&c["share_of_inaccurate"][1])
+            );
         }
     }
     s

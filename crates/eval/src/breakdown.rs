@@ -233,12 +233,12 @@ mod tests {
     fn label_shares_and_bad_lengths() {
         let c = [true, false, true, true, false];
         let l = [0, 0, 1, 1, 7];
-        let r = completeness_by_label(&c, &l, 3).unwrap();
+        let r = completeness_by_label(&c, &l, 3).expect("known answer");
         assert_eq!(r, vec![Some(0.5), Some(1.0), None]);
         assert!(completeness_by_label(&c, &l[..4], 3).is_err());
         use AccuracyClass::*;
         let a = accuracy_by_class(&[Accurate, Inaccurate, Unobserved, Accurate], &[0, 0, 0, 1], 2)
-            .unwrap();
+            .expect("known answer");
         assert_eq!(a[0].points, 3);
         assert_eq!(a[0].accuracy, Some(0.5));
         assert_eq!(a[0].share, 0.75);
@@ -263,7 +263,7 @@ mod tests {
             })
             .chain([[f32::INFINITY, 0.0, 0.0]])
             .collect();
-        let got = nearest_gt(&q, &gt).unwrap();
+        let got = nearest_gt(&q, &gt).expect("known answer");
         for (qi, &g) in q.iter().zip(&got).take(50) {
             let d = |p: &[f32; 3]| (0..3).map(|k| f64::from(p[k] - qi[k]).powi(2)).sum::<f64>();
             let best = gt[..200].iter().map(d).fold(f64::INFINITY, f64::min);

@@ -66,9 +66,9 @@ fn opts() -> Eth3dOptions {
 fn per_primitive_completeness_of_the_gt_and_of_the_gt_without_one_primitive() {
     let (gt, labels, _) = scene();
     let scans = scan(gt.clone());
-    let r = evaluate_eth3d(&gt, &scans, &opts(), true).unwrap();
-    for c in r.gt_complete.as_ref().unwrap() {
-        let by = completeness_by_label(c, &labels, 3).unwrap();
+    let r = evaluate_eth3d(&gt, &scans, &opts(), true).expect("known answer");
+    for c in r.gt_complete.as_ref().expect("known answer") {
+        let by = completeness_by_label(c, &labels, 3).expect("known answer");
         assert_eq!(by, vec![Some(1.0); 3]);
     }
     for drop in 0..3u32 {
@@ -78,9 +78,9 @@ fn per_primitive_completeness_of_the_gt_and_of_the_gt_without_one_primitive() {
             .filter(|(_, l)| **l != drop)
             .map(|(p, _)| *p)
             .collect();
-        let r = evaluate_eth3d(&recon, &scans, &opts(), true).unwrap();
-        for c in r.gt_complete.as_ref().unwrap() {
-            let by = completeness_by_label(c, &labels, 4).unwrap();
+        let r = evaluate_eth3d(&recon, &scans, &opts(), true).expect("known answer");
+        for c in r.gt_complete.as_ref().expect("known answer") {
+            let by = completeness_by_label(c, &labels, 4).expect("known answer");
             for (k, v) in by.iter().enumerate().take(3) {
                 let want = if k as u32 == drop { 0.0 } else { 1.0 };
                 assert_eq!(*v, Some(want), "primitive {k} with {drop} dropped");
@@ -124,12 +124,12 @@ fn accuracy_per_surface_class_with_a_known_displaced_subset() {
     let moved = recon.iter().zip(&gt).filter(|(a, b)| a != b).count();
     let fronto = labels.iter().filter(|&&l| l == 0).count();
     assert_eq!(moved, 40 * 81);
-    let r = evaluate_eth3d(&recon, &scan(gt.clone()), &opts(), true).unwrap();
-    let near = nearest_gt(&recon, &gt).unwrap();
+    let r = evaluate_eth3d(&recon, &scan(gt.clone()), &opts(), true).expect("known answer");
+    let near = nearest_gt(&recon, &gt).expect("known answer");
     let point_class: Vec<u32> = near.iter().map(|&i| gt_class[i as usize] as u32).collect();
     let n = recon.len() as f64;
-    for (t, classes) in r.recon_classes.as_ref().unwrap().iter().enumerate() {
-        let by = accuracy_by_class(classes, &point_class, 4).unwrap();
+    for (t, classes) in r.recon_classes.as_ref().expect("known answer").iter().enumerate() {
+        let by = accuracy_by_class(classes, &point_class, 4).expect("known answer");
         // shares: the moved points keep their wall's class (their nearest GT point is theirs)
         assert_eq!(by[SurfaceClass::Fronto as usize].points, fronto);
         assert_eq!(by[SurfaceClass::Oblique as usize].points, 0);

@@ -294,12 +294,12 @@ mod tests {
 
     #[test]
     fn round_trip() {
-        let dir = tempfile::tempdir().unwrap();
+        let dir = tempfile::tempdir().expect("known answer");
         let p = dir.path().join(SCAN_LABELS_FILE);
-        write_scan_labels(&p, &sample()).unwrap();
-        let back = read_scan_labels(&p).unwrap();
+        write_scan_labels(&p, &sample()).expect("known answer");
+        let back = read_scan_labels(&p).expect("known answer");
         assert_eq!(back, sample());
-        assert_eq!(back.scan("scan1.ply").unwrap()[1].primitive, 1);
+        assert_eq!(back.scan("scan1.ply").expect("known answer")[1].primitive, 1);
         assert!(back.scan("scan3.ply").is_none());
     }
 
@@ -307,7 +307,7 @@ mod tests {
     fn malformed_and_truncated_name_file_and_line() {
         let p = Path::new("/x/scan_labels.txt");
         let good = "primitives 1\n0 ground ground 0 -\nscan scan1.ply 2\n0 0 0 1\n0 0 0 1\n";
-        assert_eq!(parse_scan_labels(good.as_bytes(), p).unwrap().scans[0].1.len(), 2);
+        assert_eq!(parse_scan_labels(good.as_bytes(), p).expect("known answer").scans[0].1.len(), 2);
         let cases: [(&str, IoErrorKind, usize); 7] = [
             // the last point line missing
             (
@@ -336,7 +336,7 @@ mod tests {
             ),
         ];
         for (text, kind, line) in cases {
-            let e = parse_scan_labels(text.as_bytes(), p).unwrap_err();
+            let e = parse_scan_labels(text.as_bytes(), p).expect_err("must fail");
             assert_eq!(e.kind(), kind, "{text:?}: {e}");
             assert_eq!(e.line(), Some(line), "{text:?}: {e}");
             assert!(e.to_string().starts_with(&format!("/x/scan_labels.txt:{line}: ")), "{e}");
@@ -345,12 +345,12 @@ mod tests {
 
     #[test]
     fn writer_refuses_names_with_spaces() {
-        let dir = tempfile::tempdir().unwrap();
+        let dir = tempfile::tempdir().expect("known answer");
         let p = dir.path().join(SCAN_LABELS_FILE);
         let mut l = sample();
         l.primitives[0].name = "two words".into();
         assert_eq!(
-            write_scan_labels(&p, &l).unwrap_err().kind(),
+            write_scan_labels(&p, &l).expect_err("must fail").kind(),
             IoErrorKind::InvalidValue
         );
         assert!(!p.exists());

@@ -274,6 +274,11 @@ pub struct RefineArgs {
     /// than this (relative) or one has no depth [default: 0.05].
     #[arg(long)]
     pub polish_edge_tolerance: Option<f64>,
+    /// Polish: a depth-edge pixel (its cell's (2N+1)² coarse depths differ by more than the edge
+    /// tolerance) also searches its neighbour cells' depths and planes within N cells and keeps
+    /// the best match; 0 searches its own only, 0..=2 [default: 0].
+    #[arg(long, value_name = "N")]
+    pub polish_edge_neighbours: Option<usize>,
 }
 
 /// Fusion options (`--fusion`, `--voxel`).
@@ -462,6 +467,7 @@ impl PipelineArgs {
             p.keep_margin = r.polish_keep_margin.or(p.keep_margin);
             p.edge_max_cost = r.polish_edge_max_cost.or(p.edge_max_cost);
             p.edge_tolerance = r.polish_edge_tolerance.unwrap_or(p.edge_tolerance);
+            p.edge_neighbours = r.polish_edge_neighbours.unwrap_or(p.edge_neighbours);
         }
         opts.fuse.voxel_size = f.voxel.or(opts.fuse.voxel_size);
         if let Some(n) = f.min_consistent_views {
@@ -512,6 +518,8 @@ mod tests {
             "0.2",
             "--polish-edge-tolerance",
             "0.1",
+            "--polish-edge-neighbours",
+            "2",
         ])
         .expect("slanted");
         let p = o.polish.expect("polish on");
@@ -525,7 +533,10 @@ mod tests {
             ),
             (0.125, 80.0, 0.5, Some(0.02))
         );
-        assert_eq!((p.edge_max_cost, p.edge_tolerance), (Some(0.2), 0.1));
+        assert_eq!(
+            (p.edge_max_cost, p.edge_tolerance, p.edge_neighbours),
+            (Some(0.2), 0.1, 2)
+        );
         let p = parse(&["--polish-planes", "fronto"])
             .expect("fronto")
             .polish;
@@ -538,6 +549,7 @@ mod tests {
             &["--polish-planes", "curved"],
             &["--polish-slope-quantum", "0"],
             &["--polish-max-slant", "90"],
+            &["--polish-edge-neighbours", "3"],
             &["--polish-fit-tolerance", "-1"],
             &["--polish-keep-margin", "-0.1"],
             &["--polish-edge-max-cost", "0.6"],

@@ -421,6 +421,10 @@ mod tests {
                 edge_tolerance: 0.0,
                 ..p()
             },
+            retrofit_refine::PolishOptions {
+                edge_neighbours: 3,
+                ..p()
+            },
         ] {
             assert!(!ok(Some(bad.clone())), "{bad:?}");
         }

@@ -29,6 +29,13 @@
 //! lattice plane nearest its centre depth) costs at most `max_cost` and at most `m` more than
 //! the best candidate keeps its centre depth: the match must be clearly better to move it.
 //!
+//! **Depth edges** (`edge_neighbours`). The search around the pixel's own depth never reaches
+//! the background where the coarse depth is "fattened" (the foreground's depth spilled over
+//! it). With `n > 0`, a pixel whose cell's `(2n + 1)²` neighbourhood is a depth edge also
+//! searches its neighbour cells' hypotheses (each cell's plane extended to the pixel, or its
+//! coarse depth), those more than a window apart, and keeps the lowest cost: PatchMatch's
+//! propagation in its simplest form.
+//!
 //! As in the refiner, a pixel's result depends only on the pixel, its centre depth, its cell's
 //! neighbourhood of the coarse depth and the sources, not on the tile or on which other pixels
 //! are polished, so the output is the same at any thread count and tile size.
@@ -38,8 +45,9 @@ use crate::{RefineError, RefineInput, RefineOptions};
 use rayon::prelude::*;
 use retrofit_core::Map2;
 
-/// A pixel to polish: its tile `(row, col)`, its `(row, col)` and its index in the input.
-type Entry = ((usize, usize), (usize, usize), usize);
+/// A pixel's hypothesis to polish: its tile `(row, col)`, its `(row, col)`, its index in the
+/// input and the hypothesis' index among the pixel's (0: its own, then its neighbours').
+type Entry = ((usize, usize), (usize, usize), usize, usize);
 
 /// Options of [`polish_sparse`].
 #[derive(Debug, Clone, PartialEq)]
@@ -90,8 +98,18 @@ pub struct PolishOptions {
     /// pixels are treated as the others. In [0, `max_cost`].
     pub edge_max_cost: Option<f32>,
     /// What makes a cell an edge cell for `edge_max_cost` (relative depth range of its 3×3
-    /// neighbourhood); > 0.
+    /// neighbourhood) and for `edge_neighbours` (of its `(2n + 1)²` neighbourhood); > 0.
     pub edge_tolerance: f64,
+    /// Depth edges: `n > 0` gives an edge pixel (its cell's `(2n + 1)²` coarse neighbourhood
+    /// is an edge in the sense of `edge_tolerance`) its neighbour cells' hypotheses too: each
+    /// such cell's fitted plane (slanted, where not degenerate) or coarse depth, taken where
+    /// its lattice index is more than a window (`2 · radius` steps) from the pixel's own and the
+    /// ones already taken, is searched ±`radius` like the pixel's own, and the pixel keeps the
+    /// lowest cost of the interior minima. Where the coarse depth is "fattened" (the
+    /// foreground's depth spills over the background), the background's depth is then a
+    /// candidate, and the full-resolution window, mostly on the pixel's side of the edge,
+    /// prefers it. 0 (default) searches the pixel's own hypothesis only; 0..=2.
+    pub edge_neighbours: usize,
 }
 
 impl Default for PolishOptions {
@@ -112,6 +130,7 @@ impl Default for PolishOptions {
             keep_margin: None,
             edge_max_cost: None,
             edge_tolerance: 0.05,
+            edge_neighbours: 0,
         }
     }
 }
@@ -186,6 +205,12 @@ impl PolishOptions {
                 self.edge_tolerance
             ));
         }
+        if self.edge_neighbours > 2 {
+            return bad(format!(
+                "polish edge_neighbours = {} not in 0..=2",
+                self.edge_neighbours
+            ));
+        }
         Ok(())
     }
 
@@ -216,6 +241,10 @@ pub struct PolishOutput {
     pub kept: usize,
     /// Edge pixels (only counted with `edge_max_cost`).
     pub edge: usize,
+    /// Neighbour hypotheses searched (`edge_neighbours`).
+    pub neighbour_hypotheses: usize,
+    /// Pixels whose result came from a neighbour's hypothesis (`edge_neighbours`).
+    pub from_neighbours: usize,
 }
 
 /// The bias of a slanted family's indices (so that they stay positive).
@@ -274,17 +303,18 @@ pub(crate) fn fit_cell_planes(depth: &Map2<f32>, tolerance: f64) -> Vec<Option<C
     out
 }
 
-/// Whether each cell of `depth` is an edge cell: a cell of its 3×3 neighbourhood (clamped to
-/// the map) without a positive finite depth, or a depth range above `tolerance` (relative).
-pub(crate) fn edge_cells(depth: &Map2<f32>, tolerance: f64) -> Vec<bool> {
+/// Whether each cell of `depth` is an edge cell: a cell of its `(2n + 1)²` neighbourhood
+/// (clamped to the map) without a positive finite depth, or a depth range above `tolerance`
+/// (relative).
+pub(crate) fn edge_cells(depth: &Map2<f32>, tolerance: f64, n: usize) -> Vec<bool> {
     let (lw, lh) = (depth.width(), depth.height());
     let mut out = vec![false; lw * lh];
     for y in 0..lh {
         for x in 0..lw {
             let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
             let mut hole = false;
-            for yy in y.saturating_sub(1)..(y + 2).min(lh) {
-                for xx in x.saturating_sub(1)..(x + 2).min(lw) {
+            for yy in y.saturating_sub(n)..(y + n + 1).min(lh) {
+                for xx in x.saturating_sub(n)..(x + n + 1).min(lw) {
                     let z = f64::from(*depth.get(xx, yy));
                     if !(z.is_finite() && z > 0.0) {
                         hole = true;
@@ -309,20 +339,32 @@ struct Hypothesis {
     centre: f32,
 }
 
-/// The pixel `(col, row)`'s slanted hypothesis from its cell's fitted plane, or `None` where
-/// it falls back to the fronto-parallel window (no fit, grazing, an index out of range).
+/// The low-resolution cell of the full-resolution pixel `(col, row)`.
+fn cell_of(refiner: &Refiner, (col, row): (usize, usize)) -> (usize, usize) {
+    let coarse = &refiner.input.coarse.depth;
+    let (lw, lh) = (coarse.width(), coarse.height());
+    let (sx, sy) = (lw as f64 / refiner.w as f64, lh as f64 / refiner.h as f64);
+    let (x, y) = centre_of((col, row));
+    (
+        ((x * sx) as usize).min(lw - 1),
+        ((y * sy) as usize).min(lh - 1),
+    )
+}
+
+/// The pixel `(col, row)`'s slanted hypothesis from the fitted plane of the cell `(cx, cy)`
+/// (its own, or a neighbour's, extended to the pixel), or `None` where it falls back to the
+/// fronto-parallel window (no fit, grazing, an index out of range).
 fn slanted_hypothesis(
     refiner: &Refiner,
     fits: &[Option<CellPlane>],
     (col, row): (usize, usize),
+    (cx, cy): (usize, usize),
     opts: &PolishOptions,
 ) -> Option<Hypothesis> {
     let coarse = &refiner.input.coarse.depth;
     let (lw, lh) = (coarse.width(), coarse.height());
     let (sx, sy) = (lw as f64 / refiner.w as f64, lh as f64 / refiner.h as f64);
     let (x, y) = centre_of((col, row));
-    let cx = ((x * sx) as usize).min(lw - 1);
-    let cy = ((y * sy) as usize).min(lh - 1);
     let p = fits[cy * lw + cx]?;
     let (du, dv) = (x * sx - (cx as f64 + 0.5), y * sy - (cy as f64 + 0.5));
     let rho = p.c + p.a * du + p.b * dv;
@@ -413,7 +455,7 @@ pub fn polish_sparse(
     let hypothesis = |i: usize, (c, r): (usize, usize)| -> Option<Hypothesis> {
         let k = lattice.index_of_depth(f64::from(centres[i]))?;
         if !fits.is_empty()
-            && let Some(h) = slanted_hypothesis(&refiner, &fits, (c, r), opts)
+            && let Some(h) = slanted_hypothesis(&refiner, &fits, (c, r), cell_of(&refiner, (c, r)), opts)
         {
             return Some(h);
         }
@@ -424,7 +466,58 @@ pub fn polish_sparse(
             centre: centres[i],
         })
     };
-    // pixels with a usable centre, by tile then row then column
+    // the edge pixels' neighbour hypotheses
+    let nb_edge = if opts.edge_neighbours > 0 && !input.coarse.depth.is_empty() {
+        edge_cells(&input.coarse.depth, opts.edge_tolerance, opts.edge_neighbours)
+    } else {
+        Vec::new()
+    };
+    let neighbours = |(c, r): (usize, usize), own: &Hypothesis| -> Vec<Hypothesis> {
+        let mut out = Vec::new();
+        if nb_edge.is_empty() {
+            return out;
+        }
+        let coarse = &input.coarse.depth;
+        let (lw, lh) = (coarse.width(), coarse.height());
+        let (cx, cy) = cell_of(&refiner, (c, r));
+        if !nb_edge[cy * lw + cx] {
+            return out;
+        }
+        let n = opts.edge_neighbours;
+        let far = 2 * opts.radius;
+        let index = |h: &Hypothesis| lattice.index_of_depth(f64::from(h.centre));
+        let mut taken: Vec<usize> = index(own).into_iter().collect();
+        for yy in cy.saturating_sub(n)..(cy + n + 1).min(lh) {
+            for xx in cx.saturating_sub(n)..(cx + n + 1).min(lw) {
+                if (xx, yy) == (cx, cy) {
+                    continue;
+                }
+                let h = if fits.is_empty() {
+                    None
+                } else {
+                    slanted_hypothesis(&refiner, &fits, (c, r), (xx, yy), opts)
+                };
+                let h = h.or_else(|| {
+                    let z = *coarse.get(xx, yy);
+                    lattice.index_of_depth(f64::from(z)).map(|k| Hypothesis {
+                        key: (0, 0),
+                        planes: refiner.fronto,
+                        k: k as u32,
+                        centre: z,
+                    })
+                });
+                let Some(h) = h else { continue };
+                let Some(k) = index(&h) else { continue };
+                if taken.iter().all(|&t| t.abs_diff(k) > far) {
+                    taken.push(k);
+                    out.push(h);
+                }
+            }
+        }
+        out
+    };
+    // pixels with a usable centre (and their neighbour hypotheses), by tile then row then
+    // column
     let t = opts.tile;
     let mut order: Vec<(Entry, Hypothesis)> = input
         .selected
@@ -432,12 +525,19 @@ pub fn polish_sparse(
         .enumerate()
         .filter_map(|(i, &(c, r))| {
             let (c, r) = (c as usize, r as usize);
-            hypothesis(i, (c, r)).map(|h| (((r / t, c / t), (r, c), i), h))
+            hypothesis(i, (c, r)).map(|h| {
+                let mut v = vec![(((r / t, c / t), (r, c), i, 0), h)];
+                for (j, x) in neighbours((c, r), &h).into_iter().enumerate() {
+                    v.push((((r / t, c / t), (r, c), i, j + 1), x));
+                }
+                v
+            })
         })
+        .flatten()
         .collect();
     order.sort_unstable_by_key(|e| e.0);
     let tiles: Vec<&[(Entry, Hypothesis)]> = order.chunk_by(|a, b| a.0.0 == b.0.0).collect();
-    let results: Vec<Vec<(usize, PixelResult, bool)>> = tiles
+    let results: Vec<Vec<(usize, usize, PixelResult, bool)>> = tiles
         .par_iter()
         .map_init(Scratch::default, |sc, tile| {
             // the pixels of one rounded slope share their warps
@@ -453,17 +553,13 @@ pub fn polish_sparse(
     // the edge pixels' cost limit
     let edge: Vec<bool> = match opts.edge_max_cost {
         Some(_) if !input.coarse.depth.is_empty() => {
-            let coarse = &input.coarse.depth;
-            let (lw, lh) = (coarse.width(), coarse.height());
-            let cells = edge_cells(coarse, opts.edge_tolerance);
-            let (sx, sy) = (lw as f64 / refiner.w as f64, lh as f64 / refiner.h as f64);
+            let lw = input.coarse.depth.width();
+            let cells = edge_cells(&input.coarse.depth, opts.edge_tolerance, 1);
             input
                 .selected
                 .iter()
                 .map(|&(c, r)| {
-                    let (x, y) = centre_of((c as usize, r as usize));
-                    let cx = ((x * sx) as usize).min(lw - 1);
-                    let cy = ((y * sy) as usize).min(lh - 1);
+                    let (cx, cy) = cell_of(&refiner, (c as usize, r as usize));
                     cells[cy * lw + cx]
                 })
                 .collect()
@@ -473,11 +569,40 @@ pub fn polish_sparse(
     let mut out = PolishOutput {
         depth: vec![f32::NAN; n],
         best_cost: vec![f32::NAN; n],
-        slanted: order.iter().filter(|e| e.1.key != (0, 0)).count(),
+        slanted: order
+            .iter()
+            .filter(|e| e.0.3 == 0 && e.1.key != (0, 0))
+            .count(),
         edge: edge.iter().filter(|&&e| e).count(),
+        neighbour_hypotheses: order.iter().filter(|e| e.0.3 > 0).count(),
         ..PolishOutput::default()
     };
-    for (i, res, kept) in results.into_iter().flatten() {
+    // per pixel, its own result unless a neighbour hypothesis' interior minimum costs less
+    // (the results come by pixel, own first: each tile's are sorted back into hypothesis order)
+    let mut chosen: Vec<Option<(usize, PixelResult, bool)>> = vec![None; n];
+    let mut results: Vec<(usize, usize, PixelResult, bool)> =
+        results.into_iter().flatten().collect();
+    results.sort_unstable_by_key(|e| (e.0, e.1));
+    for (i, j, res, kept) in results {
+        match &mut chosen[i] {
+            slot @ None => *slot = Some((j, res, kept)),
+            Some((best_j, best, best_kept)) => {
+                let eligible = *best_kept || (!best.at_window_end && best.cost.is_finite());
+                if !res.at_window_end
+                    && res.cost.is_finite()
+                    && (!eligible || res.cost < best.cost)
+                {
+                    (*best_j, *best, *best_kept) = (j, res, false);
+                }
+            }
+        }
+    }
+    for (i, (j, res, kept)) in chosen
+        .into_iter()
+        .enumerate()
+        .filter_map(|(i, x)| x.map(|x| (i, x)))
+    {
+        out.from_neighbours += usize::from(j > 0);
         out.best_cost[i] = res.cost;
         let limit = match opts.edge_max_cost {
             Some(c) if edge.get(i).copied().unwrap_or(false) => c,
@@ -495,14 +620,15 @@ pub fn polish_sparse(
     Ok(out)
 }
 
-/// Polishes the pixels of one tile that share a plane family; per pixel its index, its result
-/// and whether it kept its centre depth (then `result.depth` is that depth).
+/// Polishes the hypotheses of one tile that share a plane family; per hypothesis its pixel's
+/// index, its index among the pixel's, its result and whether it kept its centre depth (then
+/// `result.depth` is that depth).
 fn polish_group(
     refiner: &Refiner,
     sc: &mut Scratch,
     group: &[&(Entry, Hypothesis)],
     opts: &PolishOptions,
-) -> Vec<(usize, PixelResult, bool)> {
+) -> Vec<(usize, usize, PixelResult, bool)> {
     let planes = group[0].1.planes;
     let r = opts.radius;
     let pixels: Vec<(usize, usize)> = group.iter().map(|e| (e.0.1.1, e.0.1.0)).collect();
@@ -559,13 +685,15 @@ fn polish_group(
         .zip(rs)
         .zip(centre_cost)
         .map(|((e, mut res), cc)| {
-            let keep = opts.keep_margin.is_some_and(|m| {
+            // a neighbour's hypothesis has no centre to keep
+            let keep = e.0.3 == 0
+                && opts.keep_margin.is_some_and(|m| {
                 cc.is_finite() && cc <= opts.max_cost && res.cost.is_finite() && cc - res.cost <= m
             });
             if keep {
                 res.depth = e.1.centre;
             }
-            (e.0.2, res, keep)
+            (e.0.2, e.0.3, res, keep)
         })
         .collect()
 }
@@ -650,6 +778,10 @@ mod tests {
                 edge_tolerance: -1.0,
                 ..Default::default()
             },
+            PolishOptions {
+                edge_neighbours: 3,
+                ..Default::default()
+            },
         ] {
             assert!(o.validate().is_err(), "{o:?}");
         }
@@ -699,18 +831,21 @@ mod tests {
         let (w, h) = (8usize, 6usize);
         // a 10 % step between columns 3 and 4
         let step = Map2::from_fn(w, h, |x, _| if x < 4 { 3.0 } else { 3.3 });
-        let e = edge_cells(&step, 0.05);
+        let e = edge_cells(&step, 0.05, 1);
         for y in 0..h {
             for x in 0..w {
                 assert_eq!(e[y * w + x], x == 3 || x == 4, "({x}, {y})");
             }
         }
         // within the tolerance: no edge
-        assert!(edge_cells(&step, 0.2).iter().all(|&b| !b));
+        assert!(edge_cells(&step, 0.2, 1).iter().all(|&b| !b));
+        // a 5×5 neighbourhood marks two cells either side
+        let e = edge_cells(&step, 0.05, 2);
+        assert!((0..w).all(|x| e[x] == (2..=5).contains(&x)));
         // a hole marks its 3×3 neighbourhood (clamped at the border)
         let mut holes = Map2::filled(w, h, 4.0f32);
         *holes.get_mut(0, 0) = f32::NAN;
-        let e = edge_cells(&holes, 0.05);
+        let e = edge_cells(&holes, 0.05, 1);
         let marked: Vec<(usize, usize)> = (0..h)
             .flat_map(|y| (0..w).map(move |x| (x, y)))
             .filter(|&(x, y)| e[y * w + x])

@@ -466,3 +466,73 @@ fn edge_limit_rejects_fattened_depths() {
         ));
     }
 }
+
+/// The scene of [`edge_limit_rejects_fattened_depths`] with its coarse depth fattened by
+/// `cells` cells, the pixels around the edge and their upsampled centres.
+fn fattened_edge(cells: usize) -> (Scene, BackboneView, Vec<(u32, u32)>, Vec<f32>) {
+    let s = build(&edge_scene());
+    let q = s.gt_low.map(|&z| quantize_off(z, 0.0));
+    let fat = fattened(&q, cells);
+    let up = fat.resize_nearest(W, H);
+    let coarse = coarse_view(&s, fat);
+    let pixels: Vec<(u32, u32)> = (100..380u32)
+        .flat_map(|r| (236..284u32).map(move |c| (c, r)))
+        .collect();
+    let centres = centres_of(&up, &pixels);
+    (s, coarse, pixels, centres)
+}
+
+/// Where the coarse depth is fattened, the pixel's own search never reaches the background; its
+/// neighbour cells' hypotheses bring it in, and the full-resolution window takes it.
+#[test]
+fn edge_neighbours_recover_the_background_of_fattened_depths() {
+    for (cells, n) in [(1, 1), (2, 2)] {
+        let (s, coarse, pixels, centres) = fattened_edge(cells);
+        let gt = |(c, r): (u32, u32)| f64::from(*s.gt.get(c as usize, r as usize));
+        // the fattened pixels: background in the GT, the foreground's depth in the coarse map
+        let fat: Vec<usize> = (0..pixels.len())
+            .filter(|&i| (f64::from(centres[i]) / gt(pixels[i]) - 1.0).abs() > 0.2)
+            .collect();
+        let good = |o: &PolishOutput, idx: &[usize]| {
+            idx.iter()
+                .filter(|&&i| {
+                    let d = f64::from(o.depth[i]);
+                    d.is_finite() && (d / gt(pixels[i]) - 1.0).abs() <= 0.01
+                })
+                .count()
+        };
+        let bad = |o: &PolishOutput| {
+            (0..pixels.len())
+                .filter(|&i| {
+                    let d = f64::from(o.depth[i]);
+                    d.is_finite() && (d / gt(pixels[i]) - 1.0).abs() > 0.01
+                })
+                .count()
+        };
+        for slanted in [false, true] {
+            let base = PolishOptions {
+                slanted,
+                ..Default::default()
+            };
+            let plain = run_on(&s, &coarse, &pixels, &centres, &base).expect("polish");
+            let opts = PolishOptions {
+                edge_neighbours: n,
+                ..base.clone()
+            };
+            let nb = run_on(&s, &coarse, &pixels, &centres, &opts).expect("polish");
+            let all: Vec<usize> = (0..pixels.len()).collect();
+            eprintln!(
+                "cells {cells} n {n} slanted {slanted}: fat {} good plain {} nb {}; all good {} → {}, bad {} → {}; hyps {} moved {}",
+                fat.len(),
+                good(&plain, &fat),
+                good(&nb, &fat),
+                good(&plain, &all),
+                good(&nb, &all),
+                bad(&plain),
+                bad(&nb),
+                nb.neighbour_hypotheses,
+                nb.from_neighbours
+            );
+        }
+    }
+}

@@ -111,6 +111,7 @@ pub fn depth_options_json(a: &PipelineArgs) -> Value {
         "polish-keep-margin": s(r.polish_keep_margin),
         "polish-edge-max-cost": s(r.polish_edge_max_cost),
         "polish-edge-tolerance": s(r.polish_edge_tolerance),
+        "polish-edge-neighbours": s(r.polish_edge_neighbours),
         "fusion": a.fuse.fusion.to_string(),
         "resolution": s(o.resolution),
     });

@@ -455,7 +455,8 @@ pub fn polish_sparse(
     let hypothesis = |i: usize, (c, r): (usize, usize)| -> Option<Hypothesis> {
         let k = lattice.index_of_depth(f64::from(centres[i]))?;
         if !fits.is_empty()
-            && let Some(h) = slanted_hypothesis(&refiner, &fits, (c, r), cell_of(&refiner, (c, r)), opts)
+            && let Some(h) =
+                slanted_hypothesis(&refiner, &fits, (c, r), cell_of(&refiner, (c, r)), opts)
         {
             return Some(h);
         }
@@ -468,7 +469,11 @@ pub fn polish_sparse(
     };
     // the edge pixels' neighbour hypotheses
     let nb_edge = if opts.edge_neighbours > 0 && !input.coarse.depth.is_empty() {
-        edge_cells(&input.coarse.depth, opts.edge_tolerance, opts.edge_neighbours)
+        edge_cells(
+            &input.coarse.depth,
+            opts.edge_tolerance,
+            opts.edge_neighbours,
+        )
     } else {
         Vec::new()
     };
@@ -588,9 +593,7 @@ pub fn polish_sparse(
             slot @ None => *slot = Some((j, res, kept)),
             Some((best_j, best, best_kept)) => {
                 let eligible = *best_kept || (!best.at_window_end && best.cost.is_finite());
-                if !res.at_window_end
-                    && res.cost.is_finite()
-                    && (!eligible || res.cost < best.cost)
+                if !res.at_window_end && res.cost.is_finite() && (!eligible || res.cost < best.cost)
                 {
                     (*best_j, *best, *best_kept) = (j, res, false);
                 }
@@ -688,8 +691,11 @@ fn polish_group(
             // a neighbour's hypothesis has no centre to keep
             let keep = e.0.3 == 0
                 && opts.keep_margin.is_some_and(|m| {
-                cc.is_finite() && cc <= opts.max_cost && res.cost.is_finite() && cc - res.cost <= m
-            });
+                    cc.is_finite()
+                        && cc <= opts.max_cost
+                        && res.cost.is_finite()
+                        && cc - res.cost <= m
+                });
             if keep {
                 res.depth = e.1.centre;
             }

@@ -386,18 +386,7 @@ fn slanted_results_do_not_depend_on_tiles_or_subsets() {
 /// the plane sweep does, and the polish starts from its nearest upsampling.
 #[test]
 fn edge_limit_rejects_fattened_depths() {
-    let s = build(&edge_scene());
-    let q = s.gt_low.map(|&z| quantize_off(z, 0.0));
-    let fat = fattened(&q, 2);
-    let up = fat.resize_nearest(W, H);
-    let coarse = coarse_view(&s, fat);
-    let pixels: Vec<(u32, u32)> = (100..380u32)
-        .flat_map(|r| (236..284u32).map(move |c| (c, r)))
-        .collect();
-    let centres: Vec<f32> = pixels
-        .iter()
-        .map(|&(c, r)| *up.get(c as usize, r as usize))
-        .collect();
+    let (s, coarse, pixels, centres) = fattened_edge(2);
     let rel = |d: f32, (c, r): (u32, u32)| {
         (f64::from(d) / f64::from(*s.gt.get(c as usize, r as usize)) - 1.0).abs()
     };
@@ -467,8 +456,8 @@ fn edge_limit_rejects_fattened_depths() {
     }
 }
 
-/// The scene of [`edge_limit_rejects_fattened_depths`] with its coarse depth fattened by
-/// `cells` cells, the pixels around the edge and their upsampled centres.
+/// The edge scene with its coarse depth fattened by `cells` cells, the pixels around the edge
+/// and their centres (the nearest upsampling).
 fn fattened_edge(cells: usize) -> (Scene, BackboneView, Vec<(u32, u32)>, Vec<f32>) {
     let s = build(&edge_scene());
     let q = s.gt_low.map(|&z| quantize_off(z, 0.0));
@@ -486,53 +475,138 @@ fn fattened_edge(cells: usize) -> (Scene, BackboneView, Vec<(u32, u32)>, Vec<f32
 /// neighbour cells' hypotheses bring it in, and the full-resolution window takes it.
 #[test]
 fn edge_neighbours_recover_the_background_of_fattened_depths() {
-    for (cells, n) in [(1, 1), (2, 2)] {
-        let (s, coarse, pixels, centres) = fattened_edge(cells);
-        let gt = |(c, r): (u32, u32)| f64::from(*s.gt.get(c as usize, r as usize));
-        // the fattened pixels: background in the GT, the foreground's depth in the coarse map
-        let fat: Vec<usize> = (0..pixels.len())
-            .filter(|&i| (f64::from(centres[i]) / gt(pixels[i]) - 1.0).abs() > 0.2)
-            .collect();
-        let good = |o: &PolishOutput, idx: &[usize]| {
-            idx.iter()
-                .filter(|&&i| {
-                    let d = f64::from(o.depth[i]);
-                    d.is_finite() && (d / gt(pixels[i]) - 1.0).abs() <= 0.01
-                })
-                .count()
+    let (s, coarse, pixels, centres) = fattened_edge(2);
+    let rel = |d: f32, i: usize| {
+        let (c, r) = pixels[i];
+        (f64::from(d) / f64::from(*s.gt.get(c as usize, r as usize)) - 1.0).abs()
+    };
+    // the fattened pixels: background in the GT, the foreground's depth in the coarse map
+    let fat: Vec<usize> = (0..pixels.len())
+        .filter(|&i| rel(centres[i], i) > 0.2)
+        .collect();
+    assert_eq!(fat.len(), 2240);
+    let within = |o: &PolishOutput, idx: &mut dyn Iterator<Item = usize>| {
+        idx.filter(|&i| o.depth[i].is_finite() && rel(o.depth[i], i) <= 0.01)
+            .count()
+    };
+    let off = |o: &PolishOutput| {
+        (0..pixels.len())
+            .filter(|&i| o.depth[i].is_finite() && rel(o.depth[i], i) > 0.01)
+            .count()
+    };
+    for slanted in [false, true] {
+        let base = PolishOptions {
+            slanted,
+            ..Default::default()
         };
-        let bad = |o: &PolishOutput| {
-            (0..pixels.len())
-                .filter(|&i| {
-                    let d = f64::from(o.depth[i]);
-                    d.is_finite() && (d / gt(pixels[i]) - 1.0).abs() > 0.01
-                })
-                .count()
-        };
-        for slanted in [false, true] {
-            let base = PolishOptions {
-                slanted,
-                ..Default::default()
-            };
-            let plain = run_on(&s, &coarse, &pixels, &centres, &base).expect("polish");
+        let plain = run_on(&s, &coarse, &pixels, &centres, &base).expect("polish");
+        assert_eq!((plain.neighbour_hypotheses, plain.from_neighbours), (0, 0));
+        // today: not one fattened pixel gets the background's depth
+        assert_eq!(within(&plain, &mut fat.iter().copied()), 0);
+        let (all_plain, off_plain) = (within(&plain, &mut (0..pixels.len())), off(&plain));
+        let mut got = vec![];
+        for n in [1, 2] {
             let opts = PolishOptions {
                 edge_neighbours: n,
                 ..base.clone()
             };
-            let nb = run_on(&s, &coarse, &pixels, &centres, &opts).expect("polish");
-            let all: Vec<usize> = (0..pixels.len()).collect();
-            eprintln!(
-                "cells {cells} n {n} slanted {slanted}: fat {} good plain {} nb {}; all good {} → {}, bad {} → {}; hyps {} moved {}",
-                fat.len(),
-                good(&plain, &fat),
-                good(&nb, &fat),
-                good(&plain, &all),
-                good(&nb, &all),
-                bad(&plain),
-                bad(&nb),
-                nb.neighbour_hypotheses,
-                nb.from_neighbours
+            let o = run_on(&s, &coarse, &pixels, &centres, &opts).expect("polish");
+            let fixed = within(&o, &mut fat.iter().copied());
+            let (all, bad) = (within(&o, &mut (0..pixels.len())), off(&o));
+            assert!(o.neighbour_hypotheses > 0 && o.from_neighbours >= fixed);
+            // a neighbour's hypothesis only ever replaces a worse match
+            for i in 0..pixels.len() {
+                if o.depth[i].to_bits() != plain.depth[i].to_bits() && plain.depth[i].is_finite() {
+                    assert!(o.best_cost[i] < plain.best_cost[i], "pixel {i}");
+                }
+            }
+            assert!(
+                all > all_plain && bad < off_plain,
+                "n {n}: {all_plain} → {all}, {off_plain} → {bad}"
             );
+            got.push((fixed, all, bad));
         }
+        // measured (either plane model): of the 2240 fattened pixels, 3×3 neighbours fix 1120
+        // and 5×5 fix 1895; the pixels within 1 % of the GT go from 10971 to 12866 (5×5), those
+        // more than 1 % off from 660 to 377: the rest are the pixels whose window straddles the
+        // edge
+        eprintln!("slanted {slanted}: {all_plain} / {off_plain} → {got:?}");
+        assert!(got[0].0 > 900 && got[1].0 > 1800, "{got:?}");
+        assert!(got[1].2 < 400, "{got:?}");
+    }
+}
+
+/// Where the neighbours agree with the pixel, or have no depth, or lie outside the map, there is
+/// nothing to add: the same bits as without, and the tiles change nothing.
+#[test]
+fn edge_neighbours_degenerate_cases() {
+    // a fronto-parallel plane: every neighbour is the pixel's own depth
+    let mut wall = Plane::z(4.0, 3);
+    wall.scale = 0.04;
+    let s = build(&[wall]);
+    let mut low = s.gt_low.map(|&z| quantize_off(z, 0.0));
+    // a hole of 3×3 cells: an edge (no depth), but the holes give no hypothesis
+    for y in 60..63 {
+        for x in 80..83 {
+            *low.get_mut(x, y) = f32::NAN;
+        }
+    }
+    let up = low.resize_nearest(W, H);
+    let coarse = coarse_view(&s, low);
+    // around the hole, and along the map's border
+    let pixels: Vec<(u32, u32)> = (230..262u32)
+        .flat_map(|r| (310..342u32).map(move |c| (c, r)))
+        .chain((0..H as u32).map(|r| (0, r)))
+        .chain((0..W as u32).map(|c| (c, H as u32 - 1)))
+        .collect();
+    let centres = centres_of(&up, &pixels);
+    let base = PolishOptions::default();
+    let plain = run_on(&s, &coarse, &pixels, &centres, &base).expect("polish");
+    assert!(plain.accepted > 500);
+    for slanted in [false, true] {
+        let o = |n| PolishOptions {
+            edge_neighbours: n,
+            slanted,
+            ..base.clone()
+        };
+        let a = run_on(&s, &coarse, &pixels, &centres, &o(0)).expect("polish");
+        let b = run_on(&s, &coarse, &pixels, &centres, &o(2)).expect("polish");
+        assert_eq!((b.neighbour_hypotheses, b.from_neighbours), (0, 0));
+        assert_eq!(bits(&a.depth), bits(&b.depth));
+        assert_eq!(bits(&a.best_cost), bits(&b.best_cost));
+    }
+    // a fattened edge along the border, at any tile size and on a subset: the same bits
+    let (s, coarse, _, _) = fattened_edge(2);
+    let up = coarse.depth.resize_nearest(W, H);
+    let all: Vec<(u32, u32)> = (0..24u32)
+        .flat_map(|r| (236..284u32).map(move |c| (c, r)))
+        .collect();
+    let opts = |tile| PolishOptions {
+        tile,
+        slanted: true,
+        edge_neighbours: 2,
+        ..Default::default()
+    };
+    let one = run_on(&s, &coarse, &all, &centres_of(&up, &all), &opts(4)).expect("polish");
+    assert!(one.from_neighbours > 50, "{}", one.from_neighbours);
+    for t in [7, 16, 64] {
+        let o = run_on(&s, &coarse, &all, &centres_of(&up, &all), &opts(t)).expect("polish");
+        assert_eq!(bits(&o.depth), bits(&one.depth), "tile {t}");
+        assert_eq!(bits(&o.best_cost), bits(&one.best_cost), "tile {t}");
+    }
+    let sub: Vec<(u32, u32)> = all.iter().copied().step_by(3).collect();
+    let o = run_on(&s, &coarse, &sub, &centres_of(&up, &sub), &opts(16)).expect("polish");
+    let want: Vec<f32> = one.depth.iter().copied().step_by(3).collect();
+    assert_eq!(bits(&o.depth), bits(&want));
+    // the bad values are refused
+    for n in [3, 100] {
+        let bad = PolishOptions {
+            edge_neighbours: n,
+            ..Default::default()
+        };
+        assert!(matches!(
+            run_on(&s, &coarse, &all, &centres_of(&up, &all), &bad),
+            Err(RefineError::InvalidOptions(_))
+        ));
     }
 }

@@ -355,6 +355,27 @@ fn degenerate_or_grazing_planes_fall_back_to_fronto_parallel_windows() {
     assert!(oh.slanted > 0 && oh.slanted + n <= pixels.len());
 }
 
+/// `one` (the polish of `all` at tile 4) is repeated bit for bit at tiles 7, 16 and 64, and on
+/// every third pixel.
+fn same_bits_at_other_tiles_and_on_a_subset(
+    s: &Scene,
+    coarse: &BackboneView,
+    all: &[(u32, u32)],
+    up: &Map2<f32>,
+    one: &PolishOutput,
+    opts: impl Fn(usize) -> PolishOptions,
+) {
+    for t in [7, 16, 64] {
+        let o = run_on(s, coarse, all, &centres_of(up, all), &opts(t)).expect("polish");
+        assert_eq!(bits(&o.depth), bits(&one.depth), "tile {t}");
+        assert_eq!(bits(&o.best_cost), bits(&one.best_cost), "tile {t}");
+    }
+    let sub: Vec<(u32, u32)> = all.iter().copied().step_by(3).collect();
+    let o = run_on(s, coarse, &sub, &centres_of(up, &sub), &opts(16)).expect("polish");
+    let want: Vec<f32> = one.depth.iter().copied().step_by(3).collect();
+    assert_eq!(bits(&o.depth), bits(&want));
+}
+
 #[test]
 fn slanted_results_do_not_depend_on_tiles_or_subsets() {
     let s = tilted(60.0);
@@ -370,15 +391,7 @@ fn slanted_results_do_not_depend_on_tiles_or_subsets() {
     };
     let one = run_on(&s, &coarse, &all, &centres_of(&up, &all), &opts(4)).expect("polish");
     assert!(one.slanted > all.len() / 2 && one.accepted > all.len() / 2);
-    for t in [7, 16, 64] {
-        let o = run_on(&s, &coarse, &all, &centres_of(&up, &all), &opts(t)).expect("polish");
-        assert_eq!(bits(&o.depth), bits(&one.depth), "tile {t}");
-        assert_eq!(bits(&o.best_cost), bits(&one.best_cost), "tile {t}");
-    }
-    let sub: Vec<(u32, u32)> = all.iter().copied().step_by(3).collect();
-    let o = run_on(&s, &coarse, &sub, &centres_of(&up, &sub), &opts(16)).expect("polish");
-    let want: Vec<f32> = one.depth.iter().copied().step_by(3).collect();
-    assert_eq!(bits(&o.depth), bits(&want));
+    same_bits_at_other_tiles_and_on_a_subset(&s, &coarse, &all, &up, &one, opts);
 }
 
 /// A foreground plane at 3 m in front of a background at 5 m, with its edge at column 260; the
@@ -589,15 +602,7 @@ fn edge_neighbours_degenerate_cases() {
     };
     let one = run_on(&s, &coarse, &all, &centres_of(&up, &all), &opts(4)).expect("polish");
     assert!(one.from_neighbours > 50, "{}", one.from_neighbours);
-    for t in [7, 16, 64] {
-        let o = run_on(&s, &coarse, &all, &centres_of(&up, &all), &opts(t)).expect("polish");
-        assert_eq!(bits(&o.depth), bits(&one.depth), "tile {t}");
-        assert_eq!(bits(&o.best_cost), bits(&one.best_cost), "tile {t}");
-    }
-    let sub: Vec<(u32, u32)> = all.iter().copied().step_by(3).collect();
-    let o = run_on(&s, &coarse, &sub, &centres_of(&up, &sub), &opts(16)).expect("polish");
-    let want: Vec<f32> = one.depth.iter().copied().step_by(3).collect();
-    assert_eq!(bits(&o.depth), bits(&want));
+    same_bits_at_other_tiles_and_on_a_subset(&s, &coarse, &all, &up, &one, opts);
     // the bad values are refused
     for n in [3, 100] {
         let bad = PolishOptions {

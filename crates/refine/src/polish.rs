@@ -108,7 +108,10 @@ pub struct PolishOptions {
     /// lowest cost of the interior minima. Where the coarse depth is "fattened" (the
     /// foreground's depth spills over the background), the background's depth is then a
     /// candidate, and the full-resolution window, mostly on the pixel's side of the edge,
-    /// prefers it. 0 (default) searches the pixel's own hypothesis only; 0..=2.
+    /// prefers it. 0 (default) searches the pixel's own hypothesis only; 0..=2. On `synth
+    /// --preset thin` at 2048×1365, 2 with slanted planes and `edge_max_cost` 0.2 raises
+    /// completeness, accuracy and F1 by 0.5–0.8 points at 1 / 2 / 5 cm on each of three seeds, for
+    /// 1.4–1.6× the sparse CPU (issue 13, `benchmarks/RESULTS.md`).
     pub edge_neighbours: usize,
 }
 

@@ -308,14 +308,16 @@ fn read_gt(scene: &retrofit_io::eth3d::Eth3dScene) -> Result<Option<Gt>> {
                 [c.x, c.y, c.z]
             })
             .collect();
-        Some(gt_labels(
-            &retrofit_io::read_scan_labels(&labels_path)?,
-            &names,
-            &scans,
-            &points,
-            &cams,
+        Some(
+            gt_labels(
+                &retrofit_io::read_scan_labels(&labels_path)?,
+                &names,
+                &scans,
+                &points,
+                &cams,
+            )
+            .with_context(|| format!("{}", labels_path.display()))?,
         )
-        .with_context(|| format!("{}", labels_path.display()))?)
     } else {
         None
     };
@@ -1028,12 +1030,7 @@ fn synth_tables(r: &Value) -> String {
 /// accuracy per surface class, at 1 / 2 / 5 cm. Nothing for an unlabelled GT.
 fn label_tables(r: &Value) -> String {
     let mut s = String::new();
-    let three = |v: &Value| {
-        (0..3)
-            .map(|i| f(&v[i], 3))
-            .collect::<Vec<_>>()
-            .join(" / ")
-    };
+    let three = |v: &Value| (0..3).map(|i| f(&v[i], 3)).collect::<Vec<_>>().join(" / ");
     for m in r["main"].as_array().into_iter().flatten() {
         let b = &m["cloud"]["by_label"];
         if b.is_null() {

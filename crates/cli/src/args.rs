@@ -247,7 +247,7 @@ pub struct RefineArgs {
     /// Polish: a minimum at the end of the window re-centres it at most this often [default: 2].
     #[arg(long)]
     pub polish_recentre: Option<usize>,
-    /// Polish: the support planes of the ZNCC windows [default: fronto].
+    /// Polish: the support planes of the ZNCC windows [default: slanted].
     #[arg(long, value_enum)]
     pub polish_planes: Option<PolishPlanesArg>,
     /// Polish, slanted planes: slopes are rounded to multiples of this many lattice steps per
@@ -267,7 +267,8 @@ pub struct RefineArgs {
     #[arg(long)]
     pub polish_keep_margin: Option<f32>,
     /// Polish: accept a depth-edge pixel's polished depth only at a cost of at most this (0
-    /// drops every edge pixel; default: the same limit as the others).
+    /// drops every edge pixel; the polish's --polish-max-cost treats them as the others)
+    /// [default: 0.2].
     #[arg(long)]
     pub polish_edge_max_cost: Option<f32>,
     /// Polish: a pixel is a depth-edge pixel where its cell's 3×3 coarse depths differ by more
@@ -298,7 +299,7 @@ pub struct FuseArgs {
     #[arg(long)]
     pub fuse_max_depth_error: Option<f64>,
     /// A neighbour agrees with a seed when its point lands within this many pixels of the seed
-    /// pixel (default 2).
+    /// pixel (default 0.75).
     #[arg(long)]
     pub fuse_max_reproj_error: Option<f64>,
 }

@@ -211,22 +211,55 @@ mod tests {
             let a = deg.to_radians();
             [a.sin() as f32, 0.0, -(a.cos() as f32)]
         };
-        assert_eq!(SurfaceClass::of(false, at(0.0), p, &cams), SurfaceClass::Fronto);
-        assert_eq!(SurfaceClass::of(false, at(29.0), p, &cams), SurfaceClass::Fronto);
+        assert_eq!(
+            SurfaceClass::of(false, at(0.0), p, &cams),
+            SurfaceClass::Fronto
+        );
+        assert_eq!(
+            SurfaceClass::of(false, at(29.0), p, &cams),
+            SurfaceClass::Fronto
+        );
         // either orientation of the normal
-        assert_eq!(SurfaceClass::of(false, at(180.0 - 29.0), p, &cams), SurfaceClass::Fronto);
-        assert_eq!(SurfaceClass::of(false, at(45.0), p, &cams), SurfaceClass::Oblique);
-        assert_eq!(SurfaceClass::of(false, at(75.0), p, &cams), SurfaceClass::Slanted);
-        assert_eq!(SurfaceClass::of(true, at(0.0), p, &cams), SurfaceClass::Thin);
-        assert_eq!(SurfaceClass::of(false, [0.0; 3], p, &cams), SurfaceClass::Slanted);
-        assert_eq!(SurfaceClass::of(false, at(0.0), p, &[]), SurfaceClass::Slanted);
+        assert_eq!(
+            SurfaceClass::of(false, at(180.0 - 29.0), p, &cams),
+            SurfaceClass::Fronto
+        );
+        assert_eq!(
+            SurfaceClass::of(false, at(45.0), p, &cams),
+            SurfaceClass::Oblique
+        );
+        assert_eq!(
+            SurfaceClass::of(false, at(75.0), p, &cams),
+            SurfaceClass::Slanted
+        );
+        assert_eq!(
+            SurfaceClass::of(true, at(0.0), p, &cams),
+            SurfaceClass::Thin
+        );
+        assert_eq!(
+            SurfaceClass::of(false, [0.0; 3], p, &cams),
+            SurfaceClass::Slanted
+        );
+        assert_eq!(
+            SurfaceClass::of(false, at(0.0), p, &[]),
+            SurfaceClass::Slanted
+        );
         // the nearest camera decides: from (10, 0, 0) at 26.6°, from the origin it would be 77°
         let q = [9.0, 0.0, 2.0];
-        assert_eq!(SurfaceClass::of(false, at(0.0), q, &cams), SurfaceClass::Fronto);
+        assert_eq!(
+            SurfaceClass::of(false, at(0.0), q, &cams),
+            SurfaceClass::Fronto
+        );
         let q = [1.0, 0.0, 2.0];
-        assert_eq!(SurfaceClass::of(false, at(0.0), q, &cams), SurfaceClass::Fronto);
+        assert_eq!(
+            SurfaceClass::of(false, at(0.0), q, &cams),
+            SurfaceClass::Fronto
+        );
         let q = [4.0, 0.0, 2.0];
-        assert_eq!(SurfaceClass::of(false, at(0.0), q, &cams), SurfaceClass::Slanted);
+        assert_eq!(
+            SurfaceClass::of(false, at(0.0), q, &cams),
+            SurfaceClass::Slanted
+        );
     }
 
     #[test]
@@ -237,8 +270,12 @@ mod tests {
         assert_eq!(r, vec![Some(0.5), Some(1.0), None]);
         assert!(completeness_by_label(&c, &l[..4], 3).is_err());
         use AccuracyClass::*;
-        let a = accuracy_by_class(&[Accurate, Inaccurate, Unobserved, Accurate], &[0, 0, 0, 1], 2)
-            .expect("known answer");
+        let a = accuracy_by_class(
+            &[Accurate, Inaccurate, Unobserved, Accurate],
+            &[0, 0, 0, 1],
+            2,
+        )
+        .expect("known answer");
         assert_eq!(a[0].points, 3);
         assert_eq!(a[0].accuracy, Some(0.5));
         assert_eq!(a[0].share, 0.75);

@@ -105,7 +105,11 @@ fn accuracy_per_surface_class_with_a_known_displaced_subset() {
     // the walls fall in their classes: the fronto wall within atan(0.16·√2 / 2) < 7°, the
     // slanted one at 70° ± 8°
     for (c, &l) in gt_class.iter().zip(&labels) {
-        let want = [SurfaceClass::Fronto, SurfaceClass::Slanted, SurfaceClass::Thin][l as usize];
+        let want = [
+            SurfaceClass::Fronto,
+            SurfaceClass::Slanted,
+            SurfaceClass::Thin,
+        ][l as usize];
         assert_eq!(*c, want);
     }
     // recon: the GT, with the fronto wall's points of u > 0 moved 3 cm towards the scanner
@@ -128,7 +132,13 @@ fn accuracy_per_surface_class_with_a_known_displaced_subset() {
     let near = nearest_gt(&recon, &gt).expect("known answer");
     let point_class: Vec<u32> = near.iter().map(|&i| gt_class[i as usize] as u32).collect();
     let n = recon.len() as f64;
-    for (t, classes) in r.recon_classes.as_ref().expect("known answer").iter().enumerate() {
+    for (t, classes) in r
+        .recon_classes
+        .as_ref()
+        .expect("known answer")
+        .iter()
+        .enumerate()
+    {
         let by = accuracy_by_class(classes, &point_class, 4).expect("known answer");
         // shares: the moved points keep their wall's class (their nearest GT point is theirs)
         assert_eq!(by[SurfaceClass::Fronto as usize].points, fronto);

@@ -82,7 +82,10 @@ pub fn write_scan_labels(path: &Path, labels: &ScanLabels) -> Result<()> {
             return Err(IoError::invalid(
                 path,
                 None,
-                format!("primitive name {:?} / kind {:?} must be words", p.name, p.kind),
+                format!(
+                    "primitive name {:?} / kind {:?} must be words",
+                    p.name, p.kind
+                ),
             ));
         }
     }
@@ -101,7 +104,9 @@ pub fn write_scan_labels(path: &Path, labels: &ScanLabels) -> Result<()> {
         )?;
         writeln!(w, "primitives {}", labels.primitives.len())?;
         for (i, p) in labels.primitives.iter().enumerate() {
-            let d = p.diameter_m.map_or_else(|| "-".to_string(), |d| d.to_string());
+            let d = p
+                .diameter_m
+                .map_or_else(|| "-".to_string(), |d| d.to_string());
             writeln!(w, "{i} {} {} {} {d}", p.name, p.kind, u8::from(p.thin))?;
         }
         for (name, pts) in &labels.scans {
@@ -149,7 +154,10 @@ pub fn parse_scan_labels(bytes: &[u8], path: &Path) -> Result<ScanLabels> {
     let (line, l) = next("the `primitives N` line")?;
     let mut f = l.split_whitespace();
     if f.next() != Some("primitives") {
-        return Err(parse_err(line, format!("expected `primitives N`, got {l:?}")));
+        return Err(parse_err(
+            line,
+            format!("expected `primitives N`, got {l:?}"),
+        ));
     }
     let n_prim = count(line, f.next())?;
     if n_prim > u32::MAX as usize || n_prim > bytes.len() {
@@ -170,12 +178,20 @@ pub fn parse_scan_labels(bytes: &[u8], path: &Path) -> Result<ScanLabels> {
             ));
         };
         if id.parse::<usize>().ok() != Some(i) {
-            return Err(parse_err(line, format!("expected primitive id {i}, got {id:?}")));
+            return Err(parse_err(
+                line,
+                format!("expected primitive id {i}, got {id:?}"),
+            ));
         }
         let thin = match thin {
             "0" => false,
             "1" => true,
-            _ => return Err(parse_err(line, format!("thin must be 0 or 1, got {thin:?}"))),
+            _ => {
+                return Err(parse_err(
+                    line,
+                    format!("thin must be 0 or 1, got {thin:?}"),
+                ));
+            }
         };
         let diameter_m = match d {
             "-" => None,
@@ -199,7 +215,10 @@ pub fn parse_scan_labels(bytes: &[u8], path: &Path) -> Result<ScanLabels> {
     while let Some((line, l)) = lines.next() {
         let mut f = l.split_whitespace();
         let (Some("scan"), Some(name)) = (f.next(), f.next()) else {
-            return Err(parse_err(line, format!("expected `scan NAME N`, got {l:?}")));
+            return Err(parse_err(
+                line,
+                format!("expected `scan NAME N`, got {l:?}"),
+            ));
         };
         let n = count(line, f.next())?;
         // a point line takes at least 8 bytes: refuse counts the file cannot hold
@@ -216,15 +235,16 @@ pub fn parse_scan_labels(bytes: &[u8], path: &Path) -> Result<ScanLabels> {
                 IoError::truncated(
                     path,
                     Some(last_line),
-                    format!("scan {name}: the file ends after {} of {n} points", pts.len()),
+                    format!(
+                        "scan {name}: the file ends after {} of {n} points",
+                        pts.len()
+                    ),
                 )
             })?;
             pts.push(parse_point(p).ok_or_else(|| {
                 parse_err(
                     pl,
-                    format!(
-                        "expected `primitive nx ny nz` with a finite normal, got {p:?}"
-                    ),
+                    format!("expected `primitive nx ny nz` with a finite normal, got {p:?}"),
                 )
             })?);
             if pts.last().is_some_and(|x| x.primitive as usize >= n_prim) {
@@ -247,7 +267,9 @@ fn parse_point(l: &str) -> Option<PointLabel> {
     for v in &mut normal {
         *v = f.next()?.parse::<f32>().ok().filter(|x| x.is_finite())?;
     }
-    f.next().is_none().then_some(PointLabel { primitive, normal })
+    f.next()
+        .is_none()
+        .then_some(PointLabel { primitive, normal })
 }
 
 #[cfg(test)]
@@ -299,7 +321,10 @@ mod tests {
         write_scan_labels(&p, &sample()).expect("known answer");
         let back = read_scan_labels(&p).expect("known answer");
         assert_eq!(back, sample());
-        assert_eq!(back.scan("scan1.ply").expect("known answer")[1].primitive, 1);
+        assert_eq!(
+            back.scan("scan1.ply").expect("known answer")[1].primitive,
+            1
+        );
         assert!(back.scan("scan3.ply").is_none());
     }
 
@@ -307,7 +332,14 @@ mod tests {
     fn malformed_and_truncated_name_file_and_line() {
         let p = Path::new("/x/scan_labels.txt");
         let good = "primitives 1\n0 ground ground 0 -\nscan scan1.ply 2\n0 0 0 1\n0 0 0 1\n";
-        assert_eq!(parse_scan_labels(good.as_bytes(), p).expect("known answer").scans[0].1.len(), 2);
+        assert_eq!(
+            parse_scan_labels(good.as_bytes(), p)
+                .expect("known answer")
+                .scans[0]
+                .1
+                .len(),
+            2
+        );
         let cases: [(&str, IoErrorKind, usize); 7] = [
             // the last point line missing
             (
@@ -316,7 +348,11 @@ mod tests {
                 4,
             ),
             // a primitive line missing
-            ("primitives 2\n0 ground ground 0 -\n", IoErrorKind::Truncated, 2),
+            (
+                "primitives 2\n0 ground ground 0 -\n",
+                IoErrorKind::Truncated,
+                2,
+            ),
             ("primitive 1\n", IoErrorKind::Parse, 1),
             ("primitives 1\n0 ground ground 2 -\n", IoErrorKind::Parse, 2),
             (
@@ -339,7 +375,11 @@ mod tests {
             let e = parse_scan_labels(text.as_bytes(), p).expect_err("must fail");
             assert_eq!(e.kind(), kind, "{text:?}: {e}");
             assert_eq!(e.line(), Some(line), "{text:?}: {e}");
-            assert!(e.to_string().starts_with(&format!("/x/scan_labels.txt:{line}: ")), "{e}");
+            assert!(
+                e.to_string()
+                    .starts_with(&format!("/x/scan_labels.txt:{line}: ")),
+                "{e}"
+            );
         }
     }
 

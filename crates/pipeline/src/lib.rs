@@ -34,7 +34,9 @@ mod upsample;
 
 pub use backbones::make_backbone;
 pub use budget::{MemoryPlan, plan_memory};
-pub use options::{BackboneKind, DEFAULT_STRIP_PIXELS, Mode, ReconstructOptions};
+pub use options::{
+    BackboneKind, DEFAULT_FUSE_REPROJ_PX, DEFAULT_STRIP_PIXELS, Mode, ReconstructOptions,
+};
 pub use progress::{NoProgress, Progress};
 pub use run::{
     CoarseCache, DEFAULT_MAPS_IN_MEMORY, MapSource, Prepared, Reconstruction, RefineCache,

@@ -104,10 +104,14 @@ pub struct ReconstructOptions {
     /// ([`retrofit_refine::polish_sparse`]; by default the other unrefined pixels are dropped);
     /// `None` keeps the coarse depth. Default on: on `synth --preset thin` at 2048×1365 it
     /// raises ETH3D accuracy at 2 cm from 0.89–0.90 to 0.96–0.97, and fountain-P11's points3D
-    /// recall, for about 1.7× the sparse mode's CPU (issue 13, `benchmarks/RESULTS.md`). Slanted
-    /// windows ([`retrofit_refine::PolishOptions::slanted`], off by default) add 2 points of
-    /// accuracy at 1 cm there but cost fountain-P11 0.001 of recall at 1 and 2 cm.
+    /// recall, for about 1.7× the sparse mode's CPU (issue 13, `benchmarks/RESULTS.md`). Its
+    /// slanted windows ([`retrofit_refine::PolishOptions::slanted`]) add 2 points of accuracy
+    /// at 1 cm there, and its edge limit (`edge_max_cost`) 0.5–0.7 more.
     pub polish: Option<retrofit_refine::PolishOptions>,
+    /// Fusion. The defaults are [`retrofit_fuse::FuseOptions`]'s but for a reprojection
+    /// tolerance of [`DEFAULT_FUSE_REPROJ_PX`] instead of 2 px: the forward–backward check then
+    /// drops the points that other views do not see at the same pixel, most of them the
+    /// depth-edge points that spill across an edge (issue 13, `benchmarks/RESULTS.md`).
     pub fuse: retrofit_fuse::FuseOptions,
     /// How many views' full-resolution grey images are held at once (the per-view stage reads
     /// grey only; colours are loaded where fusion or the kept maps need them); the others are
@@ -135,6 +139,12 @@ pub struct ReconstructOptions {
     pub gate: Option<retrofit_select::Gate>,
 }
 
+/// The pipeline's fusion reprojection tolerance in pixels ([`ReconstructOptions::fuse`]): on
+/// `synth --preset thin` at 2048×1365 (three seeds) it raises ETH3D accuracy from 0.924–0.929
+/// to 0.950–0.953 at 1 cm and from 0.973–0.976 to 0.982–0.984 at 2 cm, for 2.3 / 1.1 / 0.5
+/// points of completeness at 1 / 2 / 5 cm (issue 13, `benchmarks/RESULTS.md`).
+pub const DEFAULT_FUSE_REPROJ_PX: f64 = 0.75;
+
 /// Pixels of a band of the per-view stage by default ([`ReconstructOptions::strip_rows`]):
 /// about 180 MB of the polish's and the refiner's per-pixel lists at 24 MP
 /// (`retrofit_core::memory::BAND_BPP`).
@@ -160,7 +170,10 @@ impl Default for ReconstructOptions {
             fusion: retrofit_select::FusionMode::Gated,
             coarse_smooth_tolerance: None,
             polish: Some(retrofit_refine::PolishOptions::default()),
-            fuse: retrofit_fuse::FuseOptions::default(),
+            fuse: retrofit_fuse::FuseOptions {
+                max_reproj_error_px: DEFAULT_FUSE_REPROJ_PX,
+                ..retrofit_fuse::FuseOptions::default()
+            },
             images_in_memory: None,
             strip_rows: None,
             keep_maps: false,

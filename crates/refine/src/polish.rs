@@ -72,10 +72,10 @@ pub struct PolishOptions {
     /// [`polish_sparse`].
     pub drop_rejected: bool,
     /// Slanted support planes fitted to the coarse depth (see the module docs) instead of
-    /// fronto-parallel windows. Default off: on `synth --preset thin` at 2048×1365 it raises
+    /// fronto-parallel windows. Default on: on `synth --preset thin` at 2048×1365 it raises
     /// accuracy at 1 cm by 2 points on each of three seeds, and completeness, for about 1.1× the
-    /// sparse CPU of the fronto-parallel polish, but fountain-P11's points3D recall falls from
-    /// 0.901 / 0.962 to 0.900 / 0.961 at 1 / 2 cm (issue 13, `benchmarks/RESULTS.md`).
+    /// sparse CPU of the fronto-parallel polish; fountain-P11's points3D recall stays far above
+    /// the pre-polish default's (issue 13, `benchmarks/RESULTS.md`).
     pub slanted: bool,
     /// Slanted planes: slopes are rounded to multiples of this many lattice steps (of inverse
     /// depth) per full-resolution pixel, so that pixels with similar planes share warps; in
@@ -94,8 +94,10 @@ pub struct PolishOptions {
     /// depth more than `edge_tolerance` (relative) off another, or no valid depth, is an edge
     /// pixel; with `Some(c)` its polished depth is accepted only at a cost of at most `c` (a
     /// window straddling the edge matches the foreground's texture at a middling cost: the
-    /// "fattened" foreground). `Some(0.0)` rejects every edge pixel. `None` (default): edge
-    /// pixels are treated as the others. In [0, `max_cost`].
+    /// "fattened" foreground). `Some(0.0)` rejects every edge pixel; `None` (or `max_cost`):
+    /// edge pixels are treated as the others. Default `Some(0.2)`: with slanted planes it
+    /// raises accuracy by 0.5–0.7 points at every tolerance on three seeds of the thin scene
+    /// (issue 13, `benchmarks/RESULTS.md`). In [0, `max_cost`].
     pub edge_max_cost: Option<f32>,
     /// What makes a cell an edge cell for `edge_max_cost` (relative depth range of its 3×3
     /// neighbourhood) and for `edge_neighbours` (of its `(2n + 1)²` neighbourhood); > 0.
@@ -126,12 +128,12 @@ impl Default for PolishOptions {
             tile: 16,
             max_recentre: 2,
             drop_rejected: true,
-            slanted: false,
+            slanted: true,
             slope_quantum: 0.0625,
             max_slant_deg: 85.0,
             fit_tolerance: 1.0,
             keep_margin: None,
-            edge_max_cost: None,
+            edge_max_cost: Some(0.2),
             edge_tolerance: 0.05,
             edge_neighbours: 0,
         }

@@ -415,6 +415,7 @@ fn edge_limit_rejects_fattened_depths() {
     };
     let base = PolishOptions {
         slanted: false,
+        edge_max_cost: None,
         ..Default::default()
     };
     let plain = run_on(&s, &coarse, &pixels, &centres, &base).expect("polish");
@@ -510,6 +511,7 @@ fn edge_neighbours_recover_the_background_of_fattened_depths() {
     for slanted in [false, true] {
         let base = PolishOptions {
             slanted,
+            edge_max_cost: None,
             ..Default::default()
         };
         let plain = run_on(&s, &coarse, &pixels, &centres, &base).expect("polish");

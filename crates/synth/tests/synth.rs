@@ -148,7 +148,10 @@ fn scan_labels_match_an_independent_check() {
             let n = v3(l.normal);
             assert!((n.norm() - 1.0).abs() < 1e-5);
             // oriented towards the scanner
-            assert!(n.dot(&(origin - p)) > 0.0, "normal {n:?} faces away at {p:?}");
+            assert!(
+                n.dot(&(origin - p)) > 0.0,
+                "normal {n:?} faces away at {p:?}"
+            );
             if obj.kind.is_thin() {
                 // a point on a thin structure lies within its radius of its axis (and on the
                 // tessellated tube, not far inside)
@@ -168,7 +171,11 @@ fn scan_labels_match_an_independent_check() {
             let dir = scan.global_from_scan.rotation * (q / q.norm());
             let (_, tri) = brute_force_hit(scene, origin, dir).expect("hit");
             assert_eq!(scene.mesh.triangle_object[tri], l.primitive);
-            let cos = scene.mesh.triangle_normal(tri as u32).dot(&v3(l.normal)).abs();
+            let cos = scene
+                .mesh
+                .triangle_normal(tri as u32)
+                .dot(&v3(l.normal))
+                .abs();
             assert!(cos > 1.0 - 1e-6, "normal off by acos({cos})");
         }
     }

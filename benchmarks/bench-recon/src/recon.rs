@@ -303,10 +303,7 @@ fn read_gt(scene: &retrofit_io::eth3d::Eth3dScene) -> Result<Option<Gt>> {
         let cams: Vec<[f64; 3]> = scene
             .views()
             .iter()
-            .map(|i| {
-                let c = i.cam_from_world.inverse().translation;
-                [c.x, c.y, c.z]
-            })
+            .map(|i| i.center_in_world().into())
             .collect();
         Some(
             gt_labels(

@@ -77,7 +77,14 @@ fn is_word(s: &str) -> bool {
 
 /// Write `labels` to `path`, atomically. Names and kinds must be words without white space.
 pub fn write_scan_labels(path: &Path, labels: &ScanLabels) -> Result<()> {
-    for p in &labels.primitives {
+    for (i, p) in labels.primitives.iter().enumerate() {
+        if p.id as usize != i {
+            return Err(IoError::invalid(
+                path,
+                None,
+                format!("primitive {} has id {}: ids must be 0..N in order", i, p.id),
+            ));
+        }
         if !(is_word(&p.name) && is_word(&p.kind)) {
             return Err(IoError::invalid(
                 path,
@@ -103,11 +110,11 @@ pub fn write_scan_labels(path: &Path, labels: &ScanLabels) -> Result<()> {
             "# per primitive: id name kind thin diameter_m; per scan point: primitive nx ny nz (global frame)"
         )?;
         writeln!(w, "primitives {}", labels.primitives.len())?;
-        for (i, p) in labels.primitives.iter().enumerate() {
+        for p in &labels.primitives {
             let d = p
                 .diameter_m
                 .map_or_else(|| "-".to_string(), |d| d.to_string());
-            writeln!(w, "{i} {} {} {} {d}", p.name, p.kind, u8::from(p.thin))?;
+            writeln!(w, "{} {} {} {} {d}", p.id, p.name, p.kind, u8::from(p.thin))?;
         }
         for (name, pts) in &labels.scans {
             writeln!(w, "scan {name} {}", pts.len())?;
@@ -389,6 +396,14 @@ mod tests {
         let p = dir.path().join(SCAN_LABELS_FILE);
         let mut l = sample();
         l.primitives[0].name = "two words".into();
+        assert_eq!(
+            write_scan_labels(&p, &l).expect_err("must fail").kind(),
+            IoErrorKind::InvalidValue
+        );
+        assert!(!p.exists());
+        // ids out of order would silently relabel the points
+        let mut l = sample();
+        l.primitives[0].id = 5;
         assert_eq!(
             write_scan_labels(&p, &l).expect_err("must fail").kind(),
             IoErrorKind::InvalidValue

@@ -121,8 +121,8 @@ pub(crate) struct Scratch {
     /// Warped source patch and its validity (0 / 1); 0 outside the reference image.
     pub(crate) val: Vec<f32>,
     pub(crate) valid: Vec<f32>,
-    /// Horizontal window sums (b, b², a·b, valid).
-    pub(crate) hs: Vec<[f32; 4]>,
+    /// Horizontal window sums of b, b², a·b and valid, one plane each (`[plane][row][col]`).
+    pub(crate) hs: Vec<f32>,
     /// Per-pixel source costs of the current candidate, `[pixel][source]`.
     pub(crate) src: Vec<f32>,
     /// Aggregated costs `[pixel][candidate]`.
@@ -304,9 +304,10 @@ impl Refiner<'_> {
         // a full grid of horizontal sums pays off when the tile is dense; otherwise each pixel
         // sums its own rows (the same additions in the same order)
         let grid = ph * bw <= np * win;
+        let plane = bw * ph;
         if grid {
             sc.hs.clear();
-            sc.hs.resize(bw * ph, [0.0; 4]);
+            sc.hs.resize(4 * plane, 0.0);
         }
         sc.src.clear();
         sc.src.resize(np * ns, f32::NAN);
@@ -346,9 +347,41 @@ impl Refiner<'_> {
                     acc
                 };
                 if grid {
+                    // the same additions as `hsum`, in the same order, a row at a time (so
+                    // that they vectorise over the columns); the validity sums only where a
+                    // sample may be invalid
+                    let (h0, rest) = sc.hs.split_at_mut(plane);
+                    let (h1, rest) = rest.split_at_mut(plane);
+                    let (h2, h3) = rest.split_at_mut(plane);
                     for i in 0..ph {
-                        for j in 0..bw {
-                            sc.hs[i * bw + j] = hsum(i, j);
+                        let o = i * bw..(i + 1) * bw;
+                        let (s0, s1, s2) =
+                            (&mut h0[o.clone()], &mut h1[o.clone()], &mut h2[o.clone()]);
+                        s0.fill(0.0);
+                        s1.fill(0.0);
+                        s2.fill(0.0);
+                        for t in 0..win {
+                            let x = i * pw + t..i * pw + t + bw;
+                            for (((s0, s1), s2), (&b, &a)) in s0
+                                .iter_mut()
+                                .zip(s1.iter_mut())
+                                .zip(s2.iter_mut())
+                                .zip(val[x.clone()].iter().zip(&a[x.clone()]))
+                            {
+                                *s0 += b;
+                                *s1 += b * b;
+                                *s2 += a * b;
+                            }
+                        }
+                        if !all_valid {
+                            let s3 = &mut h3[o];
+                            s3.fill(0.0);
+                            for t in 0..win {
+                                let x = i * pw + t..i * pw + t + bw;
+                                for (s3, &v) in s3.iter_mut().zip(&valid[x]) {
+                                    *s3 += v;
+                                }
+                            }
                         }
                     }
                 }
@@ -357,7 +390,13 @@ impl Refiner<'_> {
                     let mut acc = [0.0f32; 4];
                     for t in 0..win {
                         let s = if grid {
-                            sc.hs[(iy + t) * bw + j]
+                            let x = (iy + t) * bw + j;
+                            [
+                                sc.hs[x],
+                                sc.hs[plane + x],
+                                sc.hs[2 * plane + x],
+                                if all_valid { 0.0 } else { sc.hs[3 * plane + x] },
+                            ]
                         } else {
                             hsum(iy + t, j)
                         };
@@ -383,6 +422,21 @@ impl Refiner<'_> {
                 sc.costs[pi * nc + ci] = mean_best_k(buf, self.opts.best_k);
             }
         }
+    }
+
+    /// Whether `pixels`' box (grown by half a window) holds more than four times the samples of
+    /// their own windows: then warping each window alone is cheaper than warping the box.
+    fn sparse(&self, pixels: &[(usize, usize)]) -> bool {
+        if pixels.len() < 2 {
+            return false;
+        }
+        let win = 2 * self.half + 1;
+        let (mut c0, mut c1, mut r0, mut r1) = (usize::MAX, 0, usize::MAX, 0);
+        for &(c, r) in pixels {
+            (c0, c1, r0, r1) = (c0.min(c), c1.max(c), r0.min(r), r1.max(r));
+        }
+        let area = (c1 - c0 + win) * (r1 - r0 + win);
+        area > 4 * pixels.len() * win * win
     }
 
     /// The per-pixel result from its costs over `cands` (sorted indices of `planes`) at the
@@ -511,11 +565,22 @@ impl Refiner<'_> {
                 gs.push(stats[p as usize]);
             }
             ks.extend(runs[g0..g1].iter().map(|r| entries[r.start].0));
-            self.costs(sc, &gp, &gs, &ks, planes);
             let nk = ks.len();
-            for (ki, r) in runs[g0..g1].iter().enumerate() {
-                for (pi, e) in entries[r.clone()].iter().enumerate() {
-                    out[e.2 as usize] = sc.costs[pi * nk + ki];
+            if self.sparse(&gp) {
+                // a few pixels scattered over a large box (the edge pixels' neighbour
+                // hypotheses): each warps its own window, not the box (the same bits)
+                for (pi, (&p, &st)) in gp.iter().zip(&gs).enumerate() {
+                    self.costs(sc, &[p], &[st], &ks, planes);
+                    for (ki, r) in runs[g0..g1].iter().enumerate() {
+                        out[entries[r.start + pi].2 as usize] = sc.costs[ki];
+                    }
+                }
+            } else {
+                self.costs(sc, &gp, &gs, &ks, planes);
+                for (ki, r) in runs[g0..g1].iter().enumerate() {
+                    for (pi, e) in entries[r.clone()].iter().enumerate() {
+                        out[e.2 as usize] = sc.costs[pi * nk + ki];
+                    }
                 }
             }
             g0 = g1;

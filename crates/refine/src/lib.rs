@@ -28,6 +28,13 @@
 //! are candidates), confidence = peak probability and entropy = normalised entropy of the
 //! softmax of `−cost / T` over the candidate set (`H / log |C|`), best cost.
 //!
+//! **Slanted planes** (`slanted`). The candidates above are fronto-parallel planes. With
+//! `slanted`, a pixel whose cell's 3×3 coarse neighbourhood fits a slanted plane (the polish's
+//! fit, [`PolishOptions::slanted`]) is then searched with windows warped by that plane, around
+//! the plane through its depth, and takes the slanted depth where it matches better (a lower
+//! cost at an interior minimum): PatchMatch's plane test for the refined pixels. Edges, holes
+//! and grazing planes keep the fronto-parallel result.
+//!
 //! **Tiled kernel.** All selected pixels of one low-resolution cell share the same candidate set,
 //! so per candidate plane and source view the cell's selected pixels share one warped patch (the
 //! bounding box of those pixels grown by half a window) and separable box sums over it. Cells are
@@ -97,6 +104,8 @@ pub struct RefineOutput {
     pub recentred: usize,
     /// Low-resolution cells (tiles) touched.
     pub cells: usize,
+    /// Pixels whose depth came from the slanted pass ([`RefineOptions::slanted`]).
+    pub slanted: usize,
 }
 
 pub(crate) fn check_view(what: &str, v: &RefineView) -> Result<(), RefineError> {
@@ -176,12 +185,16 @@ pub fn refine_sparse(
         wide_searched: results.iter().map(|r| r.1.wide).sum(),
         recentred: results.iter().map(|r| r.1.recentred).sum(),
         cells: groups.len(),
+        slanted: 0,
     };
     for (i, r) in results.into_iter().flat_map(|r| r.0) {
         out.depth[i] = r.depth;
         out.entropy[i] = r.entropy;
         out.confidence[i] = r.confidence;
         out.best_cost[i] = r.cost;
+    }
+    if opts.slanted {
+        out.slanted = polish::slanted_pass(&refiner, &mut out.depth, &mut out.best_cost);
     }
     Ok(out)
 }

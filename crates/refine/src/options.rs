@@ -45,6 +45,15 @@ pub struct RefineOptions {
     /// need the same candidate plane share one warped patch of it. Changes only the speed,
     /// never a result; 1..=8.
     pub tile_cells: usize,
+    /// Slanted support planes (issue 13's lever 1, as the polish's
+    /// [`crate::PolishOptions::slanted`]): after the fronto-parallel search, a pixel with a
+    /// result whose low-resolution cell's 3×3 coarse neighbourhood fits a slanted plane (a
+    /// non-zero rounded slope, not grazing; the polish's default slope quantum, grazing limit
+    /// and fit tolerance) is searched again with windows warped by that plane, ±one coarse step
+    /// around the plane through its depth (re-centred as above), and takes the slanted depth
+    /// and cost where that minimum is interior and costs less. Its entropy and confidence stay
+    /// those of the fronto-parallel candidates (the gate's inputs).
+    pub slanted: bool,
 }
 
 impl Default for RefineOptions {
@@ -63,6 +72,7 @@ impl Default for RefineOptions {
             temperature: 0.05,
             coarse_stride: 2,
             tile_cells: 2,
+            slanted: false,
         }
     }
 }

@@ -545,20 +545,7 @@ pub fn polish_sparse(
         })
         .flatten()
         .collect();
-    order.sort_unstable_by_key(|e| e.0);
-    let tiles: Vec<&[(Entry, Hypothesis)]> = order.chunk_by(|a, b| a.0.0 == b.0.0).collect();
-    let results: Vec<Vec<(usize, usize, PixelResult, bool)>> = tiles
-        .par_iter()
-        .map_init(Scratch::default, |sc, tile| {
-            // the pixels of one rounded slope share their warps
-            let mut groups: Vec<&(Entry, Hypothesis)> = tile.iter().collect();
-            groups.sort_by_key(|e| e.1.key);
-            groups
-                .chunk_by(|a, b| a.1.key == b.1.key)
-                .flat_map(|g| polish_group(&refiner, sc, g, opts))
-                .collect()
-        })
-        .collect();
+    let mut results = polish_tiles(&refiner, &mut order, opts);
     let n = input.selected.len();
     // the edge pixels' cost limit
     let edge: Vec<bool> = match opts.edge_max_cost {
@@ -590,8 +577,6 @@ pub fn polish_sparse(
     // per pixel, its own result unless a neighbour hypothesis' interior minimum costs less
     // (the results come by pixel, own first: each tile's are sorted back into hypothesis order)
     let mut chosen: Vec<Option<(usize, PixelResult, bool)>> = vec![None; n];
-    let mut results: Vec<(usize, usize, PixelResult, bool)> =
-        results.into_iter().flatten().collect();
     results.sort_unstable_by_key(|e| (e.0, e.1));
     for (i, j, res, kept) in results {
         match &mut chosen[i] {
@@ -626,6 +611,100 @@ pub fn polish_sparse(
         }
     }
     Ok(out)
+}
+
+/// Polishes the hypotheses `order` (sorted here by tile, then pixel), in parallel over tiles;
+/// within a tile the pixels of one rounded slope share their warps. The results of
+/// [`polish_group`], in no particular order.
+fn polish_tiles(
+    refiner: &Refiner,
+    order: &mut [(Entry, Hypothesis)],
+    opts: &PolishOptions,
+) -> Vec<(usize, usize, PixelResult, bool)> {
+    order.sort_unstable_by_key(|e| e.0);
+    let tiles: Vec<&[(Entry, Hypothesis)]> = order.chunk_by(|a, b| a.0.0 == b.0.0).collect();
+    let results: Vec<Vec<(usize, usize, PixelResult, bool)>> = tiles
+        .par_iter()
+        .map_init(Scratch::default, |sc, tile| {
+            let mut groups: Vec<&(Entry, Hypothesis)> = tile.iter().collect();
+            groups.sort_by_key(|e| e.1.key);
+            groups
+                .chunk_by(|a, b| a.1.key == b.1.key)
+                .flat_map(|g| polish_group(refiner, sc, g, opts))
+                .collect()
+        })
+        .collect();
+    results.into_iter().flatten().collect()
+}
+
+/// The refiner's slanted pass ([`RefineOptions::slanted`]) over its results `depth` and `cost`
+/// (per pixel of `refiner.input.selected`), in place. A pixel with a positive finite depth
+/// whose cell's fitted plane is slanted is searched in that plane's family on the refiner's
+/// lattice, ±`sub_steps` lattice steps (one coarse step) around the plane through its depth,
+/// re-centred at most `max_recentre` times where the minimum costs at most the wide-search
+/// threshold; an interior minimum that costs less than `cost[i]` replaces `depth[i]` and
+/// `cost[i]`. Returns how many were replaced. Per pixel, so independent of the tiling.
+pub(crate) fn slanted_pass(refiner: &Refiner, depth: &mut [f32], cost: &mut [f32]) -> usize {
+    let input = refiner.input;
+    let kopts = refiner.opts;
+    if input.coarse.depth.is_empty() {
+        return 0;
+    }
+    let polish = PolishOptions::default();
+    // the polish's slope quantum and fit tolerance, in coarse steps
+    let per_coarse = kopts.sub_steps as f64 / polish.sub_steps as f64;
+    let opts = PolishOptions {
+        radius: kopts.sub_steps,
+        window: kopts.window,
+        best_k: kopts.best_k,
+        max_cost: kopts.wide_search_threshold.clamp(f32::MIN_POSITIVE, 2.0),
+        max_recentre: kopts.max_recentre,
+        slope_quantum: (polish.slope_quantum * per_coarse).min(1.0),
+        keep_margin: None,
+        ..polish
+    };
+    let lattice = refiner.lattice;
+    let coarse_step = (lattice.step * lattice.sub as f64).abs();
+    let fits = fit_cell_planes(&input.coarse.depth, opts.fit_tolerance * coarse_step);
+    let reach = opts.radius as f64 * f64::from(opts.max_recentre as u32 + 1);
+    let t = opts.tile;
+    let mut order: Vec<(Entry, Hypothesis)> = input
+        .selected
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &(c, r))| {
+            let (c, r) = (c as usize, r as usize);
+            let z = f64::from(depth[i]);
+            if !(z.is_finite() && z > 0.0) {
+                return None;
+            }
+            let h = slanted_hypothesis(refiner, &fits, (c, r), cell_of(refiner, (c, r)), &opts)?;
+            if h.key == (0, 0) {
+                return None;
+            }
+            // the family's plane through the refined depth
+            let (x, y) = centre_of((c, r));
+            let p = h.planes;
+            let k = ((1.0 / z - p.slope.0 * x - p.slope.1 * y - p.rho0) / p.step + p.bias).round();
+            (k > reach && k + reach < p.len as f64).then(|| {
+                let h = Hypothesis {
+                    k: k as u32,
+                    centre: depth[i],
+                    ..h
+                };
+                (((r / t, c / t), (r, c), i, 0), h)
+            })
+        })
+        .collect();
+    let mut replaced = 0;
+    for (i, _, res, _) in polish_tiles(refiner, &mut order, &opts) {
+        if !res.at_window_end && res.cost.is_finite() && (cost[i].is_nan() || res.cost < cost[i]) {
+            depth[i] = res.depth;
+            cost[i] = res.cost;
+            replaced += 1;
+        }
+    }
+    replaced
 }
 
 /// Polishes the hypotheses of one tile that share a plane family; per hypothesis its pixel's

@@ -211,20 +211,6 @@ fn input_errors() {
     assert!(out.depth.iter().all(|d| d.is_nan()));
 }
 
-/// A plane whose normal is `deg` degrees from the optical axis, through (0, 0, 4).
-fn tilted(deg: f64) -> Scene {
-    let t = deg.to_radians();
-    let n = Vec3::new(t.sin(), 0.0, t.cos());
-    build(&[Plane {
-        n,
-        offset: n.dot(&Vec3::new(0.0, 0.0, 4.0)),
-        clip: None,
-        flat: None,
-        seed: 9,
-        scale: 0.04,
-    }])
-}
-
 /// The coarse depth snapped to the coarse planes, at low resolution and upsampled nearest.
 fn snapped(s: &Scene) -> (Map2<f32>, Map2<f32>) {
     let low = s.gt_low.map(|&z| quantize_off(z, 0.0));

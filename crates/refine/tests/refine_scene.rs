@@ -338,3 +338,148 @@ fn coarse_to_fine_matches_the_exhaustive_search() {
         assert!((rb - 0.25).abs() < 0.5 * fine, "pixel {i}: {db} vs GT 4");
     }
 }
+
+/// Errors in coarse plane steps of inverse depth (∞ where `depth` is not finite).
+fn step_errors(s: &Scene, selected: &[(u32, u32)], depth: &[f32]) -> Vec<f64> {
+    selected
+        .iter()
+        .zip(depth)
+        .map(|(&(c, r), &d)| {
+            let gt = 1.0 / f64::from(*s.gt.get(c as usize, r as usize));
+            let e = (1.0 / f64::from(d) - gt).abs() / rho_step();
+            if e.is_finite() { e } else { f64::INFINITY }
+        })
+        .collect()
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+#[test]
+fn slanted_planes_make_the_refiner_exact_on_a_steep_plane_at_any_tiling() {
+    let s = tilted(60.0);
+    let coarse = coarse_view(&s, s.gt_low.map(|&z| quantize(z)));
+    let selected: Vec<(u32, u32)> = (20..460u32)
+        .step_by(5)
+        .flat_map(|r| (20..620u32).step_by(4).map(move |c| (c, r)))
+        .filter(|&(c, r)| {
+            let z = f64::from(*s.gt.get(c as usize, r as usize));
+            z > NEAR && z < FAR
+        })
+        .collect();
+    assert!(selected.len() > 5000, "{}", selected.len());
+    let slanted = |tile_cells| RefineOptions {
+        slanted: true,
+        tile_cells,
+        ..Default::default()
+    };
+    let fronto = run(&s, &coarse, &selected, &RefineOptions::default()).expect("fronto");
+    let out = run(&s, &coarse, &selected, &slanted(2)).expect("slanted");
+    assert_eq!(fronto.slanted, 0);
+    let n = selected.len() as f64;
+    assert!(out.slanted as f64 > 0.5 * n, "{} of {n}", out.slanted);
+    // the gate's inputs are the fronto-parallel candidates'
+    assert_eq!(bits(&out.entropy), bits(&fronto.entropy));
+    assert_eq!(bits(&out.confidence), bits(&fronto.confidence));
+    // a slanted depth is taken only at a lower cost
+    for i in 0..selected.len() {
+        if out.depth[i].to_bits() != fronto.depth[i].to_bits() {
+            assert!(out.best_cost[i] < fronto.best_cost[i], "pixel {i}");
+        }
+    }
+    let (mut ef, mut es) = (
+        step_errors(&s, &selected, &fronto.depth),
+        step_errors(&s, &selected, &out.depth),
+    );
+    let within = |e: &[f64], t: f64| e.iter().filter(|x| **x < t).count() as f64 / n;
+    eprintln!(
+        "within 0.05 steps: fronto {:.3}, slanted {:.3}",
+        within(&ef, 0.05),
+        within(&es, 0.05)
+    );
+    ef.sort_by(f64::total_cmp);
+    es.sort_by(f64::total_cmp);
+    let (mf, ms) = (ef[ef.len() / 2], es[es.len() / 2]);
+    assert!(ms < 0.7 * mf, "median {ms} vs fronto {mf} coarse steps");
+    assert!(within(&es, 0.05) > within(&ef, 0.05) + 0.1);
+    // the same bits at any tiling, and for any subset of the pixels
+    for t in [1, 3] {
+        let tiled = run(&s, &coarse, &selected, &slanted(t)).expect("tiled");
+        assert_eq!(bits(&tiled.depth), bits(&out.depth), "tile {t}");
+        assert_eq!(bits(&tiled.best_cost), bits(&out.best_cost), "tile {t}");
+        assert_eq!(tiled.slanted, out.slanted);
+    }
+    let half: Vec<(u32, u32)> = selected.iter().copied().step_by(3).collect();
+    let sub = run(&s, &coarse, &half, &slanted(2)).expect("subset");
+    let whole: Vec<f32> = out.depth.iter().copied().step_by(3).collect();
+    assert_eq!(bits(&sub.depth), bits(&whole));
+}
+
+#[test]
+fn slanted_refiner_falls_back_to_fronto_parallel_at_edges_holes_and_grazing_planes() {
+    // two fronto-parallel planes: zero slopes, and degenerate fits across the edge; and the
+    // steep plane with holes in its coarse depth and a grazing limit its fits exceed
+    let edge = build(&edge_scene());
+    let q = edge.gt_low.map(|&z| quantize(z));
+    let coarse = coarse_view(&edge, fattened(&q, 2));
+    let selected: Vec<(u32, u32)> = (100..380u32)
+        .step_by(3)
+        .flat_map(|r| (200..320u32).map(move |c| (c, r)))
+        .collect();
+    let slanted = RefineOptions {
+        slanted: true,
+        ..Default::default()
+    };
+    let f = run(&edge, &coarse, &selected, &RefineOptions::default()).expect("fronto");
+    let o = run(&edge, &coarse, &selected, &slanted).expect("slanted");
+    assert_eq!(o.slanted, 0);
+    assert_eq!(bits(&o.depth), bits(&f.depth));
+
+    let s = tilted(60.0);
+    // every other 8×8 block of coarse cells has no depth (NaN): no cell next to one fits
+    let holes = Map2::from_fn(LW, LH, |c, r| {
+        if (c / 8 + r / 8) % 2 == 0 {
+            f32::NAN
+        } else {
+            quantize(*s.gt_low.get(c, r))
+        }
+    });
+    let coarse = coarse_view(&s, holes);
+    let selected: Vec<(u32, u32)> = (20..460u32)
+        .step_by(4)
+        .flat_map(|r| (20..620u32).step_by(4).map(move |c| (c, r)))
+        .collect();
+    let f = run(&s, &coarse, &selected, &RefineOptions::default()).expect("fronto");
+    let o = run(&s, &coarse, &selected, &slanted).expect("slanted");
+    assert!(o.slanted > 0);
+    let cell = |(c, r): (u32, u32)| (c as usize * LW / W, r as usize * LH / H);
+    let mut near_hole = 0;
+    for (i, &p) in selected.iter().enumerate() {
+        let (x, y) = cell(p);
+        let hole = (x.saturating_sub(1)..(x + 2).min(LW))
+            .any(|xx| (y.saturating_sub(1)..(y + 2).min(LH)).any(|yy| (xx / 8 + yy / 8) % 2 == 0));
+        if hole {
+            near_hole += 1;
+            assert_eq!(o.depth[i].to_bits(), f.depth[i].to_bits(), "pixel {p:?}");
+        }
+    }
+    assert!(near_hole > 1000, "{near_hole}");
+    // NaN gradients cannot arise from finite depths; a plane seen beyond the grazing limit
+    // (85°, the polish's) would fall back the same way: at 88° nothing is slanted
+    let grazing = tilted(88.0);
+    let coarse = coarse_view(&grazing, grazing.gt_low.map(|&z| quantize(z)));
+    let selected: Vec<(u32, u32)> = (20..460u32)
+        .step_by(6)
+        .flat_map(|r| (20..620u32).step_by(6).map(move |c| (c, r)))
+        .filter(|&(c, r)| {
+            let z = f64::from(*grazing.gt.get(c as usize, r as usize));
+            z > NEAR && z < FAR
+        })
+        .collect();
+    assert!(!selected.is_empty());
+    let f = run(&grazing, &coarse, &selected, &RefineOptions::default()).expect("fronto");
+    let o = run(&grazing, &coarse, &selected, &slanted).expect("slanted");
+    assert_eq!(o.slanted, 0);
+    assert_eq!(bits(&o.depth), bits(&f.depth));
+}

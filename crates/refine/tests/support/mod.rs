@@ -115,3 +115,17 @@ pub fn fattened(q: &Map2<f32>, cells: usize) -> Map2<f32> {
             .fold(f32::INFINITY, f32::min)
     })
 }
+
+/// One textured plane through (0, 0, 4 m), tilted `deg` degrees about the vertical axis.
+pub fn tilted(deg: f64) -> Scene {
+    let t = deg.to_radians();
+    let n = Vec3::new(t.sin(), 0.0, t.cos());
+    build(&[Plane {
+        n,
+        offset: n.dot(&Vec3::new(0.0, 0.0, 4.0)),
+        clip: None,
+        flat: None,
+        seed: 9,
+        scale: 0.04,
+    }])
+}

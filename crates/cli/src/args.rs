@@ -48,7 +48,8 @@ value_enum! {
         Sparse => Mode::Sparse,
         /// Backbone only, fused at the backbone's resolution.
         Coarse => Mode::Coarse,
-        /// The plane sweep at full resolution for every pixel (the baseline).
+        /// The plane sweep at full resolution for every pixel, each then polished as sparse
+        /// mode polishes its unrefined pixels (the baseline; --no-polish: the sweep alone).
         Dense => Mode::Dense,
     }
 }
@@ -122,9 +123,9 @@ pub enum BackboneArg {
     Oracle,
 }
 
-/// The polish's support planes (`--polish-planes`).
+/// The support planes of the ZNCC windows (`--polish-planes`, `--refine-planes`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum PolishPlanesArg {
+pub enum PlanesArg {
     /// Fronto-parallel ZNCC windows.
     Fronto,
     /// Windows warped by a plane fitted to the coarse depth around each pixel
@@ -218,6 +219,11 @@ pub struct RefineArgs {
     /// the warps of their common candidate planes (speed only, results are unchanged).
     #[arg(long, default_value_t = defaults().refine.tile_cells)]
     pub refine_tile: usize,
+    /// The sparse refiner's support planes: slanted also searches, after the fronto-parallel
+    /// search, the plane fitted to the coarse depth around each pixel and keeps the better
+    /// match [default: fronto].
+    #[arg(long, value_enum)]
+    pub refine_planes: Option<PlanesArg>,
     /// Upsample the unrefined coarse depth bilinearly in inverse depth where the four
     /// surrounding low-resolution depths agree to within this relative tolerance (nearest
     /// elsewhere), e.g. 0.06; default and 0: nearest everywhere.
@@ -226,7 +232,8 @@ pub struct RefineArgs {
     /// Do not polish the unrefined pixels (by default each is re-matched at full resolution
     /// over ±--polish-radius lattice steps, --polish-sub-steps per coarse plane, around its
     /// coarse depth, and kept where the minimum is inside the window and its cost is at most
-    /// --polish-max-cost, else dropped): the coarse depth as it is.
+    /// --polish-max-cost, else dropped): the coarse depth as it is. In --mode dense, every
+    /// pixel is polished around the full-resolution sweep's depth; this keeps the sweep's.
     #[arg(long)]
     pub no_polish: bool,
     /// Polish: lattice planes per coarse plane step [default: 2].
@@ -249,7 +256,7 @@ pub struct RefineArgs {
     pub polish_recentre: Option<usize>,
     /// Polish: the support planes of the ZNCC windows [default: slanted].
     #[arg(long, value_enum)]
-    pub polish_planes: Option<PolishPlanesArg>,
+    pub polish_planes: Option<PlanesArg>,
     /// Polish, slanted planes: slopes are rounded to multiples of this many lattice steps per
     /// pixel, so that pixels with similar planes share warps [default: 0.0625].
     #[arg(long)]
@@ -454,6 +461,9 @@ impl PipelineArgs {
         rf.wide_search_min_std = r.wide_search_min_std;
         rf.wide_stride = r.wide_stride;
         rf.tile_cells = r.refine_tile;
+        if let Some(planes) = r.refine_planes {
+            rf.slanted = planes == PlanesArg::Slanted;
+        }
         if let Some(t) = r.coarse_smooth {
             opts.coarse_smooth_tolerance = (t != 0.0).then_some(t);
         }
@@ -468,7 +478,7 @@ impl PipelineArgs {
             p.drop_rejected &= !r.polish_keep_rejected;
             p.max_recentre = r.polish_recentre.unwrap_or(p.max_recentre);
             if let Some(planes) = r.polish_planes {
-                p.slanted = planes == PolishPlanesArg::Slanted;
+                p.slanted = planes == PlanesArg::Slanted;
             }
             p.slope_quantum = r.polish_slope_quantum.unwrap_or(p.slope_quantum);
             p.max_slant_deg = r.polish_max_slant.unwrap_or(p.max_slant_deg);
@@ -572,6 +582,18 @@ mod tests {
         ] {
             assert!(parse(bad).is_err(), "{bad:?}");
         }
+    }
+
+    #[test]
+    fn refine_planes_flag_reaches_the_options_and_bad_values_are_rejected() {
+        let rf = |a: &[&str]| parse(a).map(|o| o.refine.slanted);
+        assert!(rf(&["--refine-planes", "slanted"]).expect("slanted"));
+        assert!(!rf(&["--refine-planes", "fronto"]).expect("fronto"));
+        assert_eq!(
+            rf(&[]).expect("defaults"),
+            ReconstructOptions::default().refine.slanted
+        );
+        assert!(parse(&["--refine-planes", "curved"]).is_err());
     }
 
     #[test]

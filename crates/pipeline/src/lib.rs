@@ -13,7 +13,9 @@
 //! 5. fuse every view into one cloud with a multi-view consistency check.
 //!
 //! `Mode::Coarse` stops after step 2; `Mode::Dense` replaces steps 2–4 by the same plane sweep at
-//! full resolution, the baseline the paper compares against.
+//! full resolution, the baseline the paper compares against, and polishes every pixel of it as
+//! step 4 polishes the unrefined pixels (the same slanted windows and acceptance, so that the
+//! baseline gets the default's support planes; `polish: None` keeps the sweep's depth).
 //!
 //! The views come through a `retrofit_core::ViewSource` (`retrofit-io`'s ETH3D scene, or one in
 //! memory), which loads a view's image when a stage needs it: a bounded number of views'

@@ -10,7 +10,8 @@ pub enum Mode {
     Sparse,
     /// Backbone only, fused at the backbone's resolution.
     Coarse,
-    /// The same plane sweep at full resolution for every pixel (the baseline).
+    /// The same plane sweep at full resolution for every pixel (the baseline), every pixel then
+    /// polished as sparse mode polishes its unrefined ones ([`ReconstructOptions::polish`]).
     Dense,
 }
 
@@ -100,7 +101,8 @@ pub struct ReconstructOptions {
     /// costs fountain-P11 1.5 points of points3D recall at 1 cm (issue 13, `benchmarks/RESULTS.md`).
     pub coarse_smooth_tolerance: Option<f64>,
     /// Sparse mode: re-match every unrefined pixel at full resolution over a few planes around
-    /// its coarse depth and keep the result where the minimum is clear
+    /// its coarse depth (dense mode: every pixel, around the sweep's depth) and keep the result
+    /// where the minimum is clear
     /// ([`retrofit_refine::polish_sparse`]; by default the other unrefined pixels are dropped);
     /// `None` keeps the coarse depth. Default on: on `synth --preset thin` at 2048×1365 it
     /// raises ETH3D accuracy at 2 cm from 0.89–0.90 to 0.96–0.97, and fountain-P11's points3D

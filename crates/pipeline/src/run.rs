@@ -760,7 +760,7 @@ fn per_view_stage(
         };
         let out = match (opts.mode, &sparse) {
             (Mode::Coarse, _) => coarse_view(v, prepared.rgb(i)?, &bv, opts.keep_maps),
-            (Mode::Dense, _) => dense_view(prepared, i, &bv, opts.keep_maps)?,
+            (Mode::Dense, _) => dense_view(prepared, i, &bv, opts, &mut pv.times)?,
             (Mode::Sparse, Some(stage)) => {
                 let out = stage.view(prepared, i, &bv, opts, cache, &mut pv.times)?;
                 progress.advance(1);
@@ -813,15 +813,56 @@ fn coarse_view(v: &Loaded<'_>, rgb: Map2<[u8; 3]>, bv: &BackboneView, keep_maps:
     }
 }
 
-/// Dense mode: the full-resolution sweep's maps as they are.
+/// Dense mode: the full-resolution sweep's maps, every pixel polished as sparse mode polishes
+/// its unrefined ones ([`ReconstructOptions::polish`]: slanted windows fitted to the sweep's
+/// own depth, the same acceptance; `None` keeps the sweep's depth as it is), so that the
+/// baseline gets the same support planes as the default.
 fn dense_view(
     prepared: &Prepared<'_>,
     i: usize,
     bv: &BackboneView,
-    keep_maps: bool,
+    opts: &ReconstructOptions,
+    times: &mut StageTimes,
 ) -> Result<ViewOut, PipelineError> {
     let v = &prepared.views[i];
-    let maps = match keep_maps {
+    let (w, h) = (v.camera.width as usize, v.camera.height as usize);
+    let mut depth = bv.depth.clone();
+    let sources = &prepared.sources[i];
+    if let Some(popts) = &opts.polish
+        && !sources.is_empty()
+    {
+        if (depth.width(), depth.height()) != (w, h) {
+            return Err(PipelineError::Internal(
+                "a dense prediction not at the output resolution",
+            ));
+        }
+        let t = Instant::now();
+        let grays = prepared.grays_with_sources(i, sources)?;
+        let rows = opts.strip_rows_for(w);
+        let (mut polished, mut accepted) = (0, 0);
+        for r0 in (0..h).step_by(rows) {
+            let band = Band {
+                rows: r0..(r0 + rows).min(h),
+                selected: &[],
+            };
+            let span = r0 * w..band.rows.end * w;
+            let (p, a) = polish_band(
+                prepared,
+                i,
+                bv,
+                &grays,
+                &band,
+                &mut depth.as_mut_slice()[span],
+                popts,
+                opts,
+            )?;
+            polished += p;
+            accepted += a;
+        }
+        tracing::debug!("{}: polished {accepted} of {polished} px", v.image.name);
+        times.refine_s += t.elapsed().as_secs_f64();
+    }
+    let maps = match opts.keep_maps {
         true => Some(view_maps(
             v,
             prepared.rgb(i)?,
@@ -829,13 +870,13 @@ fn dense_view(
             None,
             None,
             None,
-            bv.depth.clone(),
+            depth.clone(),
         )),
         false => None,
     };
     Ok(ViewOut {
         work: Work {
-            depth: bv.depth.clone(),
+            depth,
             confidence: bv.confidence.clone(),
             camera: bv.camera.clone(),
             colors_low: None,
@@ -1407,12 +1448,13 @@ fn refine_pixels(
         }
     })?;
     tracing::debug!(
-        "{}: refined {} px in {} cells; wide search {} px, re-centred {}",
+        "{}: refined {} px in {} cells; wide search {} px, re-centred {}, slanted {}",
         v.image.name,
         selected.len(),
         out.cells,
         out.wide_searched,
-        out.recentred
+        out.recentred,
+        out.slanted
     );
     Ok(out)
 }
@@ -1447,7 +1489,11 @@ fn refine_input<'v>(
             .collect(),
         coarse,
         depth_range: v.depth_range.or(opts.depth_range).unwrap_or((0.1, 100.0)),
-        num_coarse_planes: opts.plane_sweep.num_depths,
+        // the planes `coarse` was swept over
+        num_coarse_planes: match opts.mode {
+            Mode::Dense => opts.dense_num_depths,
+            _ => opts.plane_sweep.num_depths,
+        },
         selected,
     }
 }

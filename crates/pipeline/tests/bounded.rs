@@ -143,6 +143,47 @@ fn bands_of_any_height_give_the_bits_of_one_band() {
 }
 
 #[test]
+fn dense_mode_polishes_every_pixel_more_accurately_in_bands_of_any_height() {
+    let v = views(6);
+    let dense = ReconstructOptions {
+        mode: retrofit_pipeline::Mode::Dense,
+        dense_num_depths: 48,
+        ..small_opts()
+    };
+    let sweep_only = ReconstructOptions {
+        polish: None,
+        ..dense.clone()
+    };
+    let (polished, _) = run_in_bands(&v, &dense, Some(120));
+    let (swept, _) = run_in_bands(&v, &sweep_only, Some(120));
+    // the share of each run's pixels within 0.5 % of the GT depth, and how many have a depth
+    let names = v.scene.image_names();
+    let score = |maps: &[ViewBits]| {
+        let (mut good, mut finite, mut all) = (0usize, 0usize, 0usize);
+        for (name, depth, _) in maps {
+            let k = names.iter().position(|n| n == name).expect("a view");
+            for (d, gt) in depth.iter().zip(v.scene.gt_depth[k].as_slice()) {
+                let d = f32::from_bits(*d);
+                all += 1;
+                if d.is_finite() {
+                    finite += 1;
+                    good += usize::from((d / gt - 1.0).abs() < 0.005);
+                }
+            }
+        }
+        (good as f64 / finite as f64, finite as f64 / all as f64)
+    };
+    let ((ap, fp), (asw, fsw)) = (score(&polished), score(&swept));
+    eprintln!("within 0.5 %: polished {ap:.3} of {fp:.3} kept; sweep {asw:.3} of {fsw:.3}");
+    assert!(ap > asw + 0.05, "polished {ap} vs sweep {asw}");
+    assert!(fp < fsw && fp > 0.4, "kept {fp} vs {fsw}");
+    for rows in [None, Some(1), Some(13)] {
+        let (maps, _) = run_in_bands(&v, &dense, rows);
+        assert_eq!(maps, polished, "bands of {rows:?} rows");
+    }
+}
+
+#[test]
 fn a_band_of_no_rows_is_refused() {
     let opts = ReconstructOptions {
         strip_rows: Some(0),

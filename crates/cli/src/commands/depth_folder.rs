@@ -102,10 +102,8 @@ pub fn depth_options_json(a: &PipelineArgs) -> Value {
         "polish-max-cost": s(r.polish_max_cost),
         "polish-keep-rejected": r.polish_keep_rejected,
         "polish-recentre": s(r.polish_recentre),
-        "polish-planes": s(r.polish_planes.map(|p| match p {
-            crate::args::PolishPlanesArg::Fronto => "fronto",
-            crate::args::PolishPlanesArg::Slanted => "slanted",
-        })),
+        "refine-planes": s(r.refine_planes.map(planes_name)),
+        "polish-planes": s(r.polish_planes.map(planes_name)),
         "polish-slope-quantum": s(r.polish_slope_quantum),
         "polish-max-slant": s(r.polish_max_slant),
         "polish-fit-tolerance": s(r.polish_fit_tolerance),
@@ -121,6 +119,14 @@ pub fn depth_options_json(a: &PipelineArgs) -> Value {
         flags["onnx-provider"] = Value::String(b.onnx_provider.to_string());
     }
     flags
+}
+
+/// The value of `--polish-planes` / `--refine-planes`.
+fn planes_name(p: crate::args::PlanesArg) -> &'static str {
+    match p {
+        crate::args::PlanesArg::Fronto => "fronto",
+        crate::args::PlanesArg::Slanted => "slanted",
+    }
 }
 
 /// The pipeline flags of a folder's `options` (as [`depth_options_json`] wrote them), parsed

@@ -306,7 +306,7 @@ pub struct FuseArgs {
     #[arg(long)]
     pub fuse_max_depth_error: Option<f64>,
     /// A neighbour agrees with a seed when its point lands within this many pixels of the seed
-    /// pixel (default 0.75).
+    /// pixel (default 0.7).
     #[arg(long)]
     pub fuse_max_reproj_error: Option<f64>,
 }

@@ -67,7 +67,7 @@ pub struct FuseView<'a> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct FuseOptions {
     /// Maximum reprojection error (pixels of the seed view) of a neighbour's point. Default 2.0
-    /// (COLMAP's); the reconstruction pipeline uses 0.75 (`DEFAULT_FUSE_REPROJ_PX` of
+    /// (COLMAP's); the reconstruction pipeline uses 0.7 (`DEFAULT_FUSE_REPROJ_PX` of
     /// `retrofit-pipeline`), which drops the points spilled across depth edges.
     pub max_reproj_error_px: f64,
     /// Maximum relative depth difference `|z − d| / d` in the neighbour. Default 0.01.

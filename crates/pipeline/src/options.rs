@@ -143,9 +143,10 @@ pub struct ReconstructOptions {
 
 /// The pipeline's fusion reprojection tolerance in pixels ([`ReconstructOptions::fuse`]): on
 /// `synth --preset thin` at 2048×1365 (three seeds) it raises ETH3D accuracy from 0.924–0.929
-/// to 0.950–0.953 at 1 cm and from 0.973–0.976 to 0.982–0.984 at 2 cm, for 2.3 / 1.1 / 0.5
-/// points of completeness at 1 / 2 / 5 cm (issue 13, `benchmarks/RESULTS.md`).
-pub const DEFAULT_FUSE_REPROJ_PX: f64 = 0.75;
+/// to 0.952–0.955 at 1 cm and from 0.973–0.976 to 0.982–0.985 at 2 cm, for 2.5–2.6 / 1.1–1.3 /
+/// 0.5 points of completeness at 1 / 2 / 5 cm (issue 13, `benchmarks/RESULTS.md`; 0.75 px, the
+/// default before, left seed 3 at 0.94997 at 1 cm).
+pub const DEFAULT_FUSE_REPROJ_PX: f64 = 0.7;
 
 /// Pixels of a band of the per-view stage by default ([`ReconstructOptions::strip_rows`]):
 /// about 180 MB of the polish's and the refiner's per-pixel lists at 24 MP

@@ -37,7 +37,7 @@ pub struct Args {
     #[arg(long)]
     pub fuse_max_depth_error: Option<f64>,
     /// A neighbour agrees with a seed when its point lands within this many pixels of the seed
-    /// pixel (default 0.75).
+    /// pixel (default 0.7).
     #[arg(long)]
     pub fuse_max_reproj_error: Option<f64>,
     /// Fuse the views that are in the folder when some are missing (a warning lists them),

@@ -264,17 +264,70 @@ pub(crate) struct CellPlane {
     pub(crate) c: f64,
 }
 
-/// The plane fitted to the 3×3 cells around every cell of `depth` (`None` where degenerate:
-/// a neighbour outside the map or without a positive finite depth, or a residual above
-/// `tolerance` in inverse depth).
-pub(crate) fn fit_cell_planes(depth: &Map2<f32>, tolerance: f64) -> Vec<Option<CellPlane>> {
+/// Per-cell values of the cell rows `row0..row0 + cells.len() / width` of a low-resolution map
+/// (a band's rows only, so that a full-resolution "coarse" map, as dense mode's, is not worked
+/// whole for every band).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct CellRows<T> {
+    row0: usize,
+    width: usize,
+    cells: Vec<T>,
+}
+
+impl<T: Copy> CellRows<T> {
+    /// The value of cell `(x, y)`; `None` outside the rows held or the map.
+    pub(crate) fn get(&self, x: usize, y: usize) -> Option<T> {
+        if x >= self.width || y < self.row0 {
+            return None;
+        }
+        self.cells.get((y - self.row0) * self.width + x).copied()
+    }
+}
+
+/// The cell rows of the pixels `pixels` (full-resolution `(col, row)`), grown by `margin` rows
+/// and clamped to the map.
+fn cell_rows(refiner: &Refiner, pixels: &[(u32, u32)], margin: usize) -> std::ops::Range<usize> {
+    let lh = refiner.input.coarse.depth.height();
+    let rows = pixels
+        .iter()
+        .map(|&(c, r)| cell_of(refiner, (c as usize, r as usize)).1);
+    match (rows.clone().min(), rows.max()) {
+        (Some(lo), Some(hi)) => lo.saturating_sub(margin)..(hi + margin + 1).min(lh),
+        _ => 0..0,
+    }
+}
+
+/// [`fit_cell_planes`] of the refiner's coarse depth at `tolerance` coarse plane steps.
+fn coarse_fits(
+    refiner: &Refiner,
+    tolerance: f64,
+    rows: std::ops::Range<usize>,
+) -> CellRows<Option<CellPlane>> {
+    let lattice = refiner.lattice;
+    let coarse_step = (lattice.step * lattice.sub as f64).abs();
+    fit_cell_planes(&refiner.input.coarse.depth, tolerance * coarse_step, rows)
+}
+
+/// The plane fitted to the 3×3 cells around every cell of the rows `rows` of `depth` (`None`
+/// where degenerate: a neighbour outside the map or without a positive finite depth, or a
+/// residual above `tolerance` in inverse depth).
+pub(crate) fn fit_cell_planes(
+    depth: &Map2<f32>,
+    tolerance: f64,
+    rows: std::ops::Range<usize>,
+) -> CellRows<Option<CellPlane>> {
     let (lw, lh) = (depth.width(), depth.height());
-    let mut out = vec![None; lw * lh];
+    let rows = rows.start.min(lh)..rows.end.min(lh);
+    let mut out = CellRows {
+        row0: rows.start,
+        width: lw,
+        cells: vec![None; lw * rows.len()],
+    };
     if lw < 3 || lh < 3 {
         return out;
     }
     let mut rho = [0.0f64; 9];
-    for y in 1..lh - 1 {
+    for y in rows.start.max(1)..rows.end.min(lh - 1) {
         'cell: for x in 1..lw - 1 {
             for (i, r) in rho.iter_mut().enumerate() {
                 let z = f64::from(*depth.get(x + i % 3 - 1, y + i / 3 - 1));
@@ -301,20 +354,30 @@ pub(crate) fn fit_cell_planes(depth: &Map2<f32>, tolerance: f64) -> Vec<Option<C
                 m.max((r - (p.c + p.a * du + p.b * dv)).abs())
             });
             if worst <= tolerance {
-                out[y * lw + x] = Some(p);
+                out.cells[(y - out.row0) * lw + x] = Some(p);
             }
         }
     }
     out
 }
 
-/// Whether each cell of `depth` is an edge cell: a cell of its `(2n + 1)²` neighbourhood
-/// (clamped to the map) without a positive finite depth, or a depth range above `tolerance`
-/// (relative).
-pub(crate) fn edge_cells(depth: &Map2<f32>, tolerance: f64, n: usize) -> Vec<bool> {
+/// Whether each cell of the rows `rows` of `depth` is an edge cell: a cell of its `(2n + 1)²`
+/// neighbourhood (clamped to the map) without a positive finite depth, or a depth range above
+/// `tolerance` (relative).
+pub(crate) fn edge_cells(
+    depth: &Map2<f32>,
+    tolerance: f64,
+    n: usize,
+    rows: std::ops::Range<usize>,
+) -> CellRows<bool> {
     let (lw, lh) = (depth.width(), depth.height());
-    let mut out = vec![false; lw * lh];
-    for y in 0..lh {
+    let rows = rows.start.min(lh)..rows.end.min(lh);
+    let mut out = CellRows {
+        row0: rows.start,
+        width: lw,
+        cells: vec![false; lw * rows.len()],
+    };
+    for y in rows.clone() {
         for x in 0..lw {
             let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
             let mut hole = false;
@@ -328,7 +391,7 @@ pub(crate) fn edge_cells(depth: &Map2<f32>, tolerance: f64, n: usize) -> Vec<boo
                     hi = hi.max(z);
                 }
             }
-            out[y * lw + x] = hole || hi > lo * (1.0 + tolerance);
+            out.cells[(y - rows.start) * lw + x] = hole || hi > lo * (1.0 + tolerance);
         }
     }
     out
@@ -361,7 +424,7 @@ fn cell_of(refiner: &Refiner, (col, row): (usize, usize)) -> (usize, usize) {
 /// fronto-parallel window (no fit, grazing, an index out of range).
 fn slanted_hypothesis(
     refiner: &Refiner,
-    fits: &[Option<CellPlane>],
+    fits: &CellRows<Option<CellPlane>>,
     (col, row): (usize, usize),
     (cx, cy): (usize, usize),
     opts: &PolishOptions,
@@ -370,7 +433,7 @@ fn slanted_hypothesis(
     let (lw, lh) = (coarse.width(), coarse.height());
     let (sx, sy) = (lw as f64 / refiner.w as f64, lh as f64 / refiner.h as f64);
     let (x, y) = centre_of((col, row));
-    let p = fits[cy * lw + cx]?;
+    let p = fits.get(cx, cy)??;
     let (du, dv) = (x * sx - (cx as f64 + 0.5), y * sy - (cy as f64 + 0.5));
     let rho = p.c + p.a * du + p.b * dv;
     if !(rho.is_finite() && rho > 0.0) {
@@ -450,16 +513,17 @@ pub fn polish_sparse(
     let kopts = opts.kernel();
     let refiner = Refiner::new(input, &kopts)?;
     let lattice = refiner.lattice;
-    let fits = if opts.slanted && !input.coarse.depth.is_empty() {
-        let coarse_step = (lattice.step * lattice.sub as f64).abs();
-        fit_cell_planes(&input.coarse.depth, opts.fit_tolerance * coarse_step)
-    } else {
-        Vec::new()
+    // the cell rows of the pixels, and of their neighbours
+    let rows = cell_rows(&refiner, input.selected, opts.edge_neighbours);
+    let slanted = opts.slanted && !input.coarse.depth.is_empty();
+    let fits = match slanted {
+        true => coarse_fits(&refiner, opts.fit_tolerance, rows.clone()),
+        false => fit_cell_planes(&input.coarse.depth, 0.0, 0..0),
     };
     // a pixel without a usable centre depth is not polished, slanted or not
     let hypothesis = |i: usize, (c, r): (usize, usize)| -> Option<Hypothesis> {
         let k = lattice.index_of_depth(f64::from(centres[i]))?;
-        if !fits.is_empty()
+        if slanted
             && let Some(h) =
                 slanted_hypothesis(&refiner, &fits, (c, r), cell_of(&refiner, (c, r)), opts)
         {
@@ -474,23 +538,25 @@ pub fn polish_sparse(
     };
     // the edge pixels' neighbour hypotheses
     let nb_edge = if opts.edge_neighbours > 0 && !input.coarse.depth.is_empty() {
-        edge_cells(
+        let own = cell_rows(&refiner, input.selected, 0);
+        Some(edge_cells(
             &input.coarse.depth,
             opts.edge_tolerance,
             opts.edge_neighbours,
-        )
+            own,
+        ))
     } else {
-        Vec::new()
+        None
     };
     let neighbours = |(c, r): (usize, usize), own: &Hypothesis| -> Vec<Hypothesis> {
         let mut out = Vec::new();
-        if nb_edge.is_empty() {
+        let Some(nb_edge) = &nb_edge else {
             return out;
-        }
+        };
         let coarse = &input.coarse.depth;
         let (lw, lh) = (coarse.width(), coarse.height());
         let (cx, cy) = cell_of(&refiner, (c, r));
-        if !nb_edge[cy * lw + cx] {
+        if nb_edge.get(cx, cy) != Some(true) {
             return out;
         }
         let n = opts.edge_neighbours;
@@ -502,10 +568,9 @@ pub fn polish_sparse(
                 if (xx, yy) == (cx, cy) {
                     continue;
                 }
-                let h = if fits.is_empty() {
-                    None
-                } else {
-                    slanted_hypothesis(&refiner, &fits, (c, r), (xx, yy), opts)
+                let h = match slanted {
+                    true => slanted_hypothesis(&refiner, &fits, (c, r), (xx, yy), opts),
+                    false => None,
                 };
                 let h = h.or_else(|| {
                     let z = *coarse.get(xx, yy);
@@ -550,14 +615,14 @@ pub fn polish_sparse(
     // the edge pixels' cost limit
     let edge: Vec<bool> = match opts.edge_max_cost {
         Some(_) if !input.coarse.depth.is_empty() => {
-            let lw = input.coarse.depth.width();
-            let cells = edge_cells(&input.coarse.depth, opts.edge_tolerance, 1);
+            let own = cell_rows(&refiner, input.selected, 0);
+            let cells = edge_cells(&input.coarse.depth, opts.edge_tolerance, 1, own);
             input
                 .selected
                 .iter()
                 .map(|&(c, r)| {
                     let (cx, cy) = cell_of(&refiner, (c as usize, r as usize));
-                    cells[cy * lw + cx]
+                    cells.get(cx, cy).unwrap_or(false)
                 })
                 .collect()
         }
@@ -663,9 +728,11 @@ pub(crate) fn slanted_pass(refiner: &Refiner, depth: &mut [f32], cost: &mut [f32
         keep_margin: None,
         ..polish
     };
-    let lattice = refiner.lattice;
-    let coarse_step = (lattice.step * lattice.sub as f64).abs();
-    let fits = fit_cell_planes(&input.coarse.depth, opts.fit_tolerance * coarse_step);
+    let fits = coarse_fits(
+        refiner,
+        opts.fit_tolerance,
+        cell_rows(refiner, input.selected, 0),
+    );
     let reach = opts.radius as f64 * f64::from(opts.max_recentre as u32 + 1);
     let t = opts.tile;
     let mut order: Vec<(Entry, Hypothesis)> = input
@@ -883,8 +950,8 @@ mod tests {
         let (w, h) = (8usize, 6usize);
         let rho = |x: usize, y: usize| 0.25 + 0.01 * (x as f64 + 0.5) - 0.004 * (y as f64 + 0.5);
         let depth = Map2::from_fn(w, h, |x, y| (1.0 / rho(x, y)) as f32);
-        let fits = fit_cell_planes(&depth, 1e-4);
-        let p = fits[2 * w + 3].expect("a plane");
+        let fits = fit_cell_planes(&depth, 1e-4, 0..h);
+        let p = fits.get(3, 2).flatten().expect("a plane");
         assert!(
             (p.a - 0.01).abs() < 1e-6 && (p.b + 0.004).abs() < 1e-6,
             "{p:?}"
@@ -892,28 +959,61 @@ mod tests {
         assert!((p.c - rho(3, 2)).abs() < 1e-6);
         // the border cells have no full neighbourhood
         for (x, y) in [(0, 0), (0, 3), (7, 3), (4, 5)] {
-            assert_eq!(fits[y * w + x], None, "({x}, {y})");
+            assert_eq!(fits.get(x, y), Some(None), "({x}, {y})");
         }
         // a constant depth: a fronto-parallel plane
-        let flat = fit_cell_planes(&Map2::filled(w, h, 4.0), 1e-4);
-        let p = flat[2 * w + 3].expect("a plane");
+        let flat = fit_cell_planes(&Map2::filled(w, h, 4.0), 1e-4, 0..h);
+        let p = flat.get(3, 2).flatten().expect("a plane");
         assert_eq!((p.a, p.b), (0.0, 0.0));
         assert!((p.c - 0.25).abs() < 1e-12);
         // a NaN (or non-positive) depth makes the fits of its 3×3 neighbours degenerate
         let mut holes = depth.clone();
         *holes.get_mut(3, 2) = f32::NAN;
         *holes.get_mut(6, 4) = -1.0;
-        let fits = fit_cell_planes(&holes, 1e-4);
+        let fits = fit_cell_planes(&holes, 1e-4, 0..h);
         for (x, y) in [(2, 1), (3, 2), (4, 3), (5, 3), (6, 4)] {
-            assert_eq!(fits[y * w + x], None, "({x}, {y})");
+            assert_eq!(fits.get(x, y), Some(None), "({x}, {y})");
         }
-        assert!(fits[3 * w + 1].is_some());
+        assert!(fits.get(1, 3).flatten().is_some());
         // a depth step inside the neighbourhood: the residual is above the tolerance
         let step = Map2::from_fn(w, h, |x, _| if x < 4 { 3.0 } else { 5.0 });
-        let fits = fit_cell_planes(&step, 0.01);
-        assert_eq!(fits[2 * w + 3], None);
-        assert_eq!(fits[2 * w + 4], None);
-        assert!(fits[2 * w + 1].is_some() && fits[2 * w + 6].is_some());
+        let fits = fit_cell_planes(&step, 0.01, 0..h);
+        assert_eq!(fits.get(3, 2), Some(None));
+        assert_eq!(fits.get(4, 2), Some(None));
+        assert!(fits.get(1, 2).flatten().is_some() && fits.get(6, 2).flatten().is_some());
+    }
+
+    #[test]
+    fn cell_rows_hold_only_their_rows_and_equal_the_whole_map_there() {
+        let (w, h) = (8usize, 6usize);
+        let depth = Map2::from_fn(w, h, |x, y| {
+            3.0 + 0.1 * x as f32 + if y > 2 { 1.0 } else { 0.0 }
+        });
+        let (all_f, all_e) = (
+            fit_cell_planes(&depth, 0.05, 0..h),
+            edge_cells(&depth, 0.05, 1, 0..h),
+        );
+        let (part_f, part_e) = (
+            fit_cell_planes(&depth, 0.05, 2..4),
+            edge_cells(&depth, 0.05, 1, 2..4),
+        );
+        assert_eq!(part_f.cells.len(), 2 * w);
+        for y in 0..h {
+            for x in 0..w {
+                let inside = (2..4).contains(&y);
+                assert_eq!(
+                    part_f.get(x, y),
+                    inside.then(|| all_f.get(x, y).flatten()),
+                    "({x}, {y})"
+                );
+                assert_eq!(
+                    part_e.get(x, y),
+                    inside.then(|| all_e.get(x, y).unwrap_or(false))
+                );
+            }
+        }
+        // rows beyond the map are clamped
+        assert_eq!(fit_cell_planes(&depth, 0.05, 5..99).cells.len(), w);
     }
 
     #[test]
@@ -921,24 +1021,24 @@ mod tests {
         let (w, h) = (8usize, 6usize);
         // a 10 % step between columns 3 and 4
         let step = Map2::from_fn(w, h, |x, _| if x < 4 { 3.0 } else { 3.3 });
-        let e = edge_cells(&step, 0.05, 1);
+        let e = edge_cells(&step, 0.05, 1, 0..h);
         for y in 0..h {
             for x in 0..w {
-                assert_eq!(e[y * w + x], x == 3 || x == 4, "({x}, {y})");
+                assert_eq!(e.get(x, y), Some(x == 3 || x == 4), "({x}, {y})");
             }
         }
         // within the tolerance: no edge
-        assert!(edge_cells(&step, 0.2, 1).iter().all(|&b| !b));
+        assert!(edge_cells(&step, 0.2, 1, 0..h).cells.iter().all(|&b| !b));
         // a 5×5 neighbourhood marks two cells either side
-        let e = edge_cells(&step, 0.05, 2);
-        assert!((0..w).all(|x| e[x] == (2..=5).contains(&x)));
+        let e = edge_cells(&step, 0.05, 2, 0..h);
+        assert!((0..w).all(|x| e.get(x, 0) == Some((2..=5).contains(&x))));
         // a hole marks its 3×3 neighbourhood (clamped at the border)
         let mut holes = Map2::filled(w, h, 4.0f32);
         *holes.get_mut(0, 0) = f32::NAN;
-        let e = edge_cells(&holes, 0.05, 1);
+        let e = edge_cells(&holes, 0.05, 1, 0..h);
         let marked: Vec<(usize, usize)> = (0..h)
             .flat_map(|y| (0..w).map(move |x| (x, y)))
-            .filter(|&(x, y)| e[y * w + x])
+            .filter(|&(x, y)| e.get(x, y) == Some(true))
             .collect();
         assert_eq!(marked, vec![(0, 0), (1, 0), (0, 1), (1, 1)]);
     }

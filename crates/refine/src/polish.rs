@@ -284,15 +284,13 @@ impl<T: Copy> CellRows<T> {
     }
 }
 
-/// The cell rows of the pixels `pixels` (full-resolution `(col, row)`), grown by `margin` rows
-/// and clamped to the map.
-fn cell_rows(refiner: &Refiner, pixels: &[(u32, u32)], margin: usize) -> std::ops::Range<usize> {
-    let lh = refiner.input.coarse.depth.height();
+/// The cell rows of the pixels `pixels` (full-resolution `(col, row)`).
+fn cell_rows(refiner: &Refiner, pixels: &[(u32, u32)]) -> std::ops::Range<usize> {
     let rows = pixels
         .iter()
         .map(|&(c, r)| cell_of(refiner, (c as usize, r as usize)).1);
     match (rows.clone().min(), rows.max()) {
-        (Some(lo), Some(hi)) => lo.saturating_sub(margin)..(hi + margin + 1).min(lh),
+        (Some(lo), Some(hi)) => lo..hi + 1,
         _ => 0..0,
     }
 }
@@ -479,19 +477,29 @@ fn slanted_hypothesis(
         slope: (gx * q, gy * q),
         len: 1usize << 31,
     };
-    let k = ((rho - planes.slope.0 * x - planes.slope.1 * y - lattice.rho0) / lattice.step
-        + SLANT_BIAS)
-        .round();
-    let r = opts.radius as f64 * f64::from(opts.max_recentre as u32 + 1);
-    if !(k > r && k + r < planes.len as f64) {
-        return None;
-    }
+    let k = index_through(&planes, rho, (x, y), opts)?;
     Some(Hypothesis {
         key,
         planes,
-        k: k as u32,
+        k,
         centre,
     })
+}
+
+/// The index of the plane of the slanted family `planes` through the inverse depth `rho` at
+/// the continuous coordinate `(x, y)`, where the search from it (±`radius`, re-centred at most
+/// `max_recentre` times) stays inside the family; `None` elsewhere.
+fn index_through(
+    planes: &Planes,
+    rho: f64,
+    (x, y): (f64, f64),
+    opts: &PolishOptions,
+) -> Option<u32> {
+    let k = ((rho - planes.slope.0 * x - planes.slope.1 * y - planes.rho0) / planes.step
+        + planes.bias)
+        .round();
+    let r = opts.radius as f64 * f64::from(opts.max_recentre as u32 + 1);
+    (k > r && k + r < planes.len as f64).then_some(k as u32)
 }
 
 /// Polishes the depths `centres[i]` of the pixels `input.selected[i]` (see the module docs);
@@ -513,19 +521,20 @@ pub fn polish_sparse(
     let kopts = opts.kernel();
     let refiner = Refiner::new(input, &kopts)?;
     let lattice = refiner.lattice;
-    // the cell rows of the pixels, and of their neighbours
-    let rows = cell_rows(&refiner, input.selected, opts.edge_neighbours);
-    let slanted = opts.slanted && !input.coarse.depth.is_empty();
-    let fits = match slanted {
-        true => coarse_fits(&refiner, opts.fit_tolerance, rows.clone()),
-        false => fit_cell_planes(&input.coarse.depth, 0.0, 0..0),
-    };
+    // the cell rows of the pixels; the fits also cover their neighbours' rows
+    let own_rows = cell_rows(&refiner, input.selected);
+    let lh = input.coarse.depth.height();
+    let nb = opts.edge_neighbours;
+    let fits = (opts.slanted && !input.coarse.depth.is_empty()).then(|| {
+        let rows = own_rows.start.saturating_sub(nb)..(own_rows.end + nb).min(lh);
+        coarse_fits(&refiner, opts.fit_tolerance, rows)
+    });
     // a pixel without a usable centre depth is not polished, slanted or not
     let hypothesis = |i: usize, (c, r): (usize, usize)| -> Option<Hypothesis> {
         let k = lattice.index_of_depth(f64::from(centres[i]))?;
-        if slanted
+        if let Some(fits) = &fits
             && let Some(h) =
-                slanted_hypothesis(&refiner, &fits, (c, r), cell_of(&refiner, (c, r)), opts)
+                slanted_hypothesis(&refiner, fits, (c, r), cell_of(&refiner, (c, r)), opts)
         {
             return Some(h);
         }
@@ -537,17 +546,14 @@ pub fn polish_sparse(
         })
     };
     // the edge pixels' neighbour hypotheses
-    let nb_edge = if opts.edge_neighbours > 0 && !input.coarse.depth.is_empty() {
-        let own = cell_rows(&refiner, input.selected, 0);
-        Some(edge_cells(
+    let nb_edge = (nb > 0 && !input.coarse.depth.is_empty()).then(|| {
+        edge_cells(
             &input.coarse.depth,
             opts.edge_tolerance,
-            opts.edge_neighbours,
-            own,
-        ))
-    } else {
-        None
-    };
+            nb,
+            own_rows.clone(),
+        )
+    });
     let neighbours = |(c, r): (usize, usize), own: &Hypothesis| -> Vec<Hypothesis> {
         let mut out = Vec::new();
         let Some(nb_edge) = &nb_edge else {
@@ -559,19 +565,17 @@ pub fn polish_sparse(
         if nb_edge.get(cx, cy) != Some(true) {
             return out;
         }
-        let n = opts.edge_neighbours;
         let far = 2 * opts.radius;
         let index = |h: &Hypothesis| lattice.index_of_depth(f64::from(h.centre));
         let mut taken: Vec<usize> = index(own).into_iter().collect();
-        for yy in cy.saturating_sub(n)..(cy + n + 1).min(lh) {
-            for xx in cx.saturating_sub(n)..(cx + n + 1).min(lw) {
+        for yy in cy.saturating_sub(nb)..(cy + nb + 1).min(lh) {
+            for xx in cx.saturating_sub(nb)..(cx + nb + 1).min(lw) {
                 if (xx, yy) == (cx, cy) {
                     continue;
                 }
-                let h = match slanted {
-                    true => slanted_hypothesis(&refiner, &fits, (c, r), (xx, yy), opts),
-                    false => None,
-                };
+                let h = fits
+                    .as_ref()
+                    .and_then(|f| slanted_hypothesis(&refiner, f, (c, r), (xx, yy), opts));
                 let h = h.or_else(|| {
                     let z = *coarse.get(xx, yy);
                     lattice.index_of_depth(f64::from(z)).map(|k| Hypothesis {
@@ -615,8 +619,12 @@ pub fn polish_sparse(
     // the edge pixels' cost limit
     let edge: Vec<bool> = match opts.edge_max_cost {
         Some(_) if !input.coarse.depth.is_empty() => {
-            let own = cell_rows(&refiner, input.selected, 0);
-            let cells = edge_cells(&input.coarse.depth, opts.edge_tolerance, 1, own);
+            let cells = edge_cells(
+                &input.coarse.depth,
+                opts.edge_tolerance,
+                1,
+                own_rows.clone(),
+            );
             input
                 .selected
                 .iter()
@@ -731,9 +739,8 @@ pub(crate) fn slanted_pass(refiner: &Refiner, depth: &mut [f32], cost: &mut [f32
     let fits = coarse_fits(
         refiner,
         opts.fit_tolerance,
-        cell_rows(refiner, input.selected, 0),
+        cell_rows(refiner, input.selected),
     );
-    let reach = opts.radius as f64 * f64::from(opts.max_recentre as u32 + 1);
     let t = opts.tile;
     let mut order: Vec<(Entry, Hypothesis)> = input
         .selected
@@ -750,17 +757,13 @@ pub(crate) fn slanted_pass(refiner: &Refiner, depth: &mut [f32], cost: &mut [f32
                 return None;
             }
             // the family's plane through the refined depth
-            let (x, y) = centre_of((c, r));
-            let p = h.planes;
-            let k = ((1.0 / z - p.slope.0 * x - p.slope.1 * y - p.rho0) / p.step + p.bias).round();
-            (k > reach && k + reach < p.len as f64).then(|| {
-                let h = Hypothesis {
-                    k: k as u32,
-                    centre: depth[i],
-                    ..h
-                };
-                (((r / t, c / t), (r, c), i, 0), h)
-            })
+            let k = index_through(&h.planes, 1.0 / z, centre_of((c, r)), &opts)?;
+            let h = Hypothesis {
+                k,
+                centre: depth[i],
+                ..h
+            };
+            Some((((r / t, c / t), (r, c), i, 0), h))
         })
         .collect();
     let mut replaced = 0;

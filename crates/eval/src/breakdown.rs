@@ -211,55 +211,32 @@ mod tests {
             let a = deg.to_radians();
             [a.sin() as f32, 0.0, -(a.cos() as f32)]
         };
-        assert_eq!(
-            SurfaceClass::of(false, at(0.0), p, &cams),
-            SurfaceClass::Fronto
-        );
-        assert_eq!(
-            SurfaceClass::of(false, at(29.0), p, &cams),
-            SurfaceClass::Fronto
-        );
-        // either orientation of the normal
-        assert_eq!(
-            SurfaceClass::of(false, at(180.0 - 29.0), p, &cams),
-            SurfaceClass::Fronto
-        );
-        assert_eq!(
-            SurfaceClass::of(false, at(45.0), p, &cams),
-            SurfaceClass::Oblique
-        );
-        assert_eq!(
-            SurfaceClass::of(false, at(75.0), p, &cams),
-            SurfaceClass::Slanted
-        );
-        assert_eq!(
-            SurfaceClass::of(true, at(0.0), p, &cams),
-            SurfaceClass::Thin
-        );
-        assert_eq!(
-            SurfaceClass::of(false, [0.0; 3], p, &cams),
-            SurfaceClass::Slanted
-        );
-        assert_eq!(
-            SurfaceClass::of(false, at(0.0), p, &[]),
-            SurfaceClass::Slanted
-        );
-        // the nearest camera decides: from (10, 0, 0) at 26.6°, from the origin it would be 77°
-        let q = [9.0, 0.0, 2.0];
-        assert_eq!(
-            SurfaceClass::of(false, at(0.0), q, &cams),
-            SurfaceClass::Fronto
-        );
-        let q = [1.0, 0.0, 2.0];
-        assert_eq!(
-            SurfaceClass::of(false, at(0.0), q, &cams),
-            SurfaceClass::Fronto
-        );
-        let q = [4.0, 0.0, 2.0];
-        assert_eq!(
-            SurfaceClass::of(false, at(0.0), q, &cams),
-            SurfaceClass::Slanted
-        );
+        use SurfaceClass::*;
+        let none: &[[f64; 3]] = &[];
+        // (thin, normal, point, cameras, class)
+        let cases = [
+            (false, at(0.0), p, &cams[..], Fronto),
+            (false, at(29.0), p, &cams, Fronto),
+            // either orientation of the normal
+            (false, at(180.0 - 29.0), p, &cams, Fronto),
+            (false, at(45.0), p, &cams, Oblique),
+            (false, at(75.0), p, &cams, Slanted),
+            (true, at(0.0), p, &cams, Thin),
+            (false, [0.0; 3], p, &cams, Slanted),
+            (false, at(0.0), p, none, Slanted),
+            // the nearest camera decides: from (10, 0, 0) at 26.6°, from the origin it would be
+            // 77°
+            (false, at(0.0), [9.0, 0.0, 2.0], &cams, Fronto),
+            (false, at(0.0), [1.0, 0.0, 2.0], &cams, Fronto),
+            (false, at(0.0), [4.0, 0.0, 2.0], &cams, Slanted),
+        ];
+        for (thin, normal, point, cams, class) in cases {
+            assert_eq!(
+                SurfaceClass::of(thin, normal, point, cams),
+                class,
+                "{normal:?} at {point:?}"
+            );
+        }
     }
 
     #[test]

@@ -123,6 +123,9 @@ pub(crate) struct Scratch {
     pub(crate) valid: Vec<f32>,
     /// Horizontal window sums of b, b², a·b and valid, one plane each (`[plane][row][col]`).
     pub(crate) hs: Vec<f32>,
+    /// The window sums of the same four (the horizontal sums added over `win` rows), laid out
+    /// like `hs`.
+    pub(crate) vs: Vec<f32>,
     /// Per-pixel source costs of the current candidate, `[pixel][source]`.
     pub(crate) src: Vec<f32>,
     /// Aggregated costs `[pixel][candidate]`.
@@ -304,10 +307,21 @@ impl Refiner<'_> {
         // a full grid of horizontal sums pays off when the tile is dense; otherwise each pixel
         // sums its own rows (the same additions in the same order)
         let grid = ph * bw <= np * win;
-        let plane = bw * ph;
+        // the grid's sums are laid out like the patch (row stride `pw`), so that each plane is
+        // one long loop over the patch's rows end to end (`len` sums: every row's `bw` outputs,
+        // and between rows `pw - bw` unused ones); a loop per row would be mostly its scalar
+        // remainder, the polish's rows being a few pixels wide
+        let plane = pw * ph;
+        let len = (ph - 1) * pw + bw;
+        // the window sums start at the output rows (`bh` of them), with the same stride
+        let bh = rmax - rmin + 1;
+        let vplane = bh * pw;
+        let vlen = (bh - 1) * pw + bw;
         if grid {
             sc.hs.clear();
             sc.hs.resize(4 * plane, 0.0);
+            sc.vs.clear();
+            sc.vs.resize(4 * vplane, 0.0);
         }
         sc.src.clear();
         sc.src.resize(np * ns, f32::NAN);
@@ -347,64 +361,74 @@ impl Refiner<'_> {
                     acc
                 };
                 if grid {
-                    // the same additions as `hsum`, in the same order, a row at a time (so
-                    // that they vectorise over the columns); the validity sums only where a
-                    // sample may be invalid
+                    // the same additions as `hsum`, in the same order, over the whole patch at
+                    // once (so that they vectorise); the validity sums only where a sample may
+                    // be invalid
                     let (h0, rest) = sc.hs.split_at_mut(plane);
                     let (h1, rest) = rest.split_at_mut(plane);
                     let (h2, h3) = rest.split_at_mut(plane);
-                    for i in 0..ph {
-                        let o = i * bw..(i + 1) * bw;
-                        let (s0, s1, s2) =
-                            (&mut h0[o.clone()], &mut h1[o.clone()], &mut h2[o.clone()]);
-                        s0.fill(0.0);
-                        s1.fill(0.0);
-                        s2.fill(0.0);
+                    let (s0, s1, s2) = (&mut h0[..len], &mut h1[..len], &mut h2[..len]);
+                    s0.fill(0.0);
+                    s1.fill(0.0);
+                    s2.fill(0.0);
+                    for t in 0..win {
+                        let x = t..t + len;
+                        for (((s0, s1), s2), (&b, &a)) in s0
+                            .iter_mut()
+                            .zip(s1.iter_mut())
+                            .zip(s2.iter_mut())
+                            .zip(val[x.clone()].iter().zip(&a[x]))
+                        {
+                            *s0 += b;
+                            *s1 += b * b;
+                            *s2 += a * b;
+                        }
+                    }
+                    if !all_valid {
+                        let s3 = &mut h3[..len];
+                        s3.fill(0.0);
                         for t in 0..win {
-                            let x = i * pw + t..i * pw + t + bw;
-                            for (((s0, s1), s2), (&b, &a)) in s0
-                                .iter_mut()
-                                .zip(s1.iter_mut())
-                                .zip(s2.iter_mut())
-                                .zip(val[x.clone()].iter().zip(&a[x.clone()]))
-                            {
-                                *s0 += b;
-                                *s1 += b * b;
-                                *s2 += a * b;
+                            for (s3, &v) in s3.iter_mut().zip(&valid[t..t + len]) {
+                                *s3 += v;
                             }
                         }
-                        if !all_valid {
-                            let s3 = &mut h3[o];
-                            s3.fill(0.0);
-                            for t in 0..win {
-                                let x = i * pw + t..i * pw + t + bw;
-                                for (s3, &v) in s3.iter_mut().zip(&valid[x]) {
-                                    *s3 += v;
-                                }
+                    }
+                    // and the rows added as each pixel adds them, for all output positions at
+                    // once
+                    let planes = if all_valid { 3 } else { 4 };
+                    for q in 0..planes {
+                        let h = &sc.hs[q * plane..q * plane + len];
+                        let v = &mut sc.vs[q * vplane..q * vplane + vlen];
+                        v.fill(0.0);
+                        for t in 0..win {
+                            for (v, &h) in v.iter_mut().zip(&h[t * pw..t * pw + vlen]) {
+                                *v += h;
                             }
                         }
                     }
                 }
                 for (pi, (&(col, row), st)) in pixels.iter().zip(stats).enumerate() {
                     let (j, iy) = (col - cmin, row - rmin);
-                    let mut acc = [0.0f32; 4];
-                    for t in 0..win {
-                        let s = if grid {
-                            let x = (iy + t) * bw + j;
-                            [
-                                sc.hs[x],
-                                sc.hs[plane + x],
-                                sc.hs[2 * plane + x],
-                                if all_valid { 0.0 } else { sc.hs[3 * plane + x] },
-                            ]
-                        } else {
-                            hsum(iy + t, j)
-                        };
-                        acc[0] += s[0];
-                        acc[1] += s[1];
-                        acc[2] += s[2];
-                        acc[3] += s[3];
-                    }
+                    let acc = if grid {
+                        let x = iy * pw + j;
+                        let v = &sc.vs;
+                        [
+                            v[x],
+                            v[vplane + x],
+                            v[2 * vplane + x],
+                            if all_valid { 0.0 } else { v[3 * vplane + x] },
+                        ]
+                    } else {
+                        let mut acc = [0.0f32; 4];
+                        for t in 0..win {
+                            let s = hsum(iy + t, j);
+                            acc[0] += s[0];
+                            acc[1] += s[1];
+                            acc[2] += s[2];
+                            acc[3] += s[3];
+                        }
+                        acc
+                    };
                     sc.src[pi * ns + si] = if all_valid || acc[3] + 0.5 >= st.n {
                         1.0 - zncc_from_sums(st.n, st.sum, st.sum_sq, acc[0], acc[1], acc[2])
                     } else {

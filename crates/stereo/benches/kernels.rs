@@ -1,5 +1,5 @@
 //! Benchmarks of the shared kernels.
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use retrofit_core::nalgebra::UnitQuaternion;
 use retrofit_core::{Camera, Map2, Rigid3, Vec3};
 use retrofit_stereo::{FrontoParallelWarp, resize_area};
@@ -23,6 +23,29 @@ fn bench(c: &mut Criterion) {
     c.bench_function("warp_block 3072x32 (98k px)", |b| {
         b.iter(|| warp.warp_block(&img, 0.2, 0, 1000, w, h, w, &mut vals, &mut valid))
     });
+    // the refiner's and the polish's unit of work: a 16-pixel tile grown by a 7-pixel window's
+    // half, fronto-parallel and slanted
+    let pw = 22usize;
+    let mut g = c.benchmark_group("warp_patch 22x22");
+    g.throughput(Throughput::Elements((pw * pw) as u64));
+    for (name, slope) in [("fronto", (0.0, 0.0)), ("slanted", (4e-6, -2e-6))] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                warp.warp_patch(
+                    &img,
+                    black_box(slope),
+                    black_box(0.2),
+                    (1500, 1000),
+                    pw,
+                    (0, pw),
+                    (0, pw),
+                    &mut vals,
+                    &mut valid,
+                )
+            })
+        });
+    }
+    g.finish();
 }
 
 criterion_group!(benches, bench);

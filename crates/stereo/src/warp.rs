@@ -260,6 +260,8 @@ impl FrontoParallelWarp {
                 all &= h2 > 1e-6 && u >= 1.0 && w >= 1.0 && u <= wf - 1.0 && w <= hf - 1.0;
             }
         }
+        // the inside rows' chunk buffers, once per patch (the rows are short)
+        let mut chunk = Chunk::default();
         for i in i0..i1 {
             let base = row_base(origin.1 + i as isize);
             let vrow = &mut val[i * pw + j0..i * pw + j1];
@@ -268,18 +270,8 @@ impl FrontoParallelWarp {
             if all {
                 // every sample maps at least a pixel inside the source (corner test): the clamps of
                 // the general path below are no-ops, so this gives the same bits
-                for (j, (v, m)) in vrow.iter_mut().zip(mrow.iter_mut()).enumerate() {
-                    let (_, u, w) = at(base, cstart + j as f32);
-                    let (sx, sy) = (u - 0.5, w - 0.5);
-                    let (x0, y0) = (sx as usize, sy as usize);
-                    let (fx, fy) = (sx - x0 as f32, sy - y0 as f32);
-                    let r0 = y0 * sw + x0;
-                    let r1 = r0 + sw;
-                    let top = data[r0] + fx * (data[r0 + 1] - data[r0]);
-                    let bot = data[r1] + fx * (data[r1 + 1] - data[r1]);
-                    *v = top + fy * (bot - top);
-                    *m = 1.0;
-                }
+                inside_row(data, sw, base, (s0, s1, s2), cstart, vrow, &mut chunk);
+                mrow.fill(1.0);
                 continue;
             }
             for (j, (v, m)) in vrow.iter_mut().zip(mrow.iter_mut()).enumerate() {
@@ -297,6 +289,62 @@ impl FrontoParallelWarp {
             }
         }
         all
+    }
+}
+
+/// Samples of [`inside_row`] per chunk.
+const CHUNK: usize = 32;
+
+/// [`inside_row`]'s per-chunk map: the taps' top-left corners and the bilinear weights.
+#[derive(Default)]
+struct Chunk {
+    xs: [i32; CHUNK],
+    ys: [i32; CHUNK],
+    fxs: [f32; CHUNK],
+    fys: [f32; CHUNK],
+}
+
+/// One row of samples that all lie at least a pixel inside the source (`warp_patch`'s corner
+/// test): sample `j` is the bilinear value at the map of the reference column `cstart + j`,
+/// whose homogeneous source coordinates are `base + c · step`. In chunks: first the projective
+/// map and the bilinear weights of the chunk (branch-free, so they vectorise), then its taps;
+/// the same operations in the same order as one loop over both, so the same bits.
+#[inline]
+fn inside_row(
+    data: &[f32],
+    sw: usize,
+    base: (f32, f32, f32),
+    step: (f32, f32, f32),
+    cstart: f32,
+    out: &mut [f32],
+    ch: &mut Chunk,
+) {
+    for (k, out) in out.chunks_mut(CHUNK).enumerate() {
+        let j0 = k * CHUNK;
+        let n = out.len();
+        for j in 0..n {
+            // (j0 + j) < 2^31: through i32, which converts to f32 in vector registers, to the
+            // same value as from usize
+            let c = cstart + ((j0 + j) as i32) as f32;
+            let h2 = base.2 + c * step.2;
+            let inv = 1.0 / h2;
+            let sx = (base.0 + c * step.0) * inv - 0.5;
+            let sy = (base.1 + c * step.1) * inv - 0.5;
+            // sx, sy ≥ 0.5 here, so truncation is the floor
+            let (x0, y0) = (sx as i32, sy as i32);
+            ch.xs[j] = x0;
+            ch.ys[j] = y0;
+            ch.fxs[j] = sx - x0 as f32;
+            ch.fys[j] = sy - y0 as f32;
+        }
+        for (j, v) in out.iter_mut().enumerate() {
+            let r0 = ch.ys[j] as usize * sw + ch.xs[j] as usize;
+            let r1 = r0 + sw;
+            let (fx, fy) = (ch.fxs[j], ch.fys[j]);
+            let top = data[r0] + fx * (data[r0 + 1] - data[r0]);
+            let bot = data[r1] + fx * (data[r1 + 1] - data[r1]);
+            *v = top + fy * (bot - top);
+        }
     }
 }
 
@@ -457,6 +505,50 @@ mod tests {
             }
         }
         assert!(n_valid > 3000, "{n_valid}");
+    }
+
+    #[test]
+    fn warp_patch_samples_do_not_depend_on_the_patch() {
+        // a wide patch (several of the inside path's chunks) against one-pixel patches of each
+        // of its pixels, bit for bit; fronto-parallel and slanted, inside and across the border
+        let (rc, sc, rp, sp) = setup();
+        let src = Map2::from_fn(300, 200, |c, r| {
+            ((c as f32 * 0.13).sin() + (r as f32 * 0.07).cos()) * 0.5
+        });
+        let warp = FrontoParallelWarp::new(&rc, &rp, &sc, &sp);
+        let (pw, ph) = (150usize, 3usize);
+        for (slope, rho, origin, want_all) in [
+            ((0.0, 0.0), 0.25, (60isize, 100isize), true),
+            ((4e-4, -2.5e-4), 0.2, (60, 100), true),
+            ((0.0, 0.0), 0.25, (200, 100), false),
+        ] {
+            let mut val = vec![0.0f32; pw * ph];
+            let mut valid = vec![0.0f32; pw * ph];
+            let all = warp.warp_patch(
+                &src,
+                slope,
+                rho,
+                origin,
+                pw,
+                (0, ph),
+                (0, pw),
+                &mut val,
+                &mut valid,
+            );
+            assert_eq!(all, want_all);
+            let mut both = 0;
+            for i in 0..ph {
+                for j in 0..pw {
+                    let (mut v, mut m) = ([0.0f32], [0.0f32]);
+                    let o = (origin.0 + j as isize, origin.1 + i as isize);
+                    warp.warp_patch(&src, slope, rho, o, 1, (0, 1), (0, 1), &mut v, &mut m);
+                    assert_eq!(m[0], valid[i * pw + j], "({i}, {j})");
+                    assert_eq!(v[0].to_bits(), val[i * pw + j].to_bits(), "({i}, {j})");
+                    both += usize::from(m[0] == 1.0);
+                }
+            }
+            assert!(both > pw, "{both}");
+        }
     }
 
     #[test]

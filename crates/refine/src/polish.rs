@@ -49,6 +49,12 @@ use retrofit_core::Map2;
 /// input and the hypothesis' index among the pixel's (0: its own, then its neighbours').
 type Entry = ((usize, usize), (usize, usize), usize, usize);
 
+/// The [`Entry`] of the pixel `(col, row)` (index `i` in the input) in tiles of `tile` pixels,
+/// for its hypothesis `j`.
+fn entry(tile: usize, (col, row): (usize, usize), i: usize, j: usize) -> Entry {
+    ((row / tile, col / tile), (row, col), i, j)
+}
+
 /// Options of [`polish_sparse`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct PolishOptions {
@@ -605,9 +611,9 @@ pub fn polish_sparse(
         .filter_map(|(i, &(c, r))| {
             let (c, r) = (c as usize, r as usize);
             hypothesis(i, (c, r)).map(|h| {
-                let mut v = vec![(((r / t, c / t), (r, c), i, 0), h)];
+                let mut v = vec![(entry(t, (c, r), i, 0), h)];
                 for (j, x) in neighbours((c, r), &h).into_iter().enumerate() {
-                    v.push((((r / t, c / t), (r, c), i, j + 1), x));
+                    v.push((entry(t, (c, r), i, j + 1), x));
                 }
                 v
             })
@@ -763,7 +769,7 @@ pub(crate) fn slanted_pass(refiner: &Refiner, depth: &mut [f32], cost: &mut [f32
                 centre: depth[i],
                 ..h
             };
-            Some((((r / t, c / t), (r, c), i, 0), h))
+            Some((entry(t, (c, r), i, 0), h))
         })
         .collect();
     let mut replaced = 0;

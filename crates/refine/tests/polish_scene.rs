@@ -225,10 +225,6 @@ fn centres_of(up: &Map2<f32>, pixels: &[(u32, u32)]) -> Vec<f32> {
         .collect()
 }
 
-fn bits(v: &[f32]) -> Vec<u32> {
-    v.iter().map(|x| x.to_bits()).collect()
-}
-
 #[test]
 fn slanted_planes_recover_a_steep_plane_more_exactly_than_fronto_parallel_windows() {
     let s = tilted(60.0);

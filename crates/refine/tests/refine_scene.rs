@@ -352,22 +352,11 @@ fn step_errors(s: &Scene, selected: &[(u32, u32)], depth: &[f32]) -> Vec<f64> {
         .collect()
 }
 
-fn bits(v: &[f32]) -> Vec<u32> {
-    v.iter().map(|x| x.to_bits()).collect()
-}
-
 #[test]
 fn slanted_planes_make_the_refiner_exact_on_a_steep_plane_at_any_tiling() {
     let s = tilted(60.0);
     let coarse = coarse_view(&s, s.gt_low.map(|&z| quantize(z)));
-    let selected: Vec<(u32, u32)> = (20..460u32)
-        .step_by(5)
-        .flat_map(|r| (20..620u32).step_by(4).map(move |c| (c, r)))
-        .filter(|&(c, r)| {
-            let z = f64::from(*s.gt.get(c as usize, r as usize));
-            z > NEAR && z < FAR
-        })
-        .collect();
+    let selected = grid_in_range(&s, (4, 5));
     assert!(selected.len() > 5000, "{}", selected.len());
     let slanted = |tile_cells| RefineOptions {
         slanted: true,
@@ -469,14 +458,7 @@ fn slanted_refiner_falls_back_to_fronto_parallel_at_edges_holes_and_grazing_plan
     // (85°, the polish's) would fall back the same way: at 88° nothing is slanted
     let grazing = tilted(88.0);
     let coarse = coarse_view(&grazing, grazing.gt_low.map(|&z| quantize(z)));
-    let selected: Vec<(u32, u32)> = (20..460u32)
-        .step_by(6)
-        .flat_map(|r| (20..620u32).step_by(6).map(move |c| (c, r)))
-        .filter(|&(c, r)| {
-            let z = f64::from(*grazing.gt.get(c as usize, r as usize));
-            z > NEAR && z < FAR
-        })
-        .collect();
+    let selected = grid_in_range(&grazing, (6, 6));
     assert!(!selected.is_empty());
     let f = run(&grazing, &coarse, &selected, &RefineOptions::default()).expect("fronto");
     let o = run(&grazing, &coarse, &selected, &slanted).expect("slanted");

@@ -242,11 +242,7 @@ impl FrontoParallelWarp {
             let b = |k: usize| (a[k][0] * 0.5 + a[k][1] * y + a[k][2] + rho * self.b[k]) as f32;
             (b(0), b(1), b(2))
         };
-        let at = |base: (f32, f32, f32), c: f32| {
-            let h2 = base.2 + c * s2;
-            let inv = 1.0 / h2;
-            (h2, (base.0 + c * s0) * inv, (base.1 + c * s1) * inv)
-        };
+        let at = |base: (f32, f32, f32), c: f32| map_at(base, (s0, s1, s2), c);
         // corner test with a one-pixel margin (f32 rounding cannot cross it)
         let (cl, cr) = (
             (origin.0 + j0 as isize) as f32,
@@ -292,6 +288,16 @@ impl FrontoParallelWarp {
     }
 }
 
+/// `warp_patch`'s map of the reference column `c` of a row whose homogeneous source
+/// coordinates are `base + c · step`: the homogeneous depth and the continuous source
+/// coordinates.
+#[inline]
+fn map_at(base: (f32, f32, f32), step: (f32, f32, f32), c: f32) -> (f32, f32, f32) {
+    let h2 = base.2 + c * step.2;
+    let inv = 1.0 / h2;
+    (h2, (base.0 + c * step.0) * inv, (base.1 + c * step.1) * inv)
+}
+
 /// Samples of [`inside_row`] per chunk.
 const CHUNK: usize = 32;
 
@@ -325,11 +331,8 @@ fn inside_row(
         for j in 0..n {
             // (j0 + j) < 2^31: through i32, which converts to f32 in vector registers, to the
             // same value as from usize
-            let c = cstart + ((j0 + j) as i32) as f32;
-            let h2 = base.2 + c * step.2;
-            let inv = 1.0 / h2;
-            let sx = (base.0 + c * step.0) * inv - 0.5;
-            let sy = (base.1 + c * step.1) * inv - 0.5;
+            let (_, u, w) = map_at(base, step, cstart + ((j0 + j) as i32) as f32);
+            let (sx, sy) = (u - 0.5, w - 0.5);
             // sx, sy ≥ 0.5 here, so truncation is the floor
             let (x0, y0) = (sx as i32, sy as i32);
             ch.xs[j] = x0;
@@ -438,6 +441,13 @@ mod tests {
         (rc, sc, ref_pose, src_pose)
     }
 
+    /// A smooth textured source image of `setup()`'s source camera size.
+    fn source() -> Map2<f32> {
+        Map2::from_fn(300, 200, |c, r| {
+            ((c as f32 * 0.13).sin() + (r as f32 * 0.07).cos()) * 0.5
+        })
+    }
+
     #[test]
     fn homography_agrees_with_point_projection() {
         let (rc, sc, rp, sp) = setup();
@@ -476,9 +486,7 @@ mod tests {
     #[test]
     fn warp_block_matches_warp_bilinear() {
         let (rc, sc, rp, sp) = setup();
-        let src = Map2::from_fn(300, 200, |c, r| {
-            ((c as f32 * 0.13).sin() + (r as f32 * 0.07).cos()) * 0.5
-        });
+        let src = source();
         let warp = FrontoParallelWarp::new(&rc, &rp, &sc, &sp);
         let d = 4.0;
         let full = warp_bilinear(&src, &warp.homography(d), 320, 240);
@@ -512,9 +520,7 @@ mod tests {
         // a wide patch (several of the inside path's chunks) against one-pixel patches of each
         // of its pixels, bit for bit; fronto-parallel and slanted, inside and across the border
         let (rc, sc, rp, sp) = setup();
-        let src = Map2::from_fn(300, 200, |c, r| {
-            ((c as f32 * 0.13).sin() + (r as f32 * 0.07).cos()) * 0.5
-        });
+        let src = source();
         let warp = FrontoParallelWarp::new(&rc, &rp, &sc, &sp);
         let (pw, ph) = (150usize, 3usize);
         for (slope, rho, origin, want_all) in [
@@ -554,9 +560,7 @@ mod tests {
     #[test]
     fn warp_patch_is_the_plane_homography_with_and_without_slope() {
         let (rc, sc, rp, sp) = setup();
-        let src = Map2::from_fn(300, 200, |c, r| {
-            ((c as f32 * 0.13).sin() + (r as f32 * 0.07).cos()) * 0.5
-        });
+        let src = source();
         let warp = FrontoParallelWarp::new(&rc, &rp, &sc, &sp);
         let (pw, ph) = (24usize, 18usize);
         let origin = (140isize, 100isize);

@@ -129,3 +129,21 @@ pub fn tilted(deg: f64) -> Scene {
         scale: 0.04,
     }])
 }
+
+/// The bit patterns of `v`, to compare results exactly (NaN included).
+pub fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+/// The pixels on a grid of `step` (columns, rows) over the interior `[20, 620) × [20, 460)`
+/// whose GT depth lies inside the depth range.
+pub fn grid_in_range(s: &Scene, (step_c, step_r): (usize, usize)) -> Vec<(u32, u32)> {
+    (20..460u32)
+        .step_by(step_r)
+        .flat_map(|r| (20..620u32).step_by(step_c).map(move |c| (c, r)))
+        .filter(|&(c, r)| {
+            let z = f64::from(*s.gt.get(c as usize, r as usize));
+            z > NEAR && z < FAR
+        })
+        .collect()
+}

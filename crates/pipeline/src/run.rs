@@ -1384,14 +1384,16 @@ fn polish_band(
     for &(c, r) in band.selected {
         is_sel[(r as usize - r0) * w + c as usize] = true;
     }
-    let pixels: Vec<(u32, u32)> = band
-        .rows
-        .clone()
-        .flat_map(|r| (0..w).map(move |c| (c as u32, r as u32)))
-        .zip(&is_sel)
-        .filter(|(_, s)| !**s)
-        .map(|(p, _)| p)
-        .collect();
+    // (sized up front: growing a vector of millions of pixels copies it)
+    let mut pixels: Vec<(u32, u32)> = Vec::with_capacity(depth.len());
+    pixels.extend(
+        band.rows
+            .clone()
+            .flat_map(|r| (0..w).map(move |c| (c as u32, r as u32)))
+            .zip(&is_sel)
+            .filter(|(_, s)| !**s)
+            .map(|(p, _)| p),
+    );
     drop(is_sel);
     if pixels.is_empty() {
         return Ok((0, 0));

@@ -473,6 +473,43 @@ impl Refiner<'_> {
         planes: &Planes,
         at: (usize, usize),
     ) -> PixelResult {
+        let Some((best, mut res)) = self.minimum_at(costs, cands, planes, at) else {
+            return PixelResult::INVALID;
+        };
+        q.clear();
+        q.extend(costs.iter().map(|c| -c));
+        softmax_in_place(q, self.opts.temperature);
+        res.entropy = normalized_entropy(q);
+        res.confidence = q[best];
+        res
+    }
+
+    /// [`Self::decide`] without the softmax: the minimum, its depth and whether it lies at the
+    /// window's end, with `entropy` and `confidence` NaN (for the polish, which uses neither).
+    pub(crate) fn minimum(
+        &self,
+        costs: &[f32],
+        cands: &[u32],
+        planes: &Planes,
+        at: (usize, usize),
+    ) -> PixelResult {
+        self.minimum_at(costs, cands, planes, at)
+            .map_or(PixelResult::INVALID, |(_, res)| PixelResult {
+                entropy: f32::NAN,
+                confidence: f32::NAN,
+                ..res
+            })
+    }
+
+    /// The index of the best candidate in `cands` and the result without the softmax (`entropy`
+    /// and `confidence` as in [`PixelResult::INVALID`]); `None` without a finite cost.
+    fn minimum_at(
+        &self,
+        costs: &[f32],
+        cands: &[u32],
+        planes: &Planes,
+        at: (usize, usize),
+    ) -> Option<(usize, PixelResult)> {
         let mut best = usize::MAX;
         let mut best_c = f32::INFINITY;
         for (i, &c) in costs.iter().enumerate() {
@@ -482,7 +519,7 @@ impl Refiner<'_> {
             }
         }
         if best == usize::MAX {
-            return PixelResult::INVALID;
+            return None;
         }
         let k = cands[best];
         let mut off = 0.0f32;
@@ -493,26 +530,25 @@ impl Refiner<'_> {
         {
             off = parabola_offset(costs[best - 1], best_c, costs[best + 1]);
         }
-        q.clear();
-        q.extend(costs.iter().map(|c| -c));
-        softmax_in_place(q, self.opts.temperature);
         let rho = planes.rho_at(f64::from(k) + f64::from(off), centre_of(at));
         let has = |x: u32| cands.binary_search(&x).is_ok();
         let at_window_end =
             (k > 0 && !has(k - 1)) || ((k as usize) + 1 < planes.len && !has(k + 1));
-        PixelResult {
-            // a slanted plane may pass behind the camera at the pixel
-            depth: if rho > 0.0 {
-                (1.0 / rho) as f32
-            } else {
-                f32::NAN
+        Some((
+            best,
+            PixelResult {
+                // a slanted plane may pass behind the camera at the pixel
+                depth: if rho > 0.0 {
+                    (1.0 / rho) as f32
+                } else {
+                    f32::NAN
+                },
+                cost: best_c,
+                at_window_end,
+                k,
+                ..PixelResult::INVALID
             },
-            entropy: normalized_entropy(q),
-            confidence: q[best],
-            cost: best_c,
-            at_window_end,
-            k,
-        }
+        ))
     }
 
     /// The aggregated cost of every pixel at every candidate of its own list, aligned with

@@ -47,12 +47,13 @@ use retrofit_core::Map2;
 
 /// A pixel's hypothesis to polish: its tile `(row, col)`, its `(row, col)`, its index in the
 /// input and the hypothesis' index among the pixel's (0: its own, then its neighbours').
-type Entry = ((usize, usize), (usize, usize), usize, usize);
+type Entry = ((u32, u32), (u32, u32), u32, u32);
 
 /// The [`Entry`] of the pixel `(col, row)` (index `i` in the input) in tiles of `tile` pixels,
 /// for its hypothesis `j`.
 fn entry(tile: usize, (col, row): (usize, usize), i: usize, j: usize) -> Entry {
-    ((row / tile, col / tile), (row, col), i, j)
+    let u = |x: usize| x as u32;
+    ((u(row / tile), u(col / tile)), (u(row), u(col)), u(i), u(j))
 }
 
 /// Options of [`polish_sparse`].
@@ -401,14 +402,31 @@ pub(crate) fn edge_cells(
     out
 }
 
-/// A pixel's hypothesis: the rounded slope that keys its plane family (0 = fronto-parallel),
-/// the family and the pixel's centre index in it, and its centre depth.
+/// A pixel's hypothesis: the rounded slope that keys its plane family ((0, 0) =
+/// fronto-parallel; [`family`]), the pixel's centre index in the family, and its centre depth.
+/// (Small: a band holds millions of them.)
 #[derive(Debug, Clone, Copy)]
 struct Hypothesis {
     key: (i32, i32),
-    planes: Planes,
     k: u32,
     centre: f32,
+}
+
+/// The plane family of the rounded slope `key`: slopes in multiples of `quantum` lattice steps
+/// (of inverse depth) per full-resolution pixel; `(0, 0)` is the fronto-parallel lattice.
+fn family(refiner: &Refiner, key: (i32, i32), quantum: f64) -> Planes {
+    if key == (0, 0) {
+        return refiner.fronto;
+    }
+    let lattice = refiner.lattice;
+    let q = quantum * lattice.step;
+    Planes {
+        rho0: lattice.rho0,
+        step: lattice.step,
+        bias: SLANT_BIAS,
+        slope: (f64::from(key.0) * q, f64::from(key.1) * q),
+        len: 1usize << 31,
+    }
 }
 
 /// The low-resolution cell of the full-resolution pixel `(col, row)`.
@@ -471,25 +489,12 @@ fn slanted_hypothesis(
         let k = lattice.index_of_depth(f64::from(centre))?;
         return Some(Hypothesis {
             key,
-            planes: refiner.fronto,
             k: k as u32,
             centre,
         });
     }
-    let planes = Planes {
-        rho0: lattice.rho0,
-        step: lattice.step,
-        bias: SLANT_BIAS,
-        slope: (gx * q, gy * q),
-        len: 1usize << 31,
-    };
-    let k = index_through(&planes, rho, (x, y), opts)?;
-    Some(Hypothesis {
-        key,
-        planes,
-        k,
-        centre,
-    })
+    let k = index_through(&family(refiner, key, opts.slope_quantum), rho, (x, y), opts)?;
+    Some(Hypothesis { key, k, centre })
 }
 
 /// The index of the plane of the slanted family `planes` through the inverse depth `rho` at
@@ -546,7 +551,6 @@ pub fn polish_sparse(
         }
         Some(Hypothesis {
             key: (0, 0),
-            planes: refiner.fronto,
             k: k as u32,
             centre: centres[i],
         })
@@ -586,7 +590,6 @@ pub fn polish_sparse(
                     let z = *coarse.get(xx, yy);
                     lattice.index_of_depth(f64::from(z)).map(|k| Hypothesis {
                         key: (0, 0),
-                        planes: refiner.fronto,
                         k: k as u32,
                         centre: z,
                     })
@@ -604,22 +607,18 @@ pub fn polish_sparse(
     // pixels with a usable centre (and their neighbour hypotheses), by tile then row then
     // column
     let t = opts.tile;
-    let mut order: Vec<(Entry, Hypothesis)> = input
-        .selected
-        .iter()
-        .enumerate()
-        .filter_map(|(i, &(c, r))| {
-            let (c, r) = (c as usize, r as usize);
-            hypothesis(i, (c, r)).map(|h| {
-                let mut v = vec![(entry(t, (c, r), i, 0), h)];
-                for (j, x) in neighbours((c, r), &h).into_iter().enumerate() {
-                    v.push((entry(t, (c, r), i, j + 1), x));
-                }
-                v
-            })
-        })
-        .flatten()
-        .collect();
+    // (sized up front: a band holds millions of hypotheses, and growing the vector copies it)
+    let mut order: Vec<(Entry, Hypothesis)> = Vec::with_capacity(input.selected.len());
+    for (i, &(c, r)) in input.selected.iter().enumerate() {
+        let (c, r) = (c as usize, r as usize);
+        let Some(h) = hypothesis(i, (c, r)) else {
+            continue;
+        };
+        order.push((entry(t, (c, r), i, 0), h));
+        for (j, x) in neighbours((c, r), &h).into_iter().enumerate() {
+            order.push((entry(t, (c, r), i, j + 1), x));
+        }
+    }
     let mut results = polish_tiles(&refiner, &mut order, opts);
     let n = input.selected.len();
     // the edge pixels' cost limit
@@ -707,13 +706,18 @@ fn polish_tiles(
         .map_init(Scratch::default, |sc, tile| {
             let mut groups: Vec<&(Entry, Hypothesis)> = tile.iter().collect();
             groups.sort_by_key(|e| e.1.key);
-            groups
-                .chunk_by(|a, b| a.1.key == b.1.key)
-                .flat_map(|g| polish_group(refiner, sc, g, opts))
-                .collect()
+            let mut out = Vec::with_capacity(tile.len());
+            for g in groups.chunk_by(|a, b| a.1.key == b.1.key) {
+                out.extend(polish_group(refiner, sc, g, opts));
+            }
+            out
         })
         .collect();
-    results.into_iter().flatten().collect()
+    let mut out = Vec::with_capacity(order.len());
+    for r in results {
+        out.extend(r);
+    }
+    out
 }
 
 /// The refiner's slanted pass ([`RefineOptions::slanted`]) over its results `depth` and `cost`
@@ -763,7 +767,8 @@ pub(crate) fn slanted_pass(refiner: &Refiner, depth: &mut [f32], cost: &mut [f32
                 return None;
             }
             // the family's plane through the refined depth
-            let k = index_through(&h.planes, 1.0 / z, centre_of((c, r)), &opts)?;
+            let planes = family(refiner, h.key, opts.slope_quantum);
+            let k = index_through(&planes, 1.0 / z, centre_of((c, r)), &opts)?;
             let h = Hypothesis {
                 k,
                 centre: depth[i],
@@ -792,9 +797,12 @@ fn polish_group(
     group: &[&(Entry, Hypothesis)],
     opts: &PolishOptions,
 ) -> Vec<(usize, usize, PixelResult, bool)> {
-    let planes = group[0].1.planes;
+    let planes = family(refiner, group[0].1.key, opts.slope_quantum);
     let r = opts.radius;
-    let pixels: Vec<(usize, usize)> = group.iter().map(|e| (e.0.1.1, e.0.1.0)).collect();
+    let pixels: Vec<(usize, usize)> = group
+        .iter()
+        .map(|e| (e.0.1.1 as usize, e.0.1.0 as usize))
+        .collect();
     let stats: Vec<RefStats> = pixels
         .iter()
         .map(|&(c, r)| refiner.ref_stats(c, r))
@@ -814,7 +822,16 @@ fn polish_group(
             costs[lists.range(p)][(e.1.k - lo) as usize]
         })
         .collect();
-    let mut rs = refiner.decide_lists(sc, &pixels, &lists, &costs, &planes);
+    // the polish needs only the minimum (no softmax)
+    let mut rs: Vec<PixelResult> = (0..lists.len())
+        .map(|p| refiner.minimum(&costs[lists.range(p)], lists.get(p), &planes, pixels[p]))
+        .collect();
+    // per pixel the costs known so far: its first candidate and the costs of the consecutive
+    // candidates from it (a pixel's cost does not depend on the group, so a re-centred window
+    // takes the candidates it shares with the previous ones from here: the same bits)
+    let mut known: Vec<(u32, Vec<f32>)> = (0..group.len())
+        .map(|p| (lists.get(p)[0], costs[lists.range(p)].to_vec()))
+        .collect();
     // a minimum at the window's end: walk the window towards it (each pixel on its own, so the
     // result does not depend on the tile)
     for _ in 0..opts.max_recentre {
@@ -827,14 +844,45 @@ fn polish_group(
         if idx.is_empty() {
             break;
         }
-        let px: Vec<(usize, usize)> = idx.iter().map(|&i| pixels[i]).collect();
-        let st: Vec<RefStats> = idx.iter().map(|&i| stats[i]).collect();
         let wins: Vec<(u32, u32)> = idx
             .iter()
             .map(|&i| planes.window_around(rs[i].k, r))
             .collect();
-        let again = refiner.search_windows(sc, &px, &st, &wins, &planes);
-        for (&i, x) in idx.iter().zip(again) {
+        // the candidates of each new window not known yet, on either side of the known ones
+        let (mut px, mut st, mut missing, mut of) =
+            (Vec::new(), Vec::new(), Lists::default(), Vec::new());
+        for (&i, &(lo, hi)) in idx.iter().zip(&wins) {
+            let (klo, kc) = &known[i];
+            let khi = klo + kc.len() as u32 - 1;
+            let (below, above) = (lo..(*klo).max(lo), (khi + 1).max(lo)..hi + 1);
+            if below.is_empty() && above.is_empty() {
+                continue;
+            }
+            px.push(pixels[i]);
+            st.push(stats[i]);
+            missing.push(below.chain(above));
+            of.push(i);
+        }
+        let more = refiner.costs_lists(sc, &px, &st, &missing, &planes);
+        for (m, &i) in of.iter().enumerate() {
+            // the union of the known candidates and the window: consecutive (the window holds
+            // the old best, which is known)
+            let (klo, kc) = &known[i];
+            let ks = missing.get(m);
+            let lo = ks[0].min(*klo);
+            let hi = ks[ks.len() - 1].max(klo + kc.len() as u32 - 1);
+            let mut span = vec![f32::NAN; (hi - lo + 1) as usize];
+            span[(klo - lo) as usize..][..kc.len()].copy_from_slice(kc);
+            for (&k, &c) in ks.iter().zip(&more[missing.range(m)]) {
+                span[(k - lo) as usize] = c;
+            }
+            known[i] = (lo, span);
+        }
+        for (&i, &(lo, hi)) in idx.iter().zip(&wins) {
+            let (klo, kc) = &known[i];
+            let cands: Vec<u32> = (lo..=hi).collect();
+            let c = &kc[(lo - klo) as usize..=(hi - klo) as usize];
+            let x = refiner.minimum(c, &cands, &planes, pixels[i]);
             // the window around the old best holds it, so the new best is as good or better;
             // the same plane is now an interior minimum (with its parabola), and the walk
             // stops there
@@ -859,7 +907,7 @@ fn polish_group(
             if keep {
                 res.depth = e.1.centre;
             }
-            (e.0.2, e.0.3, res, keep)
+            (e.0.2 as usize, e.0.3 as usize, res, keep)
         })
         .collect()
 }

@@ -283,8 +283,8 @@ pub struct RefineArgs {
     #[arg(long)]
     pub polish_edge_tolerance: Option<f64>,
     /// Polish: a depth-edge pixel (its cell's (2N+1)² coarse depths differ by more than the edge
-    /// tolerance) also searches its neighbour cells' depths and planes within N cells and keeps
-    /// the best match; 0 searches its own only, 0..=2 [default: 0].
+    /// tolerance) also searches its neighbour cells' depths and planes within N cells that lie
+    /// behind its own and keeps the best match; 0 searches its own only, 0..=2 [default: 1].
     #[arg(long, value_name = "N")]
     pub polish_edge_neighbours: Option<usize>,
 }

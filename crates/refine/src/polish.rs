@@ -31,10 +31,12 @@
 //!
 //! **Depth edges** (`edge_neighbours`). The search around the pixel's own depth never reaches
 //! the background where the coarse depth is "fattened" (the foreground's depth spilled over
-//! it). With `n > 0`, a pixel whose cell's `(2n + 1)²` neighbourhood is a depth edge also
-//! searches its neighbour cells' hypotheses (each cell's plane extended to the pixel, or its
-//! coarse depth), those more than a window apart, and keeps the lowest cost: PatchMatch's
-//! propagation in its simplest form.
+//! it). With `n > 0` (default 1), a pixel whose cell's `(2n + 1)²` neighbourhood is a depth
+//! edge also searches its neighbour cells' hypotheses that lie behind its own (each cell's
+//! plane extended to the pixel, or its coarse depth), those more than a window apart, and keeps
+//! the lowest cost: PatchMatch's propagation in its simplest form, in the one direction that
+//! fattening needs (a window straddling an edge matches the nearer surface's texture, so the
+//! coarse depth errs towards the foreground).
 //!
 //! As in the refiner, a pixel's result depends only on the pixel, its centre depth, its cell's
 //! neighbourhood of the coarse depth and the sources, not on the tile or on which other pixels
@@ -111,16 +113,18 @@ pub struct PolishOptions {
     pub edge_tolerance: f64,
     /// Depth edges: `n > 0` gives an edge pixel (its cell's `(2n + 1)²` coarse neighbourhood
     /// is an edge in the sense of `edge_tolerance`) its neighbour cells' hypotheses too: each
-    /// such cell's fitted plane (slanted, where not degenerate) or coarse depth, taken where
-    /// its lattice index is more than a window (`2 · radius` steps) from the pixel's own and the
-    /// ones already taken, is searched ±`radius` like the pixel's own, and the pixel keeps the
-    /// lowest cost of the interior minima. Where the coarse depth is "fattened" (the
-    /// foreground's depth spills over the background), the background's depth is then a
-    /// candidate, and the full-resolution window, mostly on the pixel's side of the edge,
-    /// prefers it. 0 (default) searches the pixel's own hypothesis only; 0..=2. On `synth
-    /// --preset thin` at 2048×1365, 2 with slanted planes and `edge_max_cost` 0.2 raises
-    /// completeness, accuracy and F1 by 0.5–0.8 points at 1 / 2 / 5 cm on each of three seeds, for
-    /// 1.4–1.6× the sparse CPU (issue 13, `benchmarks/RESULTS.md`).
+    /// such cell's fitted plane (slanted, where not degenerate) or coarse depth, taken where it
+    /// lies behind the pixel's own hypothesis (a deeper centre depth) and its lattice index is
+    /// more than a window (`2 · radius` steps) from the pixel's own and the ones already taken,
+    /// is searched ±`radius` like the pixel's own, and the pixel keeps the lowest cost of the
+    /// interior minima. Where the coarse depth is "fattened" (the foreground's depth spills over
+    /// the background), the background's depth is then a candidate, and the full-resolution
+    /// window, mostly on the pixel's side of the edge, prefers it. 0 searches the pixel's own
+    /// hypothesis only; 0..=2. Default 1: on `synth --preset thin` at 2048×1365 it raises
+    /// completeness by 0.4–0.7 points and F1 @2 cm by 0.3 points on each of three seeds (above
+    /// the full-resolution dense sweep's), for about 1.1× the CPU of the whole run; the
+    /// hypotheses in front of the pixel's own, searched too until 2026-12-24, cost as much
+    /// again and only lowered accuracy (issue 13, `benchmarks/RESULTS.md`).
     pub edge_neighbours: usize,
 }
 
@@ -142,7 +146,7 @@ impl Default for PolishOptions {
             keep_margin: None,
             edge_max_cost: Some(0.2),
             edge_tolerance: 0.05,
-            edge_neighbours: 0,
+            edge_neighbours: 1,
         }
     }
 }
@@ -594,7 +598,10 @@ pub fn polish_sparse(
                         centre: z,
                     })
                 });
-                let Some(h) = h else { continue };
+                // only the surfaces behind the pixel's own: the fattened foreground hides them
+                let Some(h) = h.filter(|h| h.centre > own.centre) else {
+                    continue;
+                };
                 let Some(k) = index(&h) else { continue };
                 if taken.iter().all(|&t| t.abs_diff(k) > far) {
                     taken.push(k);

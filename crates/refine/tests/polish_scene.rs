@@ -395,9 +395,11 @@ fn edge_limit_rejects_fattened_depths() {
             .count();
         (acc, bad)
     };
+    // the limit alone (the edge neighbours change the depths it judges)
     let base = PolishOptions {
         slanted: false,
         edge_max_cost: None,
+        edge_neighbours: 0,
         ..Default::default()
     };
     let plain = run_on(&s, &coarse, &pixels, &centres, &base).expect("polish");
@@ -494,6 +496,7 @@ fn edge_neighbours_recover_the_background_of_fattened_depths() {
         let base = PolishOptions {
             slanted,
             edge_max_cost: None,
+            edge_neighbours: 0,
             ..Default::default()
         };
         let plain = run_on(&s, &coarse, &pixels, &centres, &base).expect("polish");
@@ -530,6 +533,39 @@ fn edge_neighbours_recover_the_background_of_fattened_depths() {
         eprintln!("slanted {slanted}: {all_plain} / {off_plain} → {got:?}");
         assert!(got[0].0 > 900 && got[1].0 > 1800, "{got:?}");
         assert!(got[1].2 < 400, "{got:?}");
+    }
+}
+
+/// Only the surfaces behind a pixel's own are its neighbours' hypotheses: the pixels that start
+/// on the background next to the fattened foreground (edge pixels, with the foreground in their
+/// neighbourhood) search nothing more, the same bits as without neighbours; those that start on
+/// the foreground search the background.
+#[test]
+fn edge_neighbours_search_only_behind_the_pixel() {
+    let (s, coarse, pixels, centres) = fattened_edge(2);
+    let (back, front): (Vec<usize>, Vec<usize>) =
+        (0..pixels.len()).partition(|&i| centres[i] > 4.0);
+    assert!(!back.is_empty() && !front.is_empty());
+    for slanted in [false, true] {
+        let opts = |n| PolishOptions {
+            slanted,
+            edge_neighbours: n,
+            ..Default::default()
+        };
+        let pick = |idx: &[usize]| -> (Vec<(u32, u32)>, Vec<f32>) {
+            idx.iter().map(|&i| (pixels[i], centres[i])).unzip()
+        };
+        let (bp, bc) = pick(&back);
+        let none = run_on(&s, &coarse, &bp, &bc, &opts(0)).expect("polish");
+        for n in [1, 2] {
+            let o = run_on(&s, &coarse, &bp, &bc, &opts(n)).expect("polish");
+            assert!(o.edge > 0, "the background next to the edge is an edge");
+            assert_eq!(o.neighbour_hypotheses, 0, "slanted {slanted}, n {n}");
+            assert_eq!(bits(&o.depth), bits(&none.depth));
+        }
+        let (fp, fc) = pick(&front);
+        let o = run_on(&s, &coarse, &fp, &fc, &opts(1)).expect("polish");
+        assert!(o.neighbour_hypotheses > 0 && o.from_neighbours > 0);
     }
 }
 

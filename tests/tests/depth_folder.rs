@@ -349,8 +349,10 @@ fn a_run_killed_during_the_views_or_the_fusion_resumes_to_the_same_bits() {
     ok(&mut reconstruct_via(&scene, &d, &out));
     assert_same(&one, &out);
 
-    // killed during the fusion of a complete folder (nothing else is left to do), at growing
-    // delays until one kill lands before the end
+    // killed during the fusion of a complete folder (nothing else is left to do), at shorter
+    // and shorter delays until one kill lands before the PLY is in place; a kill after its
+    // final rename (the process still exiting, as happens on a loaded machine) leaves the
+    // complete cloud
     std::fs::remove_file(&out).expect("remove");
     let mut killed = false;
     for delay_ms in [200u64, 100, 50, 20, 5, 0] {
@@ -359,17 +361,23 @@ fn a_run_killed_during_the_views_or_the_fusion_resumes_to_the_same_bits() {
             .spawn()
             .expect("spawn");
         std::thread::sleep(Duration::from_millis(delay_ms));
-        if child.try_wait().expect("wait").is_none() {
+        let running = child.try_wait().expect("wait").is_none();
+        if running {
             child.kill().expect("SIGKILL");
-            let _ = child.wait();
+        }
+        let _ = child.wait();
+        if running && !out.exists() {
             killed = true;
             break;
         }
-        let _ = child.wait();
+        assert!(out.exists(), "a fusion that ended left no PLY");
+        assert_same(&one, &out);
         std::fs::remove_file(&out).expect("remove");
     }
-    assert!(killed, "fusion always ended before the kill");
-    assert!(!out.exists(), "a killed fusion left a PLY");
+    assert!(
+        killed,
+        "fusion always ended (or had its PLY in place) before the kill"
+    );
     ok(&mut reconstruct_via(&scene, &d, &out));
     assert_same(&one, &out);
 }

@@ -485,7 +485,8 @@ impl Refiner<'_> {
     }
 
     /// [`Self::decide`] without the softmax: the minimum, its depth and whether it lies at the
-    /// window's end, with `entropy` and `confidence` NaN (for the polish, which uses neither).
+    /// window's end; `entropy` and `confidence` are not computed (those of
+    /// [`PixelResult::INVALID`]), the polish using neither.
     pub(crate) fn minimum(
         &self,
         costs: &[f32],
@@ -494,11 +495,7 @@ impl Refiner<'_> {
         at: (usize, usize),
     ) -> PixelResult {
         self.minimum_at(costs, cands, planes, at)
-            .map_or(PixelResult::INVALID, |(_, res)| PixelResult {
-                entropy: f32::NAN,
-                confidence: f32::NAN,
-                ..res
-            })
+            .map_or(PixelResult::INVALID, |(_, res)| res)
     }
 
     /// The index of the best candidate in `cands` and the result without the softmax (`entropy`

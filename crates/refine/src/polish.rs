@@ -839,6 +839,7 @@ fn polish_group(
     let mut known: Vec<(u32, Vec<f32>)> = (0..group.len())
         .map(|p| (lists.get(p)[0], costs[lists.range(p)].to_vec()))
         .collect();
+    let mut cands = Vec::new();
     // a minimum at the window's end: walk the window towards it (each pixel on its own, so the
     // result does not depend on the tile)
     for _ in 0..opts.max_recentre {
@@ -887,7 +888,8 @@ fn polish_group(
         }
         for (&i, &(lo, hi)) in idx.iter().zip(&wins) {
             let (klo, kc) = &known[i];
-            let cands: Vec<u32> = (lo..=hi).collect();
+            cands.clear();
+            cands.extend(lo..=hi);
             let c = &kc[(lo - klo) as usize..=(hi - klo) as usize];
             let x = refiner.minimum(c, &cands, &planes, pixels[i]);
             // the window around the old best holds it, so the new best is as good or better;

@@ -448,6 +448,31 @@ mod tests {
         })
     }
 
+    /// `warp_patch` over a whole `pw × ph` patch at `origin`: (all valid, samples, validity).
+    fn whole_patch(
+        warp: &FrontoParallelWarp,
+        src: &Map2<f32>,
+        slope: (f64, f64),
+        rho: f64,
+        origin: (isize, isize),
+        (pw, ph): (usize, usize),
+    ) -> (bool, Vec<f32>, Vec<f32>) {
+        let mut val = vec![0.0f32; pw * ph];
+        let mut valid = vec![0.0f32; pw * ph];
+        let all = warp.warp_patch(
+            src,
+            slope,
+            rho,
+            origin,
+            pw,
+            (0, ph),
+            (0, pw),
+            &mut val,
+            &mut valid,
+        );
+        (all, val, valid)
+    }
+
     #[test]
     fn homography_agrees_with_point_projection() {
         let (rc, sc, rp, sp) = setup();
@@ -528,19 +553,7 @@ mod tests {
             ((4e-4, -2.5e-4), 0.2, (60, 100), true),
             ((0.0, 0.0), 0.25, (200, 100), false),
         ] {
-            let mut val = vec![0.0f32; pw * ph];
-            let mut valid = vec![0.0f32; pw * ph];
-            let all = warp.warp_patch(
-                &src,
-                slope,
-                rho,
-                origin,
-                pw,
-                (0, ph),
-                (0, pw),
-                &mut val,
-                &mut valid,
-            );
+            let (all, val, valid) = whole_patch(&warp, &src, slope, rho, origin, (pw, ph));
             assert_eq!(all, want_all);
             let mut both = 0;
             for i in 0..ph {
@@ -564,22 +577,8 @@ mod tests {
         let warp = FrontoParallelWarp::new(&rc, &rp, &sc, &sp);
         let (pw, ph) = (24usize, 18usize);
         let origin = (140isize, 100isize);
-        let patch = |slope: (f64, f64), rho: f64| {
-            let mut val = vec![0.0f32; pw * ph];
-            let mut valid = vec![0.0f32; pw * ph];
-            let all = warp.warp_patch(
-                &src,
-                slope,
-                rho,
-                origin,
-                pw,
-                (0, ph),
-                (0, pw),
-                &mut val,
-                &mut valid,
-            );
-            (all, val, valid)
-        };
+        let patch =
+            |slope: (f64, f64), rho: f64| whole_patch(&warp, &src, slope, rho, origin, (pw, ph));
         // the largest difference from the full-image warp by the plane's homography A + b mᵀ
         let worst_against_homography = |(gx, gy, rho): (f64, f64, f64)| {
             let (all, v, m) = patch((gx, gy), rho);

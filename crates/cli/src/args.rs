@@ -287,6 +287,21 @@ pub struct RefineArgs {
     /// behind its own and keeps the best match; 0 searches its own only, 0..=2 [default: 1].
     #[arg(long, value_name = "N")]
     pub polish_edge_neighbours: Option<usize>,
+    /// Polish: a pixel left without depth is polished once more around the depth of its nearest
+    /// pixel within N px that lies in front of its coarse depth by more than the edge tolerance
+    /// (a thin structure that the coarse depth missed); 0 turns this fill off, 0..=8
+    /// [default: 3].
+    #[arg(long, value_name = "N")]
+    pub polish_fill_radius: Option<usize>,
+    /// Polish: rounds of the fill, each from the depths the round before left, 1..=4
+    /// [default: 2].
+    #[arg(long, value_name = "N")]
+    pub polish_fill_rounds: Option<usize>,
+    /// Polish: the fill's cost limit for a pixel beside a structure's edge rather than between
+    /// two of its depths (those have the edge limit); 0 fills only the pixels between two
+    /// [default: 0.1].
+    #[arg(long)]
+    pub polish_fill_extend_max_cost: Option<f32>,
 }
 
 /// Fusion options (`--fusion`, `--voxel`).
@@ -487,6 +502,9 @@ impl PipelineArgs {
             p.edge_max_cost = r.polish_edge_max_cost.or(p.edge_max_cost);
             p.edge_tolerance = r.polish_edge_tolerance.unwrap_or(p.edge_tolerance);
             p.edge_neighbours = r.polish_edge_neighbours.unwrap_or(p.edge_neighbours);
+            p.fill_radius = r.polish_fill_radius.unwrap_or(p.fill_radius);
+            p.fill_rounds = r.polish_fill_rounds.unwrap_or(p.fill_rounds);
+            p.fill_extend_max_cost = r.polish_fill_extend_max_cost.or(p.fill_extend_max_cost);
         }
         opts.fuse.voxel_size = f.voxel.or(opts.fuse.voxel_size);
         if let Some(n) = f.min_consistent_views {
@@ -544,6 +562,12 @@ mod tests {
             "0.1",
             "--polish-edge-neighbours",
             "2",
+            "--polish-fill-radius",
+            "5",
+            "--polish-fill-rounds",
+            "3",
+            "--polish-fill-extend-max-cost",
+            "0.05",
         ])
         .expect("slanted");
         let p = o.polish.expect("polish on");
@@ -560,6 +584,10 @@ mod tests {
         assert_eq!(
             (p.edge_max_cost, p.edge_tolerance, p.edge_neighbours),
             (Some(0.2), 0.1, 2)
+        );
+        assert_eq!(
+            (p.fill_radius, p.fill_rounds, p.fill_extend_max_cost),
+            (5, 3, Some(0.05))
         );
         let p = parse(&["--polish-planes", "fronto"])
             .expect("fronto")
@@ -579,6 +607,11 @@ mod tests {
             &["--polish-edge-max-cost", "0.6"],
             &["--polish-edge-max-cost", "-1"],
             &["--polish-edge-tolerance", "0"],
+            &["--polish-fill-radius", "9"],
+            &["--polish-fill-rounds", "0"],
+            &["--polish-fill-rounds", "5"],
+            &["--polish-fill-extend-max-cost", "0.6"],
+            &["--polish-fill-extend-max-cost", "-0.1"],
         ] {
             assert!(parse(bad).is_err(), "{bad:?}");
         }

@@ -108,7 +108,9 @@ pub struct ReconstructOptions {
     /// raises ETH3D accuracy at 2 cm from 0.89–0.90 to 0.96–0.97, and fountain-P11's points3D
     /// recall, for about 1.7× the sparse mode's CPU (issue 13, `benchmarks/RESULTS.md`). Its
     /// slanted windows ([`retrofit_refine::PolishOptions::slanted`]) add 2 points of accuracy
-    /// at 1 cm there, and its edge limit (`edge_max_cost`) 0.5–0.7 more.
+    /// at 1 cm there, and its edge limit (`edge_max_cost`) 0.5–0.7 more. After a view's bands,
+    /// its fill ([`retrofit_refine::PolishOptions::fill_radius`]) polishes the pixels left
+    /// without depth around their in-front neighbours' depths (the thin structures).
     pub polish: Option<retrofit_refine::PolishOptions>,
     /// Fusion. The defaults are [`retrofit_fuse::FuseOptions`]'s but for a reprojection
     /// tolerance of [`DEFAULT_FUSE_REPROJ_PX`] instead of 2 px: the forward–backward check then
@@ -439,6 +441,18 @@ mod tests {
             },
             retrofit_refine::PolishOptions {
                 edge_neighbours: 3,
+                ..p()
+            },
+            retrofit_refine::PolishOptions {
+                fill_radius: 9,
+                ..p()
+            },
+            retrofit_refine::PolishOptions {
+                fill_rounds: 0,
+                ..p()
+            },
+            retrofit_refine::PolishOptions {
+                fill_extend_max_cost: Some(f32::NAN),
                 ..p()
             },
         ] {

@@ -55,7 +55,7 @@ mod polish;
 
 pub use error::RefineError;
 pub use options::RefineOptions;
-pub use polish::{PolishOptions, PolishOutput, polish_sparse};
+pub use polish::{FillCandidate, PolishOptions, PolishOutput, fill_candidates, polish_sparse};
 
 use kernel::{Cell, Counts, Member, PixelResult, Refiner, Scratch};
 

@@ -38,6 +38,19 @@
 //! fattening needs (a window straddling an edge matches the nearer surface's texture, so the
 //! coarse depth errs towards the foreground).
 //!
+//! **Filling in front** (`fill_radius`, [`fill_candidates`]). A structure thinner than the
+//! coarse cells (a 5 mm cable 2 px wide at 2048 px) is missing from the coarse depth, so the
+//! polish searches the background behind it, rejects the match, and drops the pixel. Its
+//! neighbours on the structure that the polish or the refiner did match hold its depth. After
+//! the view's bands, each pixel left without depth is polished once more (fronto-parallel,
+//! without neighbour hypotheses) around the depth of its nearest pixel within `fill_radius` px
+//! that lies in front of its own coarse depth, for `fill_rounds` rounds: each round reads the
+//! depths the previous one left, so the fill runs along the structure. A pixel *between* two
+//! such pixels (on opposite sides of it) is a hole in the structure, and is held to the edge
+//! pixels' cost limit; any other lies beside the structure's edge, where a window straddling
+//! the edge would fatten it, and is held to the stricter `fill_extend_max_cost`. PatchMatch's
+//! propagation again, into the pixels that have no depth and only from in front.
+//!
 //! As in the refiner, a pixel's result depends only on the pixel, its centre depth, its cell's
 //! neighbourhood of the coarse depth and the sources, not on the tile or on which other pixels
 //! are polished, so the output is the same at any thread count and tile size.
@@ -126,6 +139,26 @@ pub struct PolishOptions {
     /// hypotheses in front of the pixel's own, searched too until 2026-12-24, cost as much
     /// again and only lowered accuracy (issue 13, `benchmarks/RESULTS.md`).
     pub edge_neighbours: usize,
+    /// Filling in front (see the module docs): a pixel left without depth is polished once
+    /// more around the depth of its nearest pixel within this many pixels (the `(2r + 1)²`
+    /// square) that lies more than `edge_tolerance` in front of its coarse depth; 0 turns the
+    /// fill off, 0..=8. The caller runs it ([`fill_candidates`], then [`polish_sparse`] with
+    /// [`PolishOptions::for_fill`]). Default 3, with `fill_rounds` 2 and
+    /// `fill_extend_max_cost` 0.1: on `synth --preset thin` at 2048×1365 (seed 1) it takes
+    /// the thin structures' completeness from 0.9723 / 0.9934 / 0.9959 to 0.9854 / 0.9959 /
+    /// 0.9976 at 1 / 2 / 5 cm, for 0.08–0.10 points of accuracy at 1 cm on three seeds (issue
+    /// 13, `benchmarks/RESULTS.md`).
+    pub fill_radius: usize,
+    /// Rounds of the fill, each from the depths the previous one left; 1..=4. Default 2.
+    /// The fill's cost limit for a pixel that is not between two depths in front of it (beside
+    /// a structure's edge, where the match may be the fattened structure's); the pixels between
+    /// two have the edge pixels' limit (`edge_max_cost`, else `max_cost`). `None` (or 0) fills
+    /// only the pixels between two; in [0, `max_cost`]. Default `Some(0.1)`: the edge limit
+    /// (0.2) here too gives the thinnest cable 3 more points at 5 cm but takes seed 3's
+    /// accuracy at 1 cm below 0.95, and the pixels between two alone give less than half the
+    /// gain.
+    pub fill_extend_max_cost: Option<f32>,
+    pub fill_rounds: usize,
 }
 
 impl Default for PolishOptions {
@@ -147,6 +180,9 @@ impl Default for PolishOptions {
             edge_max_cost: Some(0.2),
             edge_tolerance: 0.05,
             edge_neighbours: 1,
+            fill_radius: 3,
+            fill_rounds: 2,
+            fill_extend_max_cost: Some(0.1),
         }
     }
 }
@@ -227,7 +263,53 @@ impl PolishOptions {
                 self.edge_neighbours
             ));
         }
+        if self.fill_radius > 8 {
+            return bad(format!(
+                "polish fill_radius = {} not in 0..=8",
+                self.fill_radius
+            ));
+        }
+        if !(1..=4).contains(&self.fill_rounds) {
+            return bad(format!(
+                "polish fill_rounds = {} not in 1..=4",
+                self.fill_rounds
+            ));
+        }
+        if let Some(c) = self.fill_extend_max_cost
+            && !(c >= 0.0 && c <= self.max_cost)
+        {
+            return bad(format!(
+                "polish fill_extend_max_cost = {c} must be in [0, max_cost = {}]",
+                self.max_cost
+            ));
+        }
         Ok(())
+    }
+
+    /// The options of the fill's polish for its candidates `between` two depths in front or
+    /// not: these, fronto-parallel (the candidate is a neighbour's depth, not a plane fitted to
+    /// the coarse depth), without neighbour hypotheses and without a fill of its own, and with
+    /// the edge pixels' cost limit (a pixel with a depth in front of its own a few pixels away
+    /// is at a depth edge) or, beside the edge, `fill_extend_max_cost`. `None` where that limit
+    /// is 0 or unset: those candidates are not polished.
+    pub fn for_fill(&self, between: bool) -> Option<Self> {
+        let limit = match between {
+            true => self.edge_max_cost.unwrap_or(self.max_cost),
+            false => self
+                .fill_extend_max_cost?
+                .min(self.edge_max_cost.unwrap_or(f32::INFINITY)),
+        };
+        if limit.is_nan() || limit <= 0.0 {
+            return None;
+        }
+        Some(Self {
+            slanted: false,
+            edge_neighbours: 0,
+            fill_radius: 0,
+            max_cost: limit,
+            edge_max_cost: self.edge_max_cost.map(|c| c.min(limit)),
+            ..self.clone()
+        })
     }
 
     /// The refiner options whose kernel the polish runs.
@@ -515,6 +597,101 @@ fn index_through(
         .round();
     let r = opts.radius as f64 * f64::from(opts.max_recentre as u32 + 1);
     (k > r && k + r < planes.len as f64).then_some(k as u32)
+}
+
+/// A candidate of the fill ([`fill_candidates`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FillCandidate {
+    pub col: u32,
+    pub row: u32,
+    /// The depth to polish around: the nearest depth in front.
+    pub depth: f32,
+    /// Whether two depths in front lie on opposite sides of the pixel (a hole in a structure);
+    /// else the pixel is beside the structure's edge.
+    pub between: bool,
+}
+
+/// The fill's candidates ([`PolishOptions::fill_radius`]) in row-major order: each pixel of
+/// `depth` without a depth (NaN, or not > 0) whose `coarse` depth (the same size, the
+/// backbone's depth at full resolution) is valid, and that has, within `radius` pixels (the
+/// `(2·radius + 1)²` square, clamped at the border), a depth more than `tolerance` (relative)
+/// in front of that coarse depth. Its depth is the nearest such pixel's (the first in
+/// row-major order among the equally near); it is `between` where two of them lie on opposite
+/// sides of the pixel, within about 25° of one line (cos < −0.9). A candidate that is in
+/// `previous` (the last round's polished candidates, in row-major order) is left out.
+/// Linear in the pixels (at most 289 reads each, and pairs of those in front).
+pub fn fill_candidates(
+    depth: &Map2<f32>,
+    coarse: &Map2<f32>,
+    tolerance: f64,
+    radius: usize,
+    previous: &[FillCandidate],
+) -> Result<Vec<FillCandidate>, RefineError> {
+    let (w, h) = (depth.width(), depth.height());
+    if (coarse.width(), coarse.height()) != (w, h) {
+        return Err(RefineError::InvalidInput(format!(
+            "fill: a {}×{} coarse depth for a {w}×{h} depth map",
+            coarse.width(),
+            coarse.height()
+        )));
+    }
+    let valid = |z: f32| z.is_finite() && z > 0.0;
+    let d = depth.as_slice();
+    let mut tried = previous.iter().peekable();
+    let mut out = Vec::new();
+    let mut offsets: Vec<(i64, i64)> = Vec::with_capacity((2 * radius + 1).pow(2));
+    for r in 0..h {
+        for c in 0..w {
+            let z0 = *coarse.get(c, r);
+            if valid(d[r * w + c]) || !valid(z0) {
+                continue;
+            }
+            let front = f64::from(z0) / (1.0 + tolerance);
+            let mut best: Option<(i64, f32)> = None;
+            offsets.clear();
+            for rr in r.saturating_sub(radius)..(r + radius + 1).min(h) {
+                for cc in c.saturating_sub(radius)..(c + radius + 1).min(w) {
+                    let z = d[rr * w + cc];
+                    if valid(z) && f64::from(z) < front {
+                        let (dx, dy) = (cc as i64 - c as i64, rr as i64 - r as i64);
+                        offsets.push((dx, dy));
+                        let dist = dx * dx + dy * dy;
+                        if best.is_none_or(|(b, _)| dist < b) {
+                            best = Some((dist, z));
+                        }
+                    }
+                }
+            }
+            let Some((_, z)) = best else {
+                continue;
+            };
+            let (col, row) = (c as u32, r as u32);
+            while tried.next_if(|t| (t.row, t.col) < (row, col)).is_some() {}
+            let cand = FillCandidate {
+                col,
+                row,
+                depth: z,
+                between: bracketed(&offsets),
+            };
+            if tried.peek().is_some_and(|&&t| t == cand) {
+                continue;
+            }
+            out.push(cand);
+        }
+    }
+    Ok(out)
+}
+
+/// Whether two of `offsets` (from a pixel) lie on opposite sides of it, within about 25° of
+/// one line (cos < −0.9): the pixel is a hole inside a structure, between two of its pixels,
+/// not beside its edge (where a fill would fatten it).
+fn bracketed(offsets: &[(i64, i64)]) -> bool {
+    offsets.iter().enumerate().any(|(k, &(ax, ay))| {
+        offsets[k + 1..].iter().any(|&(bx, by)| {
+            let dot = ax * bx + ay * by;
+            dot < 0 && 100 * dot * dot > 81 * (ax * ax + ay * ay) * (bx * bx + by * by)
+        })
+    })
 }
 
 /// Polishes the depths `centres[i]` of the pixels `input.selected[i]` (see the module docs);
@@ -1005,6 +1182,26 @@ mod tests {
                 edge_neighbours: 3,
                 ..Default::default()
             },
+            PolishOptions {
+                fill_radius: 9,
+                ..Default::default()
+            },
+            PolishOptions {
+                fill_rounds: 0,
+                ..Default::default()
+            },
+            PolishOptions {
+                fill_rounds: 5,
+                ..Default::default()
+            },
+            PolishOptions {
+                fill_extend_max_cost: Some(0.51),
+                ..Default::default()
+            },
+            PolishOptions {
+                fill_extend_max_cost: Some(-0.1),
+                ..Default::default()
+            },
         ] {
             assert!(o.validate().is_err(), "{o:?}");
         }
@@ -1080,6 +1277,156 @@ mod tests {
         }
         // rows beyond the map are clamped
         assert_eq!(fit_cell_planes(&depth, 0.05, 5..99).cells.len(), w);
+    }
+
+    /// A brute-force oracle of [`fill_candidates`] without `previous`: every pixel without a
+    /// depth with depths in front within the square; the nearest (first in row-major order),
+    /// `between` where two of them lie on opposite sides within about 25° of a line.
+    fn fill_oracle(
+        depth: &Map2<f32>,
+        coarse: &Map2<f32>,
+        tol: f64,
+        radius: usize,
+    ) -> Vec<FillCandidate> {
+        let (w, h) = (depth.width() as i64, depth.height() as i64);
+        let ok = |z: f32| z > 0.0 && z.is_finite();
+        let mut out = Vec::new();
+        for r in 0..h {
+            for c in 0..w {
+                let z0 = *coarse.get(c as usize, r as usize);
+                if ok(*depth.get(c as usize, r as usize)) || !ok(z0) {
+                    continue;
+                }
+                let mut found: Vec<(i64, i64, i64, f32)> = Vec::new();
+                let rad = radius as i64;
+                for rr in (r - rad).max(0)..=(r + rad).min(h - 1) {
+                    for cc in (c - rad).max(0)..=(c + rad).min(w - 1) {
+                        let z = *depth.get(cc as usize, rr as usize);
+                        if ok(z) && f64::from(z) * (1.0 + tol) < f64::from(z0) {
+                            found.push(((rr - r).pow(2) + (cc - c).pow(2), rr, cc, z));
+                        }
+                    }
+                }
+                let between = found.iter().any(|a| {
+                    found.iter().any(|b| {
+                        let (ax, ay) = ((a.2 - c) as f64, (a.1 - r) as f64);
+                        let (bx, by) = ((b.2 - c) as f64, (b.1 - r) as f64);
+                        (ax * bx + ay * by) / (ax.hypot(ay) * bx.hypot(by)) < -0.9
+                    })
+                });
+                found.sort_by_key(|f| (f.0, f.1, f.2));
+                if let Some(f) = found.first() {
+                    out.push(FillCandidate {
+                        col: c as u32,
+                        row: r as u32,
+                        depth: f.3,
+                        between,
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    /// `(row, depth, between)` of candidates in one column.
+    fn rows_of(c: &[FillCandidate]) -> Vec<(u32, f32, bool)> {
+        c.iter().map(|x| (x.row, x.depth, x.between)).collect()
+    }
+
+    #[test]
+    fn fill_candidates_are_the_holes_next_to_depths_in_front() {
+        // a wall at 4 m with a 1 px bar at 3 m in column 5, the bar's pixels dropped except
+        // rows 1, 5 and 8; the coarse depth is the wall everywhere (the bar is too thin for it)
+        let (w, h) = (12usize, 9usize);
+        let coarse = Map2::filled(w, h, 4.0f32);
+        let mut depth = Map2::from_fn(w, h, |x, _| if x == 5 { f32::NAN } else { 4.0 });
+        for r in [1, 5, 8] {
+            *depth.get_mut(5, r) = 3.0;
+        }
+        // radius 2: every hole within 2 px of a bar pixel; between two of them: rows 3, 6, 7
+        let c = fill_candidates(&depth, &coarse, 0.05, 2, &[]).expect("same size");
+        assert!(c.iter().all(|x| x.col == 5));
+        let (t, f) = (true, false);
+        assert_eq!(
+            rows_of(&c),
+            vec![
+                (0, 3.0, f),
+                (2, 3.0, f),
+                (3, 3.0, t),
+                (4, 3.0, f),
+                (6, 3.0, t),
+                (7, 3.0, t)
+            ]
+        );
+        // radius 3: rows 2 and 4 are between too; radius 1: only the holes next to a bar pixel,
+        // none between
+        let c3 = fill_candidates(&depth, &coarse, 0.05, 3, &[]).expect("same size");
+        let between: Vec<u32> = c3.iter().filter(|x| x.between).map(|x| x.row).collect();
+        assert_eq!(between, vec![2, 3, 4, 6, 7]);
+        let c1 = fill_candidates(&depth, &coarse, 0.05, 1, &[]).expect("same size");
+        assert_eq!(
+            c1.iter().map(|x| x.row).collect::<Vec<_>>(),
+            vec![0, 2, 4, 6, 7]
+        );
+        assert!(c1.iter().all(|x| !x.between), "{c1:?}");
+        // beside an edge (a half-plane of depths in front): nothing is between two of them
+        let half = Map2::from_fn(w, h, |x, _| if x < 5 { 3.0 } else { f32::NAN });
+        let e = fill_candidates(&half, &coarse, 0.05, 3, &[]).expect("size");
+        assert_eq!(e.len(), 3 * h);
+        assert!(e.iter().all(|x| !x.between && (5..8).contains(&x.col)));
+        // a depth behind the coarse one, or within the tolerance, is no candidate
+        for z in [4.1f32, 3.85] {
+            let other = Map2::from_fn(w, h, |x, y| if (x, y) == (5, 4) { f32::NAN } else { z });
+            assert!(
+                fill_candidates(&other, &coarse, 0.05, 2, &[])
+                    .expect("size")
+                    .is_empty()
+            );
+        }
+        // a pixel without a coarse depth gets none
+        let mut no_coarse = coarse.clone();
+        *no_coarse.get_mut(5, 3) = f32::NAN;
+        let got = fill_candidates(&depth, &no_coarse, 0.05, 2, &[]).expect("size");
+        assert!(!got.iter().any(|x| x.row == 3) && got.len() == c.len() - 1);
+        // the last round's candidates are not tried again with the same depth, only with a new
+        let again = fill_candidates(&depth, &coarse, 0.05, 2, &c).expect("size");
+        assert!(again.is_empty(), "{again:?}");
+        let mut moved = depth.clone();
+        *moved.get_mut(4, 3) = 2.8; // (5, 3)'s nearest in front is now (4, 3)
+        let again = fill_candidates(&moved, &coarse, 0.05, 2, &c).expect("size");
+        assert_eq!(rows_of(&again), vec![(3, 2.8, true)]);
+        // a size mismatch is an error
+        assert!(fill_candidates(&depth, &Map2::filled(w, h + 1, 4.0), 0.05, 1, &[]).is_err());
+    }
+
+    #[test]
+    fn fill_candidates_match_a_brute_force_oracle_on_random_maps() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(13);
+        let (mut total, mut between) = (0, 0);
+        for _ in 0..60 {
+            let (w, h) = (rng.random_range(1..24usize), rng.random_range(1..24usize));
+            let z = |rng: &mut rand_chacha::ChaCha8Rng| match rng.random_range(0..10) {
+                0..=3 => f32::NAN,
+                4 => -1.0,
+                _ => rng.random_range(1.0..5.0f32),
+            };
+            let depth = Map2::from_fn(w, h, |_, _| z(&mut rng));
+            let coarse = Map2::from_fn(w, h, |_, _| z(&mut rng));
+            let radius = rng.random_range(0..=4usize);
+            let got = fill_candidates(&depth, &coarse, 0.05, radius, &[]).expect("size");
+            assert_eq!(
+                got,
+                fill_oracle(&depth, &coarse, 0.05, radius),
+                "{w}x{h} r {radius}"
+            );
+            total += got.len();
+            between += got.iter().filter(|x| x.between).count();
+        }
+        assert!(
+            total > 100 && between > 20,
+            "{total} / {between}: the maps test little"
+        );
     }
 
     #[test]

@@ -635,3 +635,124 @@ fn edge_neighbours_degenerate_cases() {
         ));
     }
 }
+
+/// The fill ([`PolishOptions::fill_radius`], run as the pipeline runs it). The coarse depth
+/// misses one cell of the foreground inside it (columns 200..204: a hole between foreground
+/// pixels, as a cable's missed pixels lie between its matched ones) and the foreground's last
+/// two cells before its edge (columns 252..260), so the polish searches the background there
+/// and drops those pixels. The fill closes the hole in two rounds; beside the edge it is held
+/// to the stricter limit, and the background keeps its own depth.
+#[test]
+fn the_fill_closes_a_hole_in_a_foreground_that_the_coarse_depth_missed() {
+    let s = build(&edge_scene());
+    let q = s.gt_low.map(|&z| quantize_off(z, 0.0));
+    let bg = *q.get(70, 60);
+    let thinned = Map2::from_fn(LW, LH, |x, y| match x {
+        50 | 63 | 64 => bg,
+        _ => *q.get(x, y),
+    });
+    let up = thinned.resize_nearest(W, H);
+    let coarse = coarse_view(&s, thinned);
+    let pixels: Vec<(u32, u32)> = (100..380u32)
+        .flat_map(|r| (180..284u32).map(move |c| (c, r)))
+        .collect();
+    let opts = PolishOptions::default();
+    let out = run_on(&s, &coarse, &pixels, &centres_of(&up, &pixels), &opts).expect("polish");
+    let mut depth = Map2::filled(W, H, f32::NAN);
+    for (&(c, r), &d) in pixels.iter().zip(&out.depth) {
+        *depth.get_mut(c as usize, r as usize) = d;
+    }
+    // per column, how many of its 280 rows are within 1 % of GT
+    let per_col = |d: &Map2<f32>, cols: std::ops::Range<usize>| -> Vec<usize> {
+        cols.map(|c| {
+            (100..380)
+                .filter(|&r| {
+                    let z = *d.get(c, r);
+                    z.is_finite() && (f64::from(z) / f64::from(*s.gt.get(c, r)) - 1.0).abs() <= 0.01
+                })
+                .count()
+        })
+        .collect()
+    };
+    // the background's pixels with the foreground's depth
+    let bleed = |d: &Map2<f32>| {
+        (100..380)
+            .flat_map(|r| (260..284).map(move |c| (c, r)))
+            .filter(|&(c, r)| d.get(c, r).is_finite() && *d.get(c, r) < 4.0)
+            .count()
+    };
+    assert!(per_col(&depth, 200..204).iter().all(|&n| n == 0));
+    assert!(per_col(&depth, 252..260).iter().all(|&n| n == 0));
+    let polished = depth;
+    let fill = |opts: &PolishOptions| {
+        let mut depth = polished.clone();
+        let kinds = [(true, opts.for_fill(true)), (false, opts.for_fill(false))];
+        let mut previous = Vec::new();
+        let mut rounds = vec![];
+        for _ in 0..opts.fill_rounds {
+            let cands =
+                retrofit_refine::fill_candidates(&depth, &up, opts.edge_tolerance, 3, &previous)
+                    .expect("same size");
+            let mut got = vec![];
+            for (between, fill) in &kinds {
+                let Some(fill) = fill else {
+                    continue;
+                };
+                assert!(!fill.slanted && fill.edge_neighbours == 0 && fill.fill_radius == 0);
+                let (px, cs): (Vec<(u32, u32)>, Vec<f32>) = cands
+                    .iter()
+                    .filter(|x| x.between == *between)
+                    .map(|x| ((x.col, x.row), x.depth))
+                    .unzip();
+                let o = run_on(&s, &coarse, &px, &cs, fill).expect("fill");
+                // the same bits at another tile size
+                let tile4 = PolishOptions {
+                    tile: 4,
+                    ..fill.clone()
+                };
+                let o4 = run_on(&s, &coarse, &px, &cs, &tile4).expect("fill");
+                assert_eq!(bits(&o4.depth), bits(&o.depth));
+                got.extend(px.into_iter().zip(o.depth).filter(|(_, d)| d.is_finite()));
+            }
+            for ((c, r), d) in got {
+                *depth.get_mut(c as usize, r as usize) = d;
+            }
+            rounds.push((
+                per_col(&depth, 200..204),
+                per_col(&depth, 252..260),
+                bleed(&depth),
+            ));
+            previous = cands;
+            previous.retain(|x| kinds.iter().any(|(b, o)| *b == x.between && o.is_some()));
+        }
+        rounds
+    };
+    // measured: round 1 closes the hole and brings back the 3 columns next to the edge's
+    // matched foreground, round 2 three more (275 / 252 / 89 of 280 rows); no background
+    // pixel gets the foreground's depth
+    let rounds = fill(&opts);
+    eprintln!("{rounds:?}");
+    let (h1, e1, _) = &rounds[0];
+    assert!(h1.iter().all(|&n| n > 270), "{rounds:?}");
+    assert!(e1[..3].iter().all(|&n| n > 270) && e1[3..].iter().all(|&n| n == 0));
+    let (h2, e2, b2) = &rounds[1];
+    assert_eq!(h1, h2, "{rounds:?}");
+    assert!(e2[3] > 260 && e2[4] > 230 && e2[5] > 50, "{rounds:?}");
+    assert_eq!(*b2, 0, "{rounds:?}");
+    // without the extension beside edges only the hole is filled: its first and last column
+    // in round 2, between the foreground and round 1's
+    let holes_only = fill(&PolishOptions {
+        fill_extend_max_cost: None,
+        ..opts.clone()
+    });
+    eprintln!("{holes_only:?}");
+    let (h1, e1, _) = &holes_only[0];
+    assert!(
+        h1[1] > 270 && h1[2] > 270 && h1[0] + h1[3] < 100,
+        "{holes_only:?}"
+    );
+    let (h2, e2, _) = &holes_only[1];
+    assert!(h2.iter().all(|&n| n > 250), "{holes_only:?}");
+    // beside the edge only the few pixels that an uneven polish leaves between two
+    assert!(e1.iter().chain(e2).sum::<usize>() < 40, "{holes_only:?}");
+}

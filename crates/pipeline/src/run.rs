@@ -1425,13 +1425,8 @@ fn polish_band(
     Ok((pixels.len(), out.accepted))
 }
 
-/// The polish's fill ([`retrofit_refine::PolishOptions::fill_radius`]) of view `i`'s final
-/// `depth` (full resolution), in place: `fill_rounds` rounds, each polishing the candidates
-/// that [`retrofit_refine::fill_candidates`] finds in the depths the round before left (those
-/// between two depths in front and those beside an edge, each with its cost limit), a band
-/// of rows at a time (memory only: a pixel's polish depends on no other pixel). Returns how
-/// many pixels got a depth.
-#[allow(clippy::too_many_arguments)]
+/// The polish's fill ([`retrofit_refine::fill_depth`]) of view `i`'s final `depth` (full
+/// resolution), in place, a band of rows at a time. Returns how many pixels got a depth.
 fn fill_view(
     prepared: &Prepared<'_>,
     i: usize,
@@ -1441,68 +1436,26 @@ fn fill_view(
     popts: &retrofit_refine::PolishOptions,
     opts: &ReconstructOptions,
 ) -> Result<usize, PipelineError> {
-    let v = &prepared.views[i];
     let sources = &prepared.sources[i];
     if popts.fill_radius == 0 || sources.is_empty() {
         return Ok(0);
     }
-    let refine_err = |source| PipelineError::Refine {
-        view: v.image.name.clone(),
-        source,
-    };
     let (w, h) = (depth.width(), depth.height());
     let coarse_full = coarse.depth.resize_nearest(w, h);
-    let kinds = [(true, popts.for_fill(true)), (false, popts.for_fill(false))];
-    let rows = opts.strip_rows_for(w).max(1);
-    let mut previous = Vec::new();
-    let mut filled = 0;
-    for _ in 0..popts.fill_rounds {
-        let cands = retrofit_refine::fill_candidates(
-            depth,
-            &coarse_full,
-            popts.edge_tolerance,
-            popts.fill_radius,
-            &previous,
-        )
-        .map_err(refine_err)?;
-        if cands.is_empty() {
-            break;
-        }
-        let mut got = Vec::new();
-        for band in cands.chunk_by(|a, b| a.row as usize / rows == b.row as usize / rows) {
-            for (between, fopts) in &kinds {
-                let Some(fopts) = fopts else {
-                    continue;
-                };
-                let (pixels, centres): (Vec<(u32, u32)>, Vec<f32>) = band
-                    .iter()
-                    .filter(|x| x.between == *between)
-                    .map(|x| ((x.col, x.row), x.depth))
-                    .unzip();
-                if pixels.is_empty() {
-                    continue;
-                }
-                let input = refine_input(prepared, i, sources, grays, coarse, &pixels, opts);
-                let out =
-                    retrofit_refine::polish_sparse(&input, &centres, fopts).map_err(refine_err)?;
-                got.extend(
-                    pixels
-                        .into_iter()
-                        .zip(out.depth)
-                        .filter(|(_, d)| d.is_finite() && *d > 0.0),
-                );
-            }
-        }
-        // written after the round: its candidates all read the depths of the round before
-        filled += got.len();
-        for ((c, r), d) in got {
-            *depth.get_mut(c as usize, r as usize) = d;
-        }
-        // the candidates polished (not those of a kind without a limit)
-        previous = cands;
-        previous.retain(|x| kinds.iter().any(|(b, o)| *b == x.between && o.is_some()));
-    }
-    Ok(filled)
+    retrofit_refine::fill_depth(
+        depth,
+        &coarse_full,
+        popts,
+        opts.strip_rows_for(w),
+        |pixels, centres, fopts| {
+            let input = refine_input(prepared, i, sources, grays, coarse, pixels, opts);
+            Ok(retrofit_refine::polish_sparse(&input, centres, fopts)?.depth)
+        },
+    )
+    .map_err(|source| PipelineError::Refine {
+        view: prepared.views[i].image.name.clone(),
+        source,
+    })
 }
 
 /// Refine the `selected` full-resolution pixels of view `i` against its sources.

@@ -55,7 +55,9 @@ mod polish;
 
 pub use error::RefineError;
 pub use options::RefineOptions;
-pub use polish::{FillCandidate, PolishOptions, PolishOutput, fill_candidates, polish_sparse};
+pub use polish::{
+    FillCandidate, PolishOptions, PolishOutput, fill_candidates, fill_depth, polish_sparse,
+};
 
 use kernel::{Cell, Counts, Member, PixelResult, Refiner, Scratch};
 

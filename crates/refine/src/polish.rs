@@ -142,14 +142,14 @@ pub struct PolishOptions {
     /// Filling in front (see the module docs): a pixel left without depth is polished once
     /// more around the depth of its nearest pixel within this many pixels (the `(2r + 1)²`
     /// square) that lies more than `edge_tolerance` in front of its coarse depth; 0 turns the
-    /// fill off, 0..=8. The caller runs it ([`fill_candidates`], then [`polish_sparse`] with
-    /// [`PolishOptions::for_fill`]). Default 3, with `fill_rounds` 2 and
+    /// fill off, 0..=8. The caller runs it ([`fill_depth`]). Default 3, with `fill_rounds` 2 and
     /// `fill_extend_max_cost` 0.1: on `synth --preset thin` at 2048×1365 (seed 1) it takes
     /// the thin structures' completeness from 0.9723 / 0.9934 / 0.9959 to 0.9854 / 0.9959 /
     /// 0.9976 at 1 / 2 / 5 cm, for 0.08–0.10 points of accuracy at 1 cm on three seeds (issue
     /// 13, `benchmarks/RESULTS.md`).
     pub fill_radius: usize,
     /// Rounds of the fill, each from the depths the previous one left; 1..=4. Default 2.
+    pub fill_rounds: usize,
     /// The fill's cost limit for a pixel that is not between two depths in front of it (beside
     /// a structure's edge, where the match may be the fattened structure's); the pixels between
     /// two have the edge pixels' limit (`edge_max_cost`, else `max_cost`). `None` (or 0) fills
@@ -158,7 +158,6 @@ pub struct PolishOptions {
     /// accuracy at 1 cm below 0.95, and the pixels between two alone give less than half the
     /// gain.
     pub fill_extend_max_cost: Option<f32>,
-    pub fill_rounds: usize,
 }
 
 impl Default for PolishOptions {
@@ -692,6 +691,72 @@ fn bracketed(offsets: &[(i64, i64)]) -> bool {
             dot < 0 && 100 * dot * dot > 81 * (ax * ax + ay * ay) * (bx * bx + by * by)
         })
     })
+}
+
+/// The fill (see the module docs) of a view's final `depth` map, in place: `opts.fill_rounds`
+/// rounds, each polishing the [`fill_candidates`] of the depths the round before left (with
+/// [`PolishOptions::for_fill`]'s options for their kind), `rows` rows of them at a time
+/// (memory only: a pixel's polish depends on no other pixel). `polish(pixels, centres, opts)`
+/// is [`polish_sparse`] on the view's input for those pixels, returning its depths. `coarse`
+/// is the backbone's depth at `depth`'s size. Returns how many pixels got a depth.
+pub fn fill_depth(
+    depth: &mut Map2<f32>,
+    coarse: &Map2<f32>,
+    opts: &PolishOptions,
+    rows: usize,
+    mut polish: impl FnMut(&[(u32, u32)], &[f32], &PolishOptions) -> Result<Vec<f32>, RefineError>,
+) -> Result<usize, RefineError> {
+    if opts.fill_radius == 0 {
+        return Ok(0);
+    }
+    let kinds = [(true, opts.for_fill(true)), (false, opts.for_fill(false))];
+    let rows = rows.max(1);
+    let mut previous = Vec::new();
+    let mut filled = 0;
+    for _ in 0..opts.fill_rounds {
+        let mut cands = fill_candidates(
+            depth,
+            coarse,
+            opts.edge_tolerance,
+            opts.fill_radius,
+            &previous,
+        )?;
+        if cands.is_empty() {
+            break;
+        }
+        let mut got = Vec::new();
+        for band in cands.chunk_by(|a, b| a.row as usize / rows == b.row as usize / rows) {
+            for (between, fopts) in &kinds {
+                let Some(fopts) = fopts else {
+                    continue;
+                };
+                let (pixels, centres): (Vec<(u32, u32)>, Vec<f32>) = band
+                    .iter()
+                    .filter(|x| x.between == *between)
+                    .map(|x| ((x.col, x.row), x.depth))
+                    .unzip();
+                if pixels.is_empty() {
+                    continue;
+                }
+                let out = polish(&pixels, &centres, fopts)?;
+                got.extend(
+                    pixels
+                        .into_iter()
+                        .zip(out)
+                        .filter(|(_, d)| d.is_finite() && *d > 0.0),
+                );
+            }
+        }
+        // written after the round: its candidates all read the depths of the round before
+        filled += got.len();
+        for ((c, r), d) in got {
+            *depth.get_mut(c as usize, r as usize) = d;
+        }
+        // the next round skips the candidates polished (not those of a kind without a limit)
+        cands.retain(|x| kinds.iter().any(|(b, o)| *b == x.between && o.is_some()));
+        previous = cands;
+    }
+    Ok(filled)
 }
 
 /// Polishes the depths `centres[i]` of the pixels `input.selected[i]` (see the module docs);

@@ -684,48 +684,35 @@ fn the_fill_closes_a_hole_in_a_foreground_that_the_coarse_depth_missed() {
     assert!(per_col(&depth, 200..204).iter().all(|&n| n == 0));
     assert!(per_col(&depth, 252..260).iter().all(|&n| n == 0));
     let polished = depth;
+    // the fill after 1, then 2, rounds (each the same bits at another tile size): per round
+    // the missed columns within 1 % of GT and the background's pixels at the foreground's depth
     let fill = |opts: &PolishOptions| {
-        let mut depth = polished.clone();
-        let kinds = [(true, opts.for_fill(true)), (false, opts.for_fill(false))];
-        let mut previous = Vec::new();
-        let mut rounds = vec![];
-        for _ in 0..opts.fill_rounds {
-            let cands =
-                retrofit_refine::fill_candidates(&depth, &up, opts.edge_tolerance, 3, &previous)
-                    .expect("same size");
-            let mut got = vec![];
-            for (between, fill) in &kinds {
-                let Some(fill) = fill else {
-                    continue;
+        (1..=opts.fill_rounds)
+            .map(|rounds| {
+                let run = |tile| {
+                    let mut depth = polished.clone();
+                    let o = PolishOptions {
+                        fill_rounds: rounds,
+                        tile,
+                        ..opts.clone()
+                    };
+                    retrofit_refine::fill_depth(&mut depth, &up, &o, H, |px, cs, fill| {
+                        assert!(!fill.slanted && fill.edge_neighbours == 0);
+                        assert_eq!(fill.fill_radius, 0);
+                        Ok(run_on(&s, &coarse, px, cs, fill)?.depth)
+                    })
+                    .expect("fill");
+                    depth
                 };
-                assert!(!fill.slanted && fill.edge_neighbours == 0 && fill.fill_radius == 0);
-                let (px, cs): (Vec<(u32, u32)>, Vec<f32>) = cands
-                    .iter()
-                    .filter(|x| x.between == *between)
-                    .map(|x| ((x.col, x.row), x.depth))
-                    .unzip();
-                let o = run_on(&s, &coarse, &px, &cs, fill).expect("fill");
-                // the same bits at another tile size
-                let tile4 = PolishOptions {
-                    tile: 4,
-                    ..fill.clone()
-                };
-                let o4 = run_on(&s, &coarse, &px, &cs, &tile4).expect("fill");
-                assert_eq!(bits(&o4.depth), bits(&o.depth));
-                got.extend(px.into_iter().zip(o.depth).filter(|(_, d)| d.is_finite()));
-            }
-            for ((c, r), d) in got {
-                *depth.get_mut(c as usize, r as usize) = d;
-            }
-            rounds.push((
-                per_col(&depth, 200..204),
-                per_col(&depth, 252..260),
-                bleed(&depth),
-            ));
-            previous = cands;
-            previous.retain(|x| kinds.iter().any(|(b, o)| *b == x.between && o.is_some()));
-        }
-        rounds
+                let depth = run(opts.tile);
+                assert_eq!(bits(run(4).as_slice()), bits(depth.as_slice()));
+                (
+                    per_col(&depth, 200..204),
+                    per_col(&depth, 252..260),
+                    bleed(&depth),
+                )
+            })
+            .collect::<Vec<_>>()
     };
     // measured: round 1 closes the hole and brings back the 3 columns next to the edge's
     // matched foreground, round 2 three more (275 / 252 / 89 of 280 rows); no background

@@ -297,9 +297,13 @@ pub struct RefineArgs {
     /// [default: 2].
     #[arg(long, value_name = "N")]
     pub polish_fill_rounds: Option<usize>,
+    /// Polish: the fill's ZNCC window side (odd, 3..=31), small so that a pixel beside a
+    /// structure's edge matches at its depth only if it shows the structure [default: 3].
+    #[arg(long, value_name = "N")]
+    pub polish_fill_window: Option<usize>,
     /// Polish: the fill's cost limit for a pixel beside a structure's edge rather than between
     /// two of its depths (those have the edge limit); 0 fills only the pixels between two
-    /// [default: 0.1].
+    /// [default: 0.2].
     #[arg(long)]
     pub polish_fill_extend_max_cost: Option<f32>,
 }
@@ -504,6 +508,7 @@ impl PipelineArgs {
             p.edge_neighbours = r.polish_edge_neighbours.unwrap_or(p.edge_neighbours);
             p.fill_radius = r.polish_fill_radius.unwrap_or(p.fill_radius);
             p.fill_rounds = r.polish_fill_rounds.unwrap_or(p.fill_rounds);
+            p.fill_window = r.polish_fill_window.unwrap_or(p.fill_window);
             p.fill_extend_max_cost = r.polish_fill_extend_max_cost.or(p.fill_extend_max_cost);
         }
         opts.fuse.voxel_size = f.voxel.or(opts.fuse.voxel_size);
@@ -565,7 +570,9 @@ mod tests {
             "--polish-fill-radius",
             "5",
             "--polish-fill-rounds",
-            "3",
+            "4",
+            "--polish-fill-window",
+            "5",
             "--polish-fill-extend-max-cost",
             "0.05",
         ])
@@ -586,8 +593,13 @@ mod tests {
             (Some(0.2), 0.1, 2)
         );
         assert_eq!(
-            (p.fill_radius, p.fill_rounds, p.fill_extend_max_cost),
-            (5, 3, Some(0.05))
+            (
+                p.fill_radius,
+                p.fill_rounds,
+                p.fill_window,
+                p.fill_extend_max_cost
+            ),
+            (5, 4, 5, Some(0.05))
         );
         let p = parse(&["--polish-planes", "fronto"])
             .expect("fronto")
@@ -610,6 +622,8 @@ mod tests {
             &["--polish-fill-radius", "9"],
             &["--polish-fill-rounds", "0"],
             &["--polish-fill-rounds", "5"],
+            &["--polish-fill-window", "4"],
+            &["--polish-fill-window", "1"],
             &["--polish-fill-extend-max-cost", "0.6"],
             &["--polish-fill-extend-max-cost", "-0.1"],
         ] {

@@ -452,6 +452,10 @@ mod tests {
                 ..p()
             },
             retrofit_refine::PolishOptions {
+                fill_window: 2,
+                ..p()
+            },
+            retrofit_refine::PolishOptions {
                 fill_extend_max_cost: Some(f32::NAN),
                 ..p()
             },

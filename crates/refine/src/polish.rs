@@ -45,11 +45,14 @@
 //! the view's bands, each pixel left without depth is polished once more (fronto-parallel,
 //! without neighbour hypotheses) around the depth of its nearest pixel within `fill_radius` px
 //! that lies in front of its own coarse depth, for `fill_rounds` rounds: each round reads the
-//! depths the previous one left, so the fill runs along the structure. A pixel *between* two
-//! such pixels (on opposite sides of it) is a hole in the structure, and is held to the edge
-//! pixels' cost limit; any other lies beside the structure's edge, where a window straddling
-//! the edge would fatten it, and is held to the stricter `fill_extend_max_cost`. PatchMatch's
-//! propagation again, into the pixels that have no depth and only from in front.
+//! depths the previous one left, so the fill runs along the structure. Its window is small
+//! (`fill_window`, 3 × 3): a pixel beside the structure's edge whose window straddles the edge
+//! would match at the structure's depth in the polish's 7 × 7 window (fattening it), but in a
+//! 3 × 3 one only if the pixel shows the structure. A pixel *between* two such pixels (on
+//! opposite sides of it) is a hole in the structure, and is held to the edge pixels' cost
+//! limit; any other lies beside the structure's edge, and is held to `fill_extend_max_cost`
+//! (by default the same). PatchMatch's propagation again, into the pixels that have no depth
+//! and only from in front.
 //!
 //! As in the refiner, a pixel's result depends only on the pixel, its centre depth, its cell's
 //! neighbourhood of the coarse depth and the sources, not on the tile or on which other pixels
@@ -142,21 +145,28 @@ pub struct PolishOptions {
     /// Filling in front (see the module docs): a pixel left without depth is polished once
     /// more around the depth of its nearest pixel within this many pixels (the `(2r + 1)²`
     /// square) that lies more than `edge_tolerance` in front of its coarse depth; 0 turns the
-    /// fill off, 0..=8. The caller runs it ([`fill_depth`]). Default 3, with `fill_rounds` 2 and
-    /// `fill_extend_max_cost` 0.1: on `synth --preset thin` at 2048×1365 (seed 1) it takes
-    /// the thin structures' completeness from 0.9723 / 0.9934 / 0.9959 to 0.9854 / 0.9959 /
-    /// 0.9976 at 1 / 2 / 5 cm, for 0.08–0.10 points of accuracy at 1 cm on three seeds (issue
-    /// 13, `benchmarks/RESULTS.md`).
+    /// fill off, 0..=8. The caller runs it ([`fill_depth`]). Default 3, with `fill_rounds` 2,
+    /// `fill_window` 3 and `fill_extend_max_cost` 0.2: on `synth --preset thin` at 2048×1365
+    /// (seed 1) it takes the thin structures' completeness from 0.9723 / 0.9934 / 0.9959 to
+    /// 0.9907 / 0.9966 / 0.9980 at 1 / 2 / 5 cm (issue 13, `benchmarks/RESULTS.md`). A larger
+    /// radius and more rounds give more (5 and 3: 0.9931 / 0.9982 / 0.9996), for more CPU than
+    /// the issue's budget left.
     pub fill_radius: usize,
     /// Rounds of the fill, each from the depths the previous one left; 1..=4. Default 2.
     pub fill_rounds: usize,
+    /// The ZNCC window side of the fill's polish (odd, 3..=31). Default 3: a pixel beside a
+    /// structure's edge matches at the structure's depth in a 7 × 7 window that straddles the
+    /// edge (the fattening that the polish removed), but in a 3 × 3 one only if it shows the
+    /// structure itself. At the polish's 7 the fill had to hold those pixels to 0.1 (the edge
+    /// limit cost seed 3's accuracy target); at 3 the edge limit for every candidate is as
+    /// accurate and gives more of the thin structures (issue 13, `benchmarks/RESULTS.md`).
+    pub fill_window: usize,
     /// The fill's cost limit for a pixel that is not between two depths in front of it (beside
     /// a structure's edge, where the match may be the fattened structure's); the pixels between
     /// two have the edge pixels' limit (`edge_max_cost`, else `max_cost`). `None` (or 0) fills
-    /// only the pixels between two; in [0, `max_cost`]. Default `Some(0.1)`: the edge limit
-    /// (0.2) here too gives the thinnest cable 3 more points at 5 cm but takes seed 3's
-    /// accuracy at 1 cm below 0.95, and the pixels between two alone give less than half the
-    /// gain.
+    /// only the pixels between two; in [0, `max_cost`]. Default `Some(0.2)`, the edge limit:
+    /// with the fill's 3 × 3 window (`fill_window`) a stricter limit beside edges gains no
+    /// accuracy and loses thin structures.
     pub fill_extend_max_cost: Option<f32>,
 }
 
@@ -181,7 +191,8 @@ impl Default for PolishOptions {
             edge_neighbours: 1,
             fill_radius: 3,
             fill_rounds: 2,
-            fill_extend_max_cost: Some(0.1),
+            fill_window: 3,
+            fill_extend_max_cost: Some(0.2),
         }
     }
 }
@@ -274,6 +285,12 @@ impl PolishOptions {
                 self.fill_rounds
             ));
         }
+        if self.fill_window.is_multiple_of(2) || !(3..=31).contains(&self.fill_window) {
+            return bad(format!(
+                "polish fill_window = {} must be odd in 3..=31",
+                self.fill_window
+            ));
+        }
         if let Some(c) = self.fill_extend_max_cost
             && !(c >= 0.0 && c <= self.max_cost)
         {
@@ -286,11 +303,13 @@ impl PolishOptions {
     }
 
     /// The options of the fill's polish for its candidates `between` two depths in front or
-    /// not: these, fronto-parallel (the candidate is a neighbour's depth, not a plane fitted to
-    /// the coarse depth), without neighbour hypotheses and without a fill of its own, and with
-    /// the edge pixels' cost limit (a pixel with a depth in front of its own a few pixels away
-    /// is at a depth edge) or, beside the edge, `fill_extend_max_cost`. `None` where that limit
-    /// is 0 or unset: those candidates are not polished.
+    /// not: these, with the `fill_window`, fronto-parallel (the candidate is a neighbour's
+    /// depth, not a plane fitted to the coarse depth), without re-centring (a minimum at the
+    /// end of the window is not the neighbour's surface), without neighbour hypotheses and
+    /// without a fill of its own, and with the edge pixels' cost limit (a pixel with a depth
+    /// in front of its own a few pixels away is at a depth edge) or, beside the edge,
+    /// `fill_extend_max_cost`. `None` where that limit is 0 or unset: those candidates are not
+    /// polished.
     pub fn for_fill(&self, between: bool) -> Option<Self> {
         let limit = match between {
             true => self.edge_max_cost.unwrap_or(self.max_cost),
@@ -302,6 +321,8 @@ impl PolishOptions {
             return None;
         }
         Some(Self {
+            window: self.fill_window,
+            max_recentre: 0,
             slanted: false,
             edge_neighbours: 0,
             fill_radius: 0,
@@ -617,14 +638,17 @@ pub struct FillCandidate {
 /// in front of that coarse depth. Its depth is the nearest such pixel's (the first in
 /// row-major order among the equally near); it is `between` where two of them lie on opposite
 /// sides of the pixel, within about 25° of one line (cos < −0.9). A candidate that is in
-/// `previous` (the last round's polished candidates, in row-major order) is left out.
-/// Linear in the pixels (at most 289 reads each, and pairs of those in front).
+/// `previous` (the last round's polished candidates, in row-major order) is left out. Without
+/// `classify`, `between` is not worked out and is false for every candidate (for a fill that
+/// holds both kinds to the same options). Linear in the pixels (at most 289 reads each, and
+/// with `classify` pairs of those in front).
 pub fn fill_candidates(
     depth: &Map2<f32>,
     coarse: &Map2<f32>,
     tolerance: f64,
     radius: usize,
     previous: &[FillCandidate],
+    classify: bool,
 ) -> Result<Vec<FillCandidate>, RefineError> {
     let (w, h) = (depth.width(), depth.height());
     if (coarse.width(), coarse.height()) != (w, h) {
@@ -636,32 +660,46 @@ pub fn fill_candidates(
     }
     let valid = |z: f32| z.is_finite() && z > 0.0;
     let d = depth.as_slice();
+    // the square's offsets nearest first, row-major among the equally near: the first one in
+    // front is the nearest (the scan stops there unless the candidates are classified)
+    let rad = radius as i64;
+    let mut by_distance: Vec<(i64, i64)> = (-rad..=rad)
+        .flat_map(|dy| (-rad..=rad).map(move |dx| (dx, dy)))
+        .collect();
+    by_distance.sort_by_key(|&(dx, dy)| (dx * dx + dy * dy, dy, dx));
+    let mut mins = RowMins::new(w, radius);
     let mut tried = previous.iter().peekable();
     let mut out = Vec::new();
-    let mut offsets: Vec<(i64, i64)> = Vec::with_capacity((2 * radius + 1).pow(2));
+    let mut offsets: Vec<(i64, i64)> = Vec::with_capacity(by_distance.len());
     for r in 0..h {
+        mins.advance_to(depth, r);
         for c in 0..w {
             let z0 = *coarse.get(c, r);
             if valid(d[r * w + c]) || !valid(z0) {
                 continue;
             }
             let front = f64::from(z0) / (1.0 + tolerance);
-            let mut best: Option<(i64, f32)> = None;
+            // no depth in the square lies in front: no scan
+            if f64::from(mins.square_min(c, r, h)) >= front {
+                continue;
+            }
             offsets.clear();
-            for rr in r.saturating_sub(radius)..(r + radius + 1).min(h) {
-                for cc in c.saturating_sub(radius)..(c + radius + 1).min(w) {
-                    let z = d[rr * w + cc];
-                    if valid(z) && f64::from(z) < front {
-                        let (dx, dy) = (cc as i64 - c as i64, rr as i64 - r as i64);
-                        offsets.push((dx, dy));
-                        let dist = dx * dx + dy * dy;
-                        if best.is_none_or(|(b, _)| dist < b) {
-                            best = Some((dist, z));
-                        }
+            let mut nearest = None;
+            for &(dx, dy) in &by_distance {
+                let (cc, rr) = (c as i64 + dx, r as i64 + dy);
+                if cc < 0 || rr < 0 || cc >= w as i64 || rr >= h as i64 {
+                    continue;
+                }
+                let z = d[rr as usize * w + cc as usize];
+                if valid(z) && f64::from(z) < front {
+                    nearest = nearest.or(Some(z));
+                    if !classify {
+                        break;
                     }
+                    offsets.push((dx, dy));
                 }
             }
-            let Some((_, z)) = best else {
+            let Some(z) = nearest else {
                 continue;
             };
             let (col, row) = (c as u32, r as u32);
@@ -670,7 +708,7 @@ pub fn fill_candidates(
                 col,
                 row,
                 depth: z,
-                between: bracketed(&offsets),
+                between: classify && bracketed(&offsets),
             };
             if tried.peek().is_some_and(|&&t| t == cand) {
                 continue;
@@ -679,6 +717,67 @@ pub fn fill_candidates(
         }
     }
     Ok(out)
+}
+
+/// The smallest valid depth (finite, > 0; else `+∞`) of each pixel's `2·radius + 1` columns
+/// (clamped at the border), for the `2·radius + 1` rows around the current one: a ring of rows,
+/// so that the fill's candidates skip, with `2·radius + 1` reads, the pixels that have no
+/// depth in front in their square.
+struct RowMins {
+    width: usize,
+    radius: usize,
+    /// Row `k` of the depth map is at `(k % (2·radius + 1)) · width`.
+    ring: Vec<f32>,
+    /// Rows below this one are in the ring.
+    next: usize,
+    /// One padded row (scratch).
+    padded: Vec<f32>,
+}
+
+impl RowMins {
+    fn new(width: usize, radius: usize) -> Self {
+        Self {
+            width,
+            radius,
+            ring: vec![f32::INFINITY; width * (2 * radius + 1)],
+            next: 0,
+            padded: Vec::with_capacity(width + 2 * radius),
+        }
+    }
+
+    /// Puts rows up to `r + radius` (clamped) of `depth` in the ring.
+    fn advance_to(&mut self, depth: &Map2<f32>, r: usize) {
+        let (w, k) = (self.width, 2 * self.radius + 1);
+        let last = (r + self.radius).min(depth.height() - 1);
+        while self.next <= last {
+            // the row with +∞ for invalid depths, padded with `radius` +∞ on each side
+            self.padded.clear();
+            self.padded.resize(self.radius, f32::INFINITY);
+            self.padded.extend(depth.row(self.next).iter().map(|&z| {
+                match z.is_finite() && z > 0.0 {
+                    true => z,
+                    false => f32::INFINITY,
+                }
+            }));
+            self.padded.resize(w + 2 * self.radius, f32::INFINITY);
+            let slot = &mut self.ring[(self.next % k) * w..][..w];
+            slot.fill(f32::INFINITY);
+            for o in 0..k {
+                for (a, &b) in slot.iter_mut().zip(&self.padded[o..o + w]) {
+                    *a = a.min(b);
+                }
+            }
+            self.next += 1;
+        }
+    }
+
+    /// The smallest valid depth in pixel `(c, r)`'s square, of a map `height` rows high.
+    fn square_min(&self, c: usize, r: usize, height: usize) -> f32 {
+        let k = 2 * self.radius + 1;
+        (r.saturating_sub(self.radius)..(r + self.radius + 1).min(height))
+            .map(|rr| self.ring[(rr % k) * self.width + c])
+            .fold(f32::INFINITY, f32::min)
+    }
 }
 
 /// Whether two of `offsets` (from a pixel) lie on opposite sides of it, within about 25° of
@@ -709,7 +808,14 @@ pub fn fill_depth(
     if opts.fill_radius == 0 {
         return Ok(0);
     }
-    let kinds = [(true, opts.for_fill(true)), (false, opts.for_fill(false))];
+    let (hole, beside) = (opts.for_fill(true), opts.for_fill(false));
+    // where both kinds have the same options the candidates are not told apart (the same
+    // results: a pixel's polish does not depend on the others polished with it)
+    let classify = hole != beside;
+    let kinds = match classify {
+        true => vec![(true, hole), (false, beside)],
+        false => vec![(false, beside)],
+    };
     let rows = rows.max(1);
     let mut previous = Vec::new();
     let mut filled = 0;
@@ -720,6 +826,7 @@ pub fn fill_depth(
             opts.edge_tolerance,
             opts.fill_radius,
             &previous,
+            classify,
         )?;
         if cands.is_empty() {
             break;
@@ -1260,6 +1367,18 @@ mod tests {
                 ..Default::default()
             },
             PolishOptions {
+                fill_window: 4,
+                ..Default::default()
+            },
+            PolishOptions {
+                fill_window: 1,
+                ..Default::default()
+            },
+            PolishOptions {
+                fill_window: 33,
+                ..Default::default()
+            },
+            PolishOptions {
                 fill_extend_max_cost: Some(0.51),
                 ..Default::default()
             },
@@ -1409,7 +1528,7 @@ mod tests {
             *depth.get_mut(5, r) = 3.0;
         }
         // radius 2: every hole within 2 px of a bar pixel; between two of them: rows 3, 6, 7
-        let c = fill_candidates(&depth, &coarse, 0.05, 2, &[]).expect("same size");
+        let c = fill_candidates(&depth, &coarse, 0.05, 2, &[], true).expect("same size");
         assert!(c.iter().all(|x| x.col == 5));
         let (t, f) = (true, false);
         assert_eq!(
@@ -1425,10 +1544,10 @@ mod tests {
         );
         // radius 3: rows 2 and 4 are between too; radius 1: only the holes next to a bar pixel,
         // none between
-        let c3 = fill_candidates(&depth, &coarse, 0.05, 3, &[]).expect("same size");
+        let c3 = fill_candidates(&depth, &coarse, 0.05, 3, &[], true).expect("same size");
         let between: Vec<u32> = c3.iter().filter(|x| x.between).map(|x| x.row).collect();
         assert_eq!(between, vec![2, 3, 4, 6, 7]);
-        let c1 = fill_candidates(&depth, &coarse, 0.05, 1, &[]).expect("same size");
+        let c1 = fill_candidates(&depth, &coarse, 0.05, 1, &[], true).expect("same size");
         assert_eq!(
             c1.iter().map(|x| x.row).collect::<Vec<_>>(),
             vec![0, 2, 4, 6, 7]
@@ -1436,14 +1555,14 @@ mod tests {
         assert!(c1.iter().all(|x| !x.between), "{c1:?}");
         // beside an edge (a half-plane of depths in front): nothing is between two of them
         let half = Map2::from_fn(w, h, |x, _| if x < 5 { 3.0 } else { f32::NAN });
-        let e = fill_candidates(&half, &coarse, 0.05, 3, &[]).expect("size");
+        let e = fill_candidates(&half, &coarse, 0.05, 3, &[], true).expect("size");
         assert_eq!(e.len(), 3 * h);
         assert!(e.iter().all(|x| !x.between && (5..8).contains(&x.col)));
         // a depth behind the coarse one, or within the tolerance, is no candidate
         for z in [4.1f32, 3.85] {
             let other = Map2::from_fn(w, h, |x, y| if (x, y) == (5, 4) { f32::NAN } else { z });
             assert!(
-                fill_candidates(&other, &coarse, 0.05, 2, &[])
+                fill_candidates(&other, &coarse, 0.05, 2, &[], true)
                     .expect("size")
                     .is_empty()
             );
@@ -1451,17 +1570,17 @@ mod tests {
         // a pixel without a coarse depth gets none
         let mut no_coarse = coarse.clone();
         *no_coarse.get_mut(5, 3) = f32::NAN;
-        let got = fill_candidates(&depth, &no_coarse, 0.05, 2, &[]).expect("size");
+        let got = fill_candidates(&depth, &no_coarse, 0.05, 2, &[], true).expect("size");
         assert!(!got.iter().any(|x| x.row == 3) && got.len() == c.len() - 1);
         // the last round's candidates are not tried again with the same depth, only with a new
-        let again = fill_candidates(&depth, &coarse, 0.05, 2, &c).expect("size");
+        let again = fill_candidates(&depth, &coarse, 0.05, 2, &c, true).expect("size");
         assert!(again.is_empty(), "{again:?}");
         let mut moved = depth.clone();
         *moved.get_mut(4, 3) = 2.8; // (5, 3)'s nearest in front is now (4, 3)
-        let again = fill_candidates(&moved, &coarse, 0.05, 2, &c).expect("size");
+        let again = fill_candidates(&moved, &coarse, 0.05, 2, &c, true).expect("size");
         assert_eq!(rows_of(&again), vec![(3, 2.8, true)]);
         // a size mismatch is an error
-        assert!(fill_candidates(&depth, &Map2::filled(w, h + 1, 4.0), 0.05, 1, &[]).is_err());
+        assert!(fill_candidates(&depth, &Map2::filled(w, h + 1, 4.0), 0.05, 1, &[], true).is_err());
     }
 
     #[test]
@@ -1479,12 +1598,19 @@ mod tests {
             let depth = Map2::from_fn(w, h, |_, _| z(&mut rng));
             let coarse = Map2::from_fn(w, h, |_, _| z(&mut rng));
             let radius = rng.random_range(0..=4usize);
-            let got = fill_candidates(&depth, &coarse, 0.05, radius, &[]).expect("size");
-            assert_eq!(
-                got,
-                fill_oracle(&depth, &coarse, 0.05, radius),
-                "{w}x{h} r {radius}"
-            );
+            let got = fill_candidates(&depth, &coarse, 0.05, radius, &[], true).expect("size");
+            let oracle = fill_oracle(&depth, &coarse, 0.05, radius);
+            assert_eq!(got, oracle, "{w}x{h} r {radius}");
+            // unclassified: the same pixels and depths, none between
+            let plain = fill_candidates(&depth, &coarse, 0.05, radius, &[], false).expect("size");
+            let unclassified: Vec<_> = oracle
+                .iter()
+                .map(|&x| FillCandidate {
+                    between: false,
+                    ..x
+                })
+                .collect();
+            assert_eq!(plain, unclassified, "{w}x{h} r {radius}");
             total += got.len();
             between += got.iter().filter(|x| x.between).count();
         }

@@ -640,8 +640,9 @@ fn edge_neighbours_degenerate_cases() {
 /// misses one cell of the foreground inside it (columns 200..204: a hole between foreground
 /// pixels, as a cable's missed pixels lie between its matched ones) and the foreground's last
 /// two cells before its edge (columns 252..260), so the polish searches the background there
-/// and drops those pixels. The fill closes the hole in two rounds; beside the edge it is held
-/// to the stricter limit, and the background keeps its own depth.
+/// and drops those pixels. The fill closes the hole in one round and brings the edge's
+/// foreground back 3 px a round; the background keeps its own depth, and the fill's 3 × 3
+/// window brings back more of the foreground than the polish's 7 × 7 at the same cost limit.
 #[test]
 fn the_fill_closes_a_hole_in_a_foreground_that_the_coarse_depth_missed() {
     let s = build(&edge_scene());
@@ -674,12 +675,15 @@ fn the_fill_closes_a_hole_in_a_foreground_that_the_coarse_depth_missed() {
         })
         .collect()
     };
-    // the background's pixels with the foreground's depth
-    let bleed = |d: &Map2<f32>| {
-        (100..380)
-            .flat_map(|r| (260..284).map(move |c| (c, r)))
-            .filter(|&(c, r)| d.get(c, r).is_finite() && *d.get(c, r) < 4.0)
-            .count()
+    // the background's pixels with the foreground's depth, per background column
+    let bleed = |d: &Map2<f32>| -> Vec<usize> {
+        (260..284)
+            .map(|c| {
+                (100..380)
+                    .filter(|&r| d.get(c, r).is_finite() && *d.get(c, r) < 4.0)
+                    .count()
+            })
+            .collect()
     };
     assert!(per_col(&depth, 200..204).iter().all(|&n| n == 0));
     assert!(per_col(&depth, 252..260).iter().all(|&n| n == 0));
@@ -715,19 +719,40 @@ fn the_fill_closes_a_hole_in_a_foreground_that_the_coarse_depth_missed() {
             .collect::<Vec<_>>()
     };
     // measured: round 1 closes the hole and brings back the 3 columns next to the edge's
-    // matched foreground, round 2 three more (275 / 252 / 89 of 280 rows); no background
+    // matched foreground, round 2 three more (276 / 252 / 214 of 280 rows); no background
     // pixel gets the foreground's depth
     let rounds = fill(&opts);
     eprintln!("{rounds:?}");
-    let (h1, e1, _) = &rounds[0];
+    let (h1, e1, b1) = &rounds[0];
     assert!(h1.iter().all(|&n| n > 270), "{rounds:?}");
     assert!(e1[..3].iter().all(|&n| n > 270) && e1[3..].iter().all(|&n| n == 0));
     let (h2, e2, b2) = &rounds[1];
     assert_eq!(h1, h2, "{rounds:?}");
-    assert!(e2[3] > 260 && e2[4] > 230 && e2[5] > 50, "{rounds:?}");
-    assert_eq!(*b2, 0, "{rounds:?}");
-    // without the extension beside edges only the hole is filled: its first and last column
-    // in round 2, between the foreground and round 1's
+    assert!(e2[3] > 270 && e2[4] > 240 && e2[5] > 200, "{rounds:?}");
+    assert!(e2[6..].iter().all(|&n| n == 0), "{rounds:?}");
+    assert!(b1.iter().chain(b2).all(|&n| n == 0), "{rounds:?}");
+    // the polish's 7 × 7 window at the same limit brings back less of the third column
+    let wide = fill(&PolishOptions {
+        fill_window: 7,
+        ..opts.clone()
+    });
+    eprintln!("{wide:?}");
+    assert!(wide[1].1[5] + 30 < e2[5], "{wide:?}");
+    // a longer reach (radius 5, three rounds) brings back the last columns too, and gives the
+    // background's first two columns a few of the foreground's depths (27 of 560 pixels)
+    let far = fill(&PolishOptions {
+        fill_radius: 5,
+        fill_rounds: 3,
+        ..opts.clone()
+    });
+    eprintln!("{far:?}");
+    let (_, e3, b3) = &far[2];
+    assert!(e3[6] > 150 && e3[7] > 50, "{far:?}");
+    assert!(b3[..2].iter().sum::<usize>() < 60, "{far:?}");
+    assert!(b3[2..].iter().all(|&n| n == 0), "{far:?}");
+    // without the extension beside edges only the hole is filled (its first and last column in
+    // round 2, between the foreground and round 1's), and beside the edge the few pixels
+    // between two that an uneven polish left
     let holes_only = fill(&PolishOptions {
         fill_extend_max_cost: None,
         ..opts.clone()
@@ -738,8 +763,8 @@ fn the_fill_closes_a_hole_in_a_foreground_that_the_coarse_depth_missed() {
         h1[1] > 270 && h1[2] > 270 && h1[0] + h1[3] < 100,
         "{holes_only:?}"
     );
-    let (h2, e2, _) = &holes_only[1];
+    let (h2, e2, b2) = &holes_only[1];
     assert!(h2.iter().all(|&n| n > 250), "{holes_only:?}");
-    // beside the edge only the few pixels that an uneven polish leaves between two
     assert!(e1.iter().chain(e2).sum::<usize>() < 40, "{holes_only:?}");
+    assert!(b2.iter().all(|&n| n == 0), "{holes_only:?}");
 }

@@ -658,7 +658,6 @@ pub fn fill_candidates(
             coarse.height()
         )));
     }
-    let valid = |z: f32| z.is_finite() && z > 0.0;
     let d = depth.as_slice();
     // the square's offsets nearest first, row-major among the equally near: the first one in
     // front is the nearest (the scan stops there unless the candidates are classified)
@@ -667,7 +666,7 @@ pub fn fill_candidates(
         .flat_map(|dy| (-rad..=rad).map(move |dx| (dx, dy)))
         .collect();
     by_distance.sort_by_key(|&(dx, dy)| (dx * dx + dy * dy, dy, dx));
-    let mut mins = RowMins::new(w, radius);
+    let mut mins = RowMins::new(w, h, radius);
     let mut tried = previous.iter().peekable();
     let mut out = Vec::new();
     let mut offsets: Vec<(i64, i64)> = Vec::with_capacity(by_distance.len());
@@ -675,12 +674,12 @@ pub fn fill_candidates(
         mins.advance_to(depth, r);
         for c in 0..w {
             let z0 = *coarse.get(c, r);
-            if valid(d[r * w + c]) || !valid(z0) {
+            if valid_depth(d[r * w + c]) || !valid_depth(z0) {
                 continue;
             }
             let front = f64::from(z0) / (1.0 + tolerance);
             // no depth in the square lies in front: no scan
-            if f64::from(mins.square_min(c, r, h)) >= front {
+            if f64::from(mins.square_min(c, r)) >= front {
                 continue;
             }
             offsets.clear();
@@ -691,7 +690,7 @@ pub fn fill_candidates(
                     continue;
                 }
                 let z = d[rr as usize * w + cc as usize];
-                if valid(z) && f64::from(z) < front {
+                if valid_depth(z) && f64::from(z) < front {
                     nearest = nearest.or(Some(z));
                     if !classify {
                         break;
@@ -719,12 +718,18 @@ pub fn fill_candidates(
     Ok(out)
 }
 
+/// A depth that a map holds (finite, > 0); NaN, ±∞ and `<= 0` mark a pixel without one.
+fn valid_depth(z: f32) -> bool {
+    z.is_finite() && z > 0.0
+}
+
 /// The smallest valid depth (finite, > 0; else `+∞`) of each pixel's `2·radius + 1` columns
 /// (clamped at the border), for the `2·radius + 1` rows around the current one: a ring of rows,
 /// so that the fill's candidates skip, with `2·radius + 1` reads, the pixels that have no
 /// depth in front in their square.
 struct RowMins {
     width: usize,
+    height: usize,
     radius: usize,
     /// Row `k` of the depth map is at `(k % (2·radius + 1)) · width`.
     ring: Vec<f32>,
@@ -735,9 +740,10 @@ struct RowMins {
 }
 
 impl RowMins {
-    fn new(width: usize, radius: usize) -> Self {
+    fn new(width: usize, height: usize, radius: usize) -> Self {
         Self {
             width,
+            height,
             radius,
             ring: vec![f32::INFINITY; width * (2 * radius + 1)],
             next: 0,
@@ -748,17 +754,16 @@ impl RowMins {
     /// Puts rows up to `r + radius` (clamped) of `depth` in the ring.
     fn advance_to(&mut self, depth: &Map2<f32>, r: usize) {
         let (w, k) = (self.width, 2 * self.radius + 1);
-        let last = (r + self.radius).min(depth.height() - 1);
+        let last = (r + self.radius).min(self.height - 1);
         while self.next <= last {
             // the row with +∞ for invalid depths, padded with `radius` +∞ on each side
             self.padded.clear();
             self.padded.resize(self.radius, f32::INFINITY);
-            self.padded.extend(depth.row(self.next).iter().map(|&z| {
-                match z.is_finite() && z > 0.0 {
+            self.padded
+                .extend(depth.row(self.next).iter().map(|&z| match valid_depth(z) {
                     true => z,
                     false => f32::INFINITY,
-                }
-            }));
+                }));
             self.padded.resize(w + 2 * self.radius, f32::INFINITY);
             let slot = &mut self.ring[(self.next % k) * w..][..w];
             slot.fill(f32::INFINITY);
@@ -771,10 +776,10 @@ impl RowMins {
         }
     }
 
-    /// The smallest valid depth in pixel `(c, r)`'s square, of a map `height` rows high.
-    fn square_min(&self, c: usize, r: usize, height: usize) -> f32 {
+    /// The smallest valid depth in pixel `(c, r)`'s square.
+    fn square_min(&self, c: usize, r: usize) -> f32 {
         let k = 2 * self.radius + 1;
-        (r.saturating_sub(self.radius)..(r + self.radius + 1).min(height))
+        (r.saturating_sub(self.radius)..(r + self.radius + 1).min(self.height))
             .map(|rr| self.ring[(rr % k) * self.width + c])
             .fold(f32::INFINITY, f32::min)
     }
@@ -846,12 +851,7 @@ pub fn fill_depth(
                     continue;
                 }
                 let out = polish(&pixels, &centres, fopts)?;
-                got.extend(
-                    pixels
-                        .into_iter()
-                        .zip(out)
-                        .filter(|(_, d)| d.is_finite() && *d > 0.0),
-                );
+                got.extend(pixels.into_iter().zip(out).filter(|(_, d)| valid_depth(*d)));
             }
         }
         // written after the round: its candidates all read the depths of the round before

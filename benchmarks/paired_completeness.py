@@ -91,16 +91,21 @@ def main():
     scene, pa, pb = sys.argv[1:4]
     tolerances = sys.argv[4:] or ['0.01', '0.02', '0.05']
     prims, labels = read_labels(f'{scene}/dslr_scan_eval/scan_labels.txt')
+    # each thin primitive's GT points, once for every tolerance
+    points = {pid: [] for pid, (_, thin) in prims.items() if thin}
+    for i, l in enumerate(labels):
+        if l in points:
+            points[l].append(i)
     print('tolerance | primitive | GT points | A | B | only A | only B | sign test p')
     for tol in tolerances:
         a = read_complete(f'{pa}.tolerance_{tol}.ply')
         b = read_complete(f'{pb}.tolerance_{tol}.ply')
         if not len(a) == len(b) == len(labels):
             sys.exit(f'{len(a)} / {len(b)} GT points in the clouds, {len(labels)} labels')
-        for pid, (name, thin) in sorted(prims.items()):
-            idx = [i for i, l in enumerate(labels) if l == pid]
-            if not thin or not idx:
+        for pid, idx in sorted(points.items()):
+            if not idx:
                 continue
+            name = prims[pid][0]
             only_a = sum(a[i] and not b[i] for i in idx)
             only_b = sum(b[i] and not a[i] for i in idx)
             ca = sum(a[i] for i in idx) / len(idx)

@@ -27,7 +27,7 @@ pub use backbone::{
 };
 pub use camera::{Camera, CameraModel};
 pub use error::{CoreError, ErrorChain, error_chain};
-pub use map::Map2;
+pub use map::{Map2, valid_depth};
 pub use pose::{Rigid3, Sim3};
 pub use scene::{Image, Point2D, Point3D, SparseModel};
 pub use spill::{MemorySpill, SpillError, SpillStore};

@@ -3,6 +3,13 @@
 use crate::CoreError;
 use serde::{Deserialize, Serialize};
 
+/// Whether a depth map holds a depth: finite and > 0. NaN (the maps' "no depth"), ±∞ and
+/// `<= 0` mark a pixel without one.
+#[inline]
+pub fn valid_depth(z: f32) -> bool {
+    z.is_finite() && z > 0.0
+}
+
 /// A dense `width × height` row-major array: `data[row * width + col]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Map2<T> {

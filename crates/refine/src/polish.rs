@@ -61,7 +61,7 @@
 use crate::kernel::{Lists, PixelResult, Planes, RefStats, Refiner, Scratch, centre_of};
 use crate::{RefineError, RefineInput, RefineOptions};
 use rayon::prelude::*;
-use retrofit_core::Map2;
+use retrofit_core::{Map2, valid_depth};
 
 /// A pixel's hypothesis to polish: its tile `(row, col)`, its `(row, col)`, its index in the
 /// input and the hypothesis' index among the pixel's (0: its own, then its neighbours').
@@ -441,11 +441,11 @@ pub(crate) fn fit_cell_planes(
     for y in rows.start.max(1)..rows.end.min(lh - 1) {
         'cell: for x in 1..lw - 1 {
             for (i, r) in rho.iter_mut().enumerate() {
-                let z = f64::from(*depth.get(x + i % 3 - 1, y + i / 3 - 1));
-                if !(z.is_finite() && z > 0.0) {
+                let z = *depth.get(x + i % 3 - 1, y + i / 3 - 1);
+                if !valid_depth(z) {
                     continue 'cell;
                 }
-                *r = 1.0 / z;
+                *r = 1.0 / f64::from(z);
             }
             // the 3×3 design is orthogonal: a = Σ du·ρ / 6, b = Σ dv·ρ / 6, c = mean
             let (mut sa, mut sb, mut sc) = (0.0, 0.0, 0.0);
@@ -494,12 +494,10 @@ pub(crate) fn edge_cells(
             let mut hole = false;
             for yy in y.saturating_sub(n)..(y + n + 1).min(lh) {
                 for xx in x.saturating_sub(n)..(x + n + 1).min(lw) {
-                    let z = f64::from(*depth.get(xx, yy));
-                    if !(z.is_finite() && z > 0.0) {
-                        hole = true;
-                    }
-                    lo = lo.min(z);
-                    hi = hi.max(z);
+                    let z = *depth.get(xx, yy);
+                    hole |= !valid_depth(z);
+                    lo = lo.min(f64::from(z));
+                    hi = hi.max(f64::from(z));
                 }
             }
             out.cells[(y - rows.start) * lw + x] = hole || hi > lo * (1.0 + tolerance);
@@ -716,11 +714,6 @@ pub fn fill_candidates(
         }
     }
     Ok(out)
-}
-
-/// A depth that a map holds (finite, > 0); NaN, ±∞ and `<= 0` mark a pixel without one.
-fn valid_depth(z: f32) -> bool {
-    z.is_finite() && z > 0.0
 }
 
 /// The smallest valid depth (finite, > 0; else `+∞`) of each pixel's `2·radius + 1` columns
@@ -1114,10 +1107,10 @@ pub(crate) fn slanted_pass(refiner: &Refiner, depth: &mut [f32], cost: &mut [f32
         .enumerate()
         .filter_map(|(i, &(c, r))| {
             let (c, r) = (c as usize, r as usize);
-            let z = f64::from(depth[i]);
-            if !(z.is_finite() && z > 0.0) {
+            if !valid_depth(depth[i]) {
                 return None;
             }
+            let z = f64::from(depth[i]);
             let h = slanted_hypothesis(refiner, &fits, (c, r), cell_of(refiner, (c, r)), &opts)?;
             if h.key == (0, 0) {
                 return None;

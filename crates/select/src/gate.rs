@@ -2,6 +2,7 @@
 
 use crate::{SelectError, TrainOptions, WeightsFile, sigmoid};
 use rand::{RngExt, SeedableRng};
+use retrofit_core::valid_depth;
 use serde::{Deserialize, Serialize};
 
 /// Number of gate inputs.
@@ -261,11 +262,6 @@ impl WeightsFile for Gate {
 #[inline]
 fn fast_tanh(a: f32) -> f32 {
     1.0 - 2.0 / ((2.0 * a).exp() + 1.0)
-}
-
-#[inline]
-fn valid_depth(d: f32) -> bool {
-    d.is_finite() && d > 0.0
 }
 
 /// Adam state of one parameter vector.
